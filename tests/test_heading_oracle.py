@@ -494,36 +494,6 @@ def interp_angle(t_new: np.ndarray, t: np.ndarray, yaw: np.ndarray, *,
     return wrap_rad(out)
 
 
-def gps_latency(
-    stamp_s: np.ndarray,
-    yaw_rel: np.ndarray,
-    truth: GpsCourse,
-    *,
-    max_lag_s: float = 2.0,
-    step_s: float = 0.05,
-) -> tuple[float, float]:
-    """(latency s, std deg at that latency): the course signal of the shared estimator.
-
-    A thin wrapper of :func:`imunav.gpsvel.latency_from_course` (antenna lever arm and
-    slow drift fitted) on a :class:`GpsCourse`; the std is that of the wrapped difference
-    (IMU heading at ``t - lag``) - (GPS course at ``t``) around its circular mean.
-    :func:`estimate_headings` uses :func:`imunav.gpsvel.estimate_gps_latency`, which
-    combines this with the speed signal, the same estimate the velocity module uses.
-    Returns (0.0, NaN) when the timing is not observable.
-    """
-    ts = truth.stamp_s
-    lag, _ = latency_from_course(stamp_s, yaw_rel, ts, truth.course_rad, truth.speed_mps,
-                                 max_lag_s=max_lag_s, step_s=step_s)
-    if not np.isfinite(lag):
-        return 0.0, float("nan")
-    y = _fill(_unwrap(np.asarray(yaw_rel, float)))
-    d = wrap_rad(np.interp(ts - lag, np.asarray(stamp_s, float), y, left=np.nan,
-                           right=np.nan) - truth.course_rad)
-    d = d[np.isfinite(d)]
-    ref = np.arctan2(np.mean(np.sin(d)), np.mean(np.cos(d))) if d.size else 0.0
-    return lag, float(np.degrees(np.std(wrap_rad(d - ref)))) if d.size else float("nan")
-
-
 def score_heading(
     stamp_s: np.ndarray,
     yaw_true_rad: np.ndarray,
