@@ -645,3 +645,88 @@ def test_moving_std_kernel_equals_the_cumulative_sum_version():
     assert np.array_equal(moving_std(x[:, 0], 41), _moving_std_reference(x[:, 0], 41))
     allnan = np.full(50, np.nan)
     assert np.all(np.isnan(moving_std(allnan, 5)))
+
+
+def _dynamics_fit_reference(imu, v, s=None):
+    """The dynamics check's fit as first written: a design matrix of [w', 1 (, 0)] rows
+    (and [-w^2, 0, 1] with the x equation), two passes weighted by each equation's residual
+    std, numpy's SVD least squares, covariance inv(A'A) * sigma^2 * lag-1 inflation."""
+    from scipy.signal import butter, sosfiltfilt
+
+    s = s or DynamicsSettings()
+    t = imu.stamp_s
+    dt = float(np.median(np.diff(t)))
+    sos = butter(2, s.lowpass_hz / (0.5 / dt), output="sos")
+    lp = lambda x: sosfiltfilt(sos, x)  # noqa: E731
+    w, ay, ax, vl = lp(imu.gyro_b[:, 2]), lp(imu.acc_b[:, 1]), lp(imu.acc_b[:, 0]), lp(v)
+    wdot, vdot = np.gradient(w, t), np.gradient(vl, t)
+    u = vl > s.min_speed_mps
+    nu = int(u.sum())
+    d = ay[u] - w[u] * vl[u]
+    blocks = [(np.column_stack([wdot[u], np.ones(nu), np.zeros(nu)]), d)]
+    if s.use_x_equation:
+        blocks.append((np.column_stack([-(w[u] ** 2), np.zeros(nu), np.ones(nu)]),
+                       ax[u] - vdot[u]))
+    ncol = 3 if s.use_x_equation else 2
+    wts = [1.0] * len(blocks)
+    for _ in range(2):
+        a = np.vstack([b[0][:, :ncol] * k for b, k in zip(blocks, wts, strict=True)])
+        r = np.concatenate([b[1] * k for b, k in zip(blocks, wts, strict=True)])
+        sol = np.linalg.lstsq(a, r, rcond=None)[0]
+        res = [b[1] - b[0][:, :ncol] @ sol for b in blocks]
+        wts = [1.0 / np.std(x) for x in res]
+    a = np.vstack([b[0][:, :ncol] * k for b, k in zip(blocks, wts, strict=True)])
+    r_all = np.concatenate([x * k for x, k in zip(res, wts, strict=True)])
+    sigma2 = float(r_all @ r_all) / (r_all.size - ncol)
+
+    def lag1(x):
+        x = x - x.mean()
+        return float(x[1:] @ x[:-1]) / float(x @ x)
+
+    rho = float(np.mean([lag1(x) for x in res]))
+    infl = (1 + rho) / (1 - rho) if rho > 0 else 1.0
+    cov = np.linalg.inv(a.T @ a) * sigma2 * infl
+    corr = float(np.corrcoef(w[u] * vl[u], ay[u])[0, 1])
+    return sol, np.sqrt(cov[0, 0]), corr
+
+
+@pytest.mark.parametrize("use_x", [False, True])
+def test_dynamics_fit_equals_the_design_matrix_least_squares(sim_run, use_x):
+    """The sums-based 2x2 normal equations (one equation) and the weighted two-equation
+    fit give what SVD least squares on the full design matrix gives."""
+    rec, tr = sim_run.recording, sim_run.truth
+    s = DynamicsSettings(use_x_equation=use_x)
+    res = dynamics_check(rec.imu, np.asarray(tr.speed_mps, float), s)
+    sol, std, corr = _dynamics_fit_reference(rec.imu, np.asarray(tr.speed_mps, float), s)
+    np.testing.assert_allclose([res.x_c_m, res.ay_offset_mps2], sol[:2], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(res.x_c_std_m, std, rtol=1e-9)
+    np.testing.assert_allclose(res.correlation, corr, rtol=1e-12)
+    assert abs(res.x_c_m - 1.2) < 3 * res.x_c_std_m + 0.05  # the simulator's lever arm
+
+
+def test_lever_arm_iteration_reaches_the_fixed_point(sim_run):
+    """forward_velocity_with_lever_arm ends where x_c fitted from the velocity equals the
+    x_c removed from it: against plain substitution run to 1e-9 m (written here), and the
+    velocity equals forward_velocity with that lever arm given."""
+    from imunav.velocity import forward_velocity_with_lever_arm
+
+    rec = sim_run.recording
+    s = VelocitySettings(gps_lag_s=0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        vel, dyn = forward_velocity_with_lever_arm(rec.imu, rec.gps, s)
+        x = 0.0
+        for _ in range(40):  # plain substitution: contracts by ~0.1 per pass here
+            x_new = dynamics_check(
+                rec.imu, forward_velocity(rec.imu, rec.gps, replace(s, lever_arm_m=x)).v_mps
+            ).x_c_m
+            if abs(x_new - x) < 1e-9:
+                break
+            x = x_new
+        assert abs(x_new - x) < 1e-9
+        given = forward_velocity(rec.imu, rec.gps, replace(s, lever_arm_m=dyn.x_c_m))
+    # the stopping tolerance is 5 mm; plain substitution stops ~0.5 mm short of the
+    # fixed point here, the secant step lands within 1e-7 m of it
+    assert abs(dyn.x_c_m - x) < 1e-5
+    assert np.max(np.abs(given.v_mps - vel.v_mps)) < 0.01
+    assert abs(given.rms_vs_gps_mps - vel.rms_vs_gps_mps) < 1e-3

@@ -255,58 +255,104 @@ def pitch_from_imu(
     ``lever_arm_m`` the centripetal term is removed from acc_x first.
     """
     t = np.asarray(imu.stamp_s, float)
-    n = t.shape[0]
-    has_ypr = imu.ypr is not None and np.isfinite(imu.ypr[:, 1]).mean() > 0.5
-    if source == "auto":
-        source = "none"
-    if source == "none":
-        return np.zeros(n), "none"
-    if source == "ypr":
-        if not has_ypr:
-            raise InsufficientDataError(
-                "pitch source 'ypr' asked for, but the recording has no yaw/pitch/roll "
-                "from the unit; use pitch source 'acc' or 'none'"
-            )
-        p, _ = _fill_nan(t, np.asarray(imu.ypr[:, 1], float))
-        return p, "ypr"
-    acc = np.asarray(imu.acc_b, float)
-    ax = forward_acceleration(imu, np.zeros(n), lever_arm_m=lever_arm_m)
-    ay, _ = _fill_nan(t, acc[:, 1])
-    az, _ = _fill_nan(t, acc[:, 2])
     dt = _median_dt(t)
-    still = np.zeros(n, bool) if stationary is None else np.asarray(stationary, bool)
-    q, _ = _fill_nan(t, np.asarray(imu.gyro_b[:, 1], float))
-    q_bias = float(np.mean(q[still])) if still.any() else float(np.median(q))
-    pitch_gyro = cumulative_trapezoid(q - q_bias, t, initial=0.0)
-    if source == "gps":
-        known_frac, a_ref, near = _gps_pitch_reference(imu, gps, dt)
-        if known_frac < 0.2:
-            raise InsufficientDataError(
-                "pitch source 'gps' needs GPS speed over much of the recording; use 'none'"
-            )
-        pitch_acc = np.arctan2(ax - a_ref, np.hypot(ay, az))
-        # in GPS gaps (and 2 s around them) the reference is unknown: interpolate the pitch
-        # there. (6 s margins, for the spread of the low-pass of the filled speed, did
-        # worse on the Ruggles drive: 0.43 against 0.38 m/s; long gaps are kept out of
-        # 'auto' by the coverage rule instead.)
-        if near.any() and (~near).sum() >= 2:
-            pitch_acc = np.interp(t, t[~near], pitch_acc[~near])
-        fc = 1.0 / (2.0 * np.pi * tau_s)
-        lp_acc = _lowpass(pitch_acc, fc, dt)
-        hp_gyro = pitch_gyro - _lowpass(pitch_gyro, fc, dt)
-        return lp_acc + hp_gyro, "gps"
-    # 'acc': IMU only
-    starts, stops = stationary_periods(still)
-    if starts.size == 0:
-        return np.zeros(n), "none"
-    pitch_acc = np.arctan2(ax, np.hypot(ay, az))
-    means = _period_means(pitch_acc, starts, stops)
-    gmeans = _period_means(pitch_gyro, starts, stops)
-    mids = 0.5 * (t[starts] + t[stops - 1])
-    static = np.interp(t, mids, means)
-    dev = pitch_gyro - np.interp(t, mids, gmeans)
-    dev[still] = 0.0
-    return static + dev - float(np.median(means)), "acc"
+    model = _PitchModel.build(imu, source, gps, stationary, tau_s, t, dt)
+    ax = forward_acceleration(imu, np.zeros(t.shape[0]), lever_arm_m=lever_arm_m)
+    return model.pitch(t, ax, dt), model.source
+
+
+@dataclass(frozen=True, eq=False)
+class _PitchModel:
+    """The parts of :func:`pitch_from_imu` that do not depend on the lever arm (computed
+    once; the lever-arm iterations only redo :meth:`pitch` with a new acc_x)."""
+
+    source: str
+    """'none', 'ypr', 'acc' or 'gps' (after 'auto' and the no-stop fallback)."""
+    fixed: np.ndarray | None = None
+    """(N,) the pitch itself for 'none' and 'ypr', rad."""
+    hyp: np.ndarray | None = None
+    """(N,) sqrt(acc_y^2 + acc_z^2), m/s^2 ('acc', 'gps')."""
+    gyro_part: np.ndarray | None = None
+    """(N,) 'gps': the high-passed gyro pitch; 'acc': the gyro pitch deviation from its
+    stop means (zero at stops), rad."""
+    a_ref: np.ndarray | None = None
+    """(N,) 'gps': the car's acceleration from GPS speed, m/s^2."""
+    near: np.ndarray | None = None
+    """(N,) bool, 'gps': samples within 2 s of a GPS gap."""
+    fc_hz: float = 0.0
+    """'gps': complementary filter cut-off, Hz."""
+    starts: np.ndarray | None = None
+    """'acc': stop period starts (sample indices)."""
+    stops: np.ndarray | None = None
+    """'acc': stop period ends (exclusive)."""
+    mids: np.ndarray | None = None
+    """'acc': stop period mid times, s."""
+
+    @staticmethod
+    def build(imu: ImuData, source: str, gps: GpsData | None, stationary: np.ndarray | None,
+              tau_s: float, t: np.ndarray, dt: float) -> _PitchModel:
+        n = t.shape[0]
+        has_ypr = imu.ypr is not None and np.isfinite(imu.ypr[:, 1]).mean() > 0.5
+        if source == "auto":
+            source = "none"
+        if source == "none":
+            return _PitchModel("none", fixed=np.zeros(n))
+        if source == "ypr":
+            if not has_ypr:
+                raise InsufficientDataError(
+                    "pitch source 'ypr' asked for, but the recording has no yaw/pitch/roll "
+                    "from the unit; use pitch source 'acc' or 'none'"
+                )
+            p, _ = _fill_nan(t, np.asarray(imu.ypr[:, 1], float))
+            return _PitchModel("ypr", fixed=p)
+        still = np.zeros(n, bool) if stationary is None else np.asarray(stationary, bool)
+        if source == "gps":
+            known_frac, a_ref, near = _gps_pitch_reference(imu, gps, dt)
+            if known_frac < 0.2:
+                raise InsufficientDataError(
+                    "pitch source 'gps' needs GPS speed over much of the recording; use 'none'"
+                )
+        else:  # 'acc': IMU only
+            starts, stops = stationary_periods(still)
+            if starts.size == 0:
+                return _PitchModel("none", fixed=np.zeros(n))
+        acc = np.asarray(imu.acc_b, float)
+        ay, _ = _fill_nan(t, acc[:, 1])
+        az, _ = _fill_nan(t, acc[:, 2])
+        hyp = np.hypot(ay, az)
+        q, _ = _fill_nan(t, np.asarray(imu.gyro_b[:, 1], float))
+        q_bias = float(np.mean(q[still])) if still.any() else float(np.median(q))
+        pitch_gyro = cumulative_trapezoid(q - q_bias, t, initial=0.0)
+        if source == "gps":
+            fc = 1.0 / (2.0 * np.pi * tau_s)
+            hp_gyro = pitch_gyro - _lowpass(pitch_gyro, fc, dt)
+            return _PitchModel("gps", hyp=hyp, gyro_part=hp_gyro, a_ref=a_ref, near=near,
+                               fc_hz=fc)
+        gmeans = _period_means(pitch_gyro, starts, stops)
+        mids = 0.5 * (t[starts] + t[stops - 1])
+        dev = pitch_gyro - np.interp(t, mids, gmeans)
+        dev[still] = 0.0
+        return _PitchModel("acc", hyp=hyp, gyro_part=dev, starts=starts, stops=stops,
+                           mids=mids)
+
+    def pitch(self, t: np.ndarray, ax: np.ndarray, dt: float) -> np.ndarray:
+        """(N,) pitch, rad, given acc_x (N,) with any centripetal term already removed."""
+        if self.fixed is not None:
+            return self.fixed.copy()
+        if self.source == "gps":
+            pitch_acc = np.arctan2(ax - self.a_ref, self.hyp)
+            # in GPS gaps (and 2 s around them) the reference is unknown: interpolate the
+            # pitch there. (6 s margins, for the spread of the low-pass of the filled
+            # speed, did worse on the Ruggles drive: 0.43 against 0.38 m/s; long gaps are
+            # kept out of 'auto' by the coverage rule instead.)
+            near = self.near
+            if near.any() and (~near).sum() >= 2:
+                pitch_acc = np.interp(t, t[~near], pitch_acc[~near])
+            return _lowpass(pitch_acc, self.fc_hz, dt) + self.gyro_part
+        pitch_acc = np.arctan2(ax, self.hyp)
+        means = _period_means(pitch_acc, self.starts, self.stops)
+        static = np.interp(t, self.mids, means)
+        return static + self.gyro_part - float(np.median(means))
 
 
 _PITCH_REF_CACHE = RecordMemo()
@@ -356,9 +402,14 @@ def forward_acceleration(
     ax, _ = _fill_nan(t, np.asarray(imu.acc_b[:, 0], float))
     out = ax - STANDARD_GRAVITY * np.sin(pitch_rad)
     if lever_arm_m:
-        w = _lowpass(_fill_nan(t, np.asarray(imu.gyro_b[:, 2], float))[0], 2.0, _median_dt(t))
-        out = out + w * w * lever_arm_m
+        out = out + _yaw_rate_squared(imu, t, _median_dt(t)) * lever_arm_m
     return out
+
+
+def _yaw_rate_squared(imu: ImuData, t: np.ndarray, dt: float) -> np.ndarray:
+    """(N,) w^2 of the centripetal term, w = gyro z low-passed at 2 Hz, (rad/s)^2."""
+    w = _lowpass(_fill_nan(t, np.asarray(imu.gyro_b[:, 2], float))[0], 2.0, dt)
+    return w * w
 
 
 def score_vs_gps(
@@ -461,7 +512,7 @@ def _close_segments(t, a_corr, still, bias):
     return bias + extra
 
 
-def _bias_gps_ls(t, a, still, tg, sg, s: VelocitySettings):
+def _bias_gps_ls(t, a, still, tg, sg, s: VelocitySettings, dt: float):
     """Piecewise-constant bias (and scale) by least squares to GPS speed and stops.
 
     v(t) = scale * A(t) + c - B(t), A the integral of a, B the integral of the bias: B is
@@ -484,7 +535,6 @@ def _bias_gps_ls(t, a, still, tg, sg, s: VelocitySettings):
     ok = np.isfinite(sg) & (tg >= t[0]) & (tg <= t[-1])
     to, vo = tg[ok], sg[ok]
     if still.any():
-        dt = _median_dt(t)
         step = max(int(round(1.0 / dt)), 1)
         ts = t[np.flatnonzero(still)[::step]]
         to = np.concatenate([to, ts])
@@ -534,7 +584,7 @@ def _bias_gps_ls(t, a, still, tg, sg, s: VelocitySettings):
         scale, c, b_k = float(sol[0]), float(sol[1]), sol[2:]
         if not (0.5 < scale < 2.0):
             # an implausible scale means the fit is degenerate: refit without it
-            return _bias_gps_ls(t, a, still, tg, sg, replace(s, gps_fit_scale=False))
+            return _bias_gps_ls(t, a, still, tg, sg, replace(s, gps_fit_scale=False), dt)
     else:
         scale, c, b_k = 1.0, float(sol[0]), sol[1:]
     b_knots = np.concatenate([[0.0], b_k])
@@ -614,6 +664,103 @@ def forward_velocity(
     'gps_ls' (interp), a recording shorter than ``min_duration_s``.
     """
     s = settings or VelocitySettings()
+    return _prepare(imu, gps, s).solve(s.lever_arm_m)
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """Everything :func:`forward_velocity` computes that does not depend on the lever arm
+    (the GPS lag, GPS speed, stops, the method and pitch source, the pitch's own parts):
+    :func:`forward_velocity_with_lever_arm` computes it once and only :meth:`solve` runs
+    again for each new x_c."""
+
+    s: VelocitySettings
+    t: np.ndarray
+    dt: float
+    ax: np.ndarray
+    """(N,) acc_x, NaN filled, m/s^2."""
+    w2: np.ndarray | None
+    """(N,) squared yaw rate (gyro z low-passed at 2 Hz), (rad/s)^2, or None."""
+    still: np.ndarray
+    starts: np.ndarray
+    stops: np.ndarray
+    tg: np.ndarray
+    sg: np.ndarray
+    method: str
+    pitch: _PitchModel
+    v_raw: np.ndarray
+    lag: float
+    lag_std: float
+    notes: tuple[str, ...]
+
+    def solve(self, lever_arm_m: float) -> VelocityResult:
+        s, t, still, tg, sg = self.s, self.t, self.still, self.tg, self.sg
+        n = t.shape[0]
+        notes = list(self.notes)
+        ax = self.ax
+        if lever_arm_m and self.w2 is not None:
+            ax = ax + self.w2 * lever_arm_m
+        pitch = self.pitch.pitch(t, ax, self.dt)
+        # = forward_acceleration(imu, pitch, lever_arm_m=lever_arm_m)
+        a = self.ax - STANDARD_GRAVITY * np.sin(pitch)
+        if lever_arm_m and self.w2 is not None:
+            a = a + self.w2 * lever_arm_m
+        method = self.method
+        scale = 1.0
+        if method == "gps_ls":
+            bias, scale, v = _bias_gps_ls(t, a, still, tg, sg, s, self.dt)
+            if s.zero_at_stops:
+                v[still] = 0.0
+            # outside the GPS coverage nothing pins the fitted bias (on the Ruggles drive
+            # the velocity went to -2.4 m/s in the 8 s after the last fix): hold it, use
+            # the stops
+            before, after = _hold_outside_gps(t, a, still, v, bias, scale, tg, sg,
+                                              s.close_segments)
+            for dur, where in ((before, "before the first"), (after, "after the last")):
+                if dur > 1.0:
+                    notes.append(
+                        f"{dur:.1f} s of IMU data {where} GPS speed fix: the velocity there "
+                        "is integrated with the bias held from the GPS-covered part and "
+                        "restarted at the stops (not fitted to GPS)")
+        else:
+            if method == "lab":
+                bias = _bias_lab(t, a, still, self.starts, self.stops)
+            elif method == "interp":
+                bias = _bias_interp(t, a, still, self.starts, self.stops)
+                if s.close_segments:
+                    bias = _close_segments(t, a - bias, still, bias)
+            else:
+                bias = np.zeros(n)
+            v = _integrate_with_resets(t, a - bias, still, s.zero_at_stops)
+        if s.clamp_nonnegative:
+            v = np.maximum(v, 0.0)
+
+        for msg in notes:
+            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        return VelocityResult(
+            stamp_s=t,
+            v_raw_mps=self.v_raw,
+            v_mps=v,
+            acc_forward_mps2=a,
+            pitch_rad=pitch,
+            stationary=still,
+            bias_mps2=bias,
+            method=method,
+            pitch_source=self.pitch.source,
+            scale=scale,
+            n_stops=int(self.starts.size),
+            gps_stamp_s=tg,
+            gps_speed_mps=sg,
+            score=score_vs_gps(t, v, tg, sg),
+            score_raw=score_vs_gps(t, self.v_raw, tg, sg),
+            gps_lag_s=self.lag,
+            gps_lag_std_s=self.lag_std,
+            warnings=tuple(notes),
+        )
+
+
+def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepared:
+    """The lever-arm-independent part of :func:`forward_velocity` (see :class:`_Prepared`)."""
     t = np.asarray(imu.stamp_s, float)
     n = t.shape[0]
     if n < 10:
@@ -636,6 +783,8 @@ def forward_velocity(
     bad_acc = int((~np.isfinite(imu.acc_b[:, 0])).sum())
     if bad_acc:
         notes.append(f"{bad_acc} IMU samples without acc_x were interpolated")
+    dt = _median_dt(t)
+    ax, _ = _fill_nan(t, np.asarray(imu.acc_b[:, 0], float))
 
     lag = 0.0
     lag_std = float("nan")
@@ -643,8 +792,8 @@ def forward_velocity(
         if s.gps_lag_s is None:
             # the shared estimate (speed and course signals), as the heading module's;
             # raw acc_x: the slowly varying bias and gravity leak drop out with the mean
-            est = estimate_gps_latency(imu, gps, acc_forward_mps2=forward_acceleration(
-                imu, np.zeros(n)), max_lag_s=s.max_lag_s, max_gap_s=s.gps_max_gap_s)
+            est = estimate_gps_latency(imu, gps, acc_forward_mps2=ax - 0.0,
+                                       max_lag_s=s.max_lag_s, max_gap_s=s.gps_max_gap_s)
             lag, lag_std = est.latency_s, est.std_s
             notes.extend(est.notes)
         else:
@@ -701,64 +850,12 @@ def forward_velocity(
             else:
                 notes.append(f"GPS speed covers only {100 * cover:.0f} % of the drive: no "
                              "GPS-aided pitch (pitch source 'none')")
-    pitch, psrc = pitch_from_imu(
-        imu, source=psource, gps=gps, stationary=still,
-        tau_s=s.pitch_tau_s, lever_arm_m=s.lever_arm_m,
-    )
-    a = forward_acceleration(imu, pitch, lever_arm_m=s.lever_arm_m)
-    v_raw = cumulative_trapezoid(
-        _fill_nan(t, np.asarray(imu.acc_b[:, 0], float))[0], t, initial=0.0
-    )
-
-    scale = 1.0
-    if method == "gps_ls":
-        bias, scale, v = _bias_gps_ls(t, a, still, tg, sg, s)
-        if s.zero_at_stops:
-            v[still] = 0.0
-        # outside the GPS coverage nothing pins the fitted bias (on the Ruggles drive the
-        # velocity went to -2.4 m/s in the 8 s after the last fix): hold it, use the stops
-        before, after = _hold_outside_gps(t, a, still, v, bias, scale, tg, sg,
-                                          s.close_segments)
-        for dur, where in ((before, "before the first"), (after, "after the last")):
-            if dur > 1.0:
-                notes.append(
-                    f"{dur:.1f} s of IMU data {where} GPS speed fix: the velocity there "
-                    "is integrated with the bias held from the GPS-covered part and "
-                    "restarted at the stops (not fitted to GPS)")
-    else:
-        if method == "lab":
-            bias = _bias_lab(t, a, still, starts, stops)
-        elif method == "interp":
-            bias = _bias_interp(t, a, still, starts, stops)
-            if s.close_segments:
-                bias = _close_segments(t, a - bias, still, bias)
-        else:
-            bias = np.zeros(n)
-        v = _integrate_with_resets(t, a - bias, still, s.zero_at_stops)
-    if s.clamp_nonnegative:
-        v = np.maximum(v, 0.0)
-
-    for msg in notes:
-        warnings.warn(msg, RuntimeWarning, stacklevel=2)
-    return VelocityResult(
-        stamp_s=t,
-        v_raw_mps=v_raw,
-        v_mps=v,
-        acc_forward_mps2=a,
-        pitch_rad=pitch,
-        stationary=still,
-        bias_mps2=bias,
-        method=method,
-        pitch_source=psrc,
-        scale=scale,
-        n_stops=int(starts.size),
-        gps_stamp_s=tg,
-        gps_speed_mps=sg,
-        score=score_vs_gps(t, v, tg, sg),
-        score_raw=score_vs_gps(t, v_raw, tg, sg),
-        gps_lag_s=lag,
-        gps_lag_std_s=lag_std,
-        warnings=tuple(notes),
+    pitch = _PitchModel.build(imu, psource, gps, still, s.pitch_tau_s, t, dt)
+    return _Prepared(
+        s=s, t=t, dt=dt, ax=ax, w2=_yaw_rate_squared(imu, t, dt), still=still,
+        starts=starts, stops=stops, tg=tg, sg=sg, method=method, pitch=pitch,
+        v_raw=cumulative_trapezoid(ax, t, initial=0.0), lag=lag, lag_std=lag_std,
+        notes=tuple(notes),
     )
 
 
@@ -840,46 +937,23 @@ def dynamics_check(
         raise InsufficientDataError(
             f"the dynamics check needs at least 20 IMU samples, got {n}; record longer"
         )
-    dt = _median_dt(t)
-    w, ay, ax, wdot = _dynamics_imu(imu, s.lowpass_hz, dt)
+    dt, w, ay, ax, wdot = _dynamics_imu(imu, s.lowpass_hz)
     vl = _lowpass(_fill_nan(t, v)[0], s.lowpass_hz, dt)
-    vdot = np.gradient(vl, t)
     wx = w * vl
     used = vl > s.min_speed_mps
     nu = int(used.sum())
     nan = float("nan")
     if nu < 20:
         return DynamicsResult(t, w.copy(), wx, ay.copy(), used, nan, nan, nan, nan, nan, nu)
-    d = ay[used] - wx[used]
-    corr = float(np.corrcoef(wx[used], ay[used])[0, 1]) if np.std(wx[used]) > 0 else nan
+    wx_u, ay_u = wx[used], ay[used]
+    d = ay_u - wx_u
+    corr = _pearson(wx_u, ay_u)
     rms = float(np.sqrt(np.mean(d * d)))
-
-    rows_y = np.column_stack([wdot[used], np.ones(nu), np.zeros(nu)])
-    blocks = [(rows_y, d)]
-    if s.use_x_equation:
-        rows_x = np.column_stack([-(w[used] ** 2), np.zeros(nu), np.ones(nu)])
-        blocks.append((rows_x, ax[used] - vdot[used]))
-    ncol = 3 if s.use_x_equation else 2
-    # first pass unweighted, second pass weighted by each equation's residual std
-    weights = [1.0] * len(blocks)
-    sol = np.zeros(ncol)
-    cov = np.full((ncol, ncol), np.nan)
-    for _ in range(2):
-        a_mat = np.vstack([b[0][:, :ncol] * wt for b, wt in zip(blocks, weights, strict=True)])
-        rhs = np.concatenate([b[1] * wt for b, wt in zip(blocks, weights, strict=True)])
-        sol = _lstsq_tall(a_mat, rhs)
-        res = [b[1] - b[0][:, :ncol] @ sol for b in blocks]
-        weights = [1.0 / max(float(np.std(r)), 1e-9) for r in res]
-    a_mat = np.vstack([b[0][:, :ncol] * wt for b, wt in zip(blocks, weights, strict=True)])
-    r_all = np.concatenate([r * wt for r, wt in zip(res, weights, strict=True)])
-    dof = max(r_all.size - ncol, 1)
-    sigma2 = float(r_all @ r_all) / dof
-    rho = float(np.mean([_lag1(r) for r in res]))
-    inflate = (1.0 + rho) / max(1.0 - rho, 1e-6) if rho > 0 else 1.0
-    try:
-        cov = np.linalg.inv(a_mat.T @ a_mat) * sigma2 * inflate
-    except np.linalg.LinAlgError:
-        pass
+    wd = wdot[used]
+    if not s.use_x_equation:
+        sol, cov, rho = _fit_y_equation(wd, d)
+    else:
+        sol, cov, rho = _fit_xy_equations(wd, d, w[used], ax[used] - np.gradient(vl, t)[used])
     return DynamicsResult(
         stamp_s=t,
         yaw_rate_rps=w.copy(),  # the cached channels stay read-only
@@ -895,28 +969,90 @@ def dynamics_check(
     )
 
 
+def _pearson(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson correlation of x and y (NaN when either is constant)."""
+    xc = x - x.mean()
+    yc = y - y.mean()
+    sxx, syy = float(xc @ xc), float(yc @ yc)
+    if sxx <= 0 or syy <= 0:
+        return float("nan")
+    return float(xc @ yc) / np.sqrt(sxx * syy)
+
+
+def _ls_cov(ata: np.ndarray, sigma2: float, rho: float) -> np.ndarray:
+    """Least-squares covariance, scaled by the residual variance and inflated for the
+    lag-1 autocorrelation ``rho`` of the residuals."""
+    inflate = (1.0 + rho) / max(1.0 - rho, 1e-6) if rho > 0 else 1.0
+    try:
+        return np.linalg.inv(ata) * sigma2 * inflate
+    except np.linalg.LinAlgError:
+        return np.full(ata.shape, np.nan)
+
+
+def _fit_y_equation(wdot: np.ndarray, d: np.ndarray):
+    """(solution [x_c, c_y], covariance, lag-1 rho) of ``d = wdot x_c + c_y`` from its 2x2
+    normal equations, built from sums (no design matrix). A single equation needs no
+    weighting (a common weight cancels from the solution and the scaled covariance)."""
+    nu = d.size
+    sw, sd = float(wdot.sum()), float(d.sum())
+    ata = np.array([[float(wdot @ wdot), sw], [sw, float(nu)]])
+    atb = np.array([float(wdot @ d), sd])
+    if np.all(np.isfinite(ata)) and np.linalg.cond(ata) < 1e8:
+        sol = np.linalg.solve(ata, atb)
+    else:
+        sol = np.linalg.lstsq(np.column_stack([wdot, np.ones(nu)]), d, rcond=None)[0]
+    res = d - (sol[0] * wdot + sol[1])
+    sigma2 = float(res @ res) / max(nu - 2, 1)
+    rho = _lag1(res)
+    return sol, _ls_cov(ata, sigma2, rho), rho
+
+
+def _fit_xy_equations(wdot: np.ndarray, d: np.ndarray, w: np.ndarray, dx: np.ndarray):
+    """(solution [x_c, c_y, c_x], covariance, rho) of ``d = wdot x_c + c_y`` and
+    ``dx = -w^2 x_c + c_x`` together, each equation weighted by its residual std (two
+    passes, the first unweighted)."""
+    nu = d.size
+    blocks = [(np.column_stack([wdot, np.ones(nu), np.zeros(nu)]), d),
+              (np.column_stack([-(w ** 2), np.zeros(nu), np.ones(nu)]), dx)]
+    weights = [1.0, 1.0]
+    sol = np.zeros(3)
+    for _ in range(2):
+        a_mat = np.vstack([b[0] * wt for b, wt in zip(blocks, weights, strict=True)])
+        rhs = np.concatenate([b[1] * wt for b, wt in zip(blocks, weights, strict=True)])
+        sol = _lstsq_tall(a_mat, rhs)
+        res = [b[1] - b[0] @ sol for b in blocks]
+        weights = [1.0 / max(float(np.std(r)), 1e-9) for r in res]
+    a_mat = np.vstack([b[0] * wt for b, wt in zip(blocks, weights, strict=True)])
+    r_all = np.concatenate([r * wt for r, wt in zip(res, weights, strict=True)])
+    sigma2 = float(r_all @ r_all) / max(r_all.size - 3, 1)
+    rho = float(np.mean([_lag1(r) for r in res]))
+    return sol, _ls_cov(a_mat.T @ a_mat, sigma2, rho), rho
+
+
 _DYN_IMU_CACHE = RecordMemo()
-"""ImuData -> {(lowpass_hz, dt): (source arrays, (w, ay, ax, wdot))}: the lever-arm
+"""ImuData -> {lowpass_hz: (source arrays, (dt, w, ay, ax, wdot))}: the lever-arm
 iterations of :func:`forward_velocity_with_lever_arm` check the dynamics of the same IMU
 with a new velocity each time; its low-passed channels are computed once."""
 
 
-def _dynamics_imu(imu: ImuData, lowpass_hz: float, dt: float):
-    """(w, ay, ax, wdot): the low-passed yaw rate, lateral and forward specific force and
-    the yaw acceleration of :func:`dynamics_check` (read-only, cached per recording)."""
-    key = (float(lowpass_hz), float(dt))
+def _dynamics_imu(imu: ImuData, lowpass_hz: float):
+    """(dt, w, ay, ax, wdot): the median sample interval, the low-passed yaw rate, lateral
+    and forward specific force and the yaw acceleration of :func:`dynamics_check`
+    (read-only, cached per recording)."""
+    key = float(lowpass_hz)
     src = (imu.stamp_s, imu.acc_b, imu.gyro_b)
     hit = _DYN_IMU_CACHE.get(imu, key, src)
     if hit is not RecordMemo.MISSING:
         return hit
     t = np.asarray(imu.stamp_s, float)
+    dt = _median_dt(t)
     w = _lowpass(_fill_nan(t, np.asarray(imu.gyro_b[:, 2], float))[0], lowpass_hz, dt)
     ay = _lowpass(_fill_nan(t, np.asarray(imu.acc_b[:, 1], float))[0], lowpass_hz, dt)
     ax = _lowpass(_fill_nan(t, np.asarray(imu.acc_b[:, 0], float))[0], lowpass_hz, dt)
     wdot = np.gradient(w, t)
-    out = (w, ay, ax, wdot)
-    for a in out:
+    for a in (w, ay, ax, wdot):
         a.flags.writeable = False
+    out = (dt, w, ay, ax, wdot)
     _DYN_IMU_CACHE.put(imu, key, src, out)
     return out
 
@@ -939,6 +1075,27 @@ def _lag1(r: np.ndarray) -> float:
     return float(r[1:] @ r[:-1]) / den
 
 
+def _next_lever_arm(seen: list[tuple[float, float]]) -> float:
+    """The next x_c to try, from the (x_c used, x_c fitted) pairs so far.
+
+    The fitted x_c is close to an affine function of the one used (the velocity is linear
+    in the centripetal correction, and the fit linear in the velocity), so the fixed point
+    is where the secant through the last two pairs meets the diagonal: on the simulated
+    and the Ruggles drives one such step lands within 1e-4 m of it, where plain
+    substitution (contracting by ~0.1 a step) needs three more passes. A plain step
+    when there is only one pair or the secant does not contract."""
+    x_used, x_fit = seen[-1]
+    if len(seen) < 2:
+        return x_fit
+    x0, f0 = seen[-2]
+    if x_used == x0:
+        return x_fit
+    slope = (x_fit - f0) / (x_used - x0)  # d(fitted)/d(used)
+    if not np.isfinite(slope) or abs(slope) >= 0.9:
+        return x_fit
+    return x_fit + slope * (x_fit - x_used) / (1.0 - slope)
+
+
 def forward_velocity_with_lever_arm(
     imu: ImuData,
     gps: GpsData | None = None,
@@ -957,20 +1114,23 @@ def forward_velocity_with_lever_arm(
     for a true 1.2 m, velocity RMS 0.15 m/s; iterated: 1.21 m and 0.10 m/s).
     """
     s = settings or VelocitySettings()
-    vel = forward_velocity(imu, gps, s)
+    prep = _prepare(imu, gps, s)  # what does not depend on x_c, once
+    vel = prep.solve(s.lever_arm_m)
     first = vel
     dyn = dynamics_check(imu, vel.v_mps, dynamics)
     x_c = s.lever_arm_m
+    seen: list[tuple[float, float]] = []  # (x_c used, x_c fitted from that velocity)
     for _ in range(max(iterations, 0)):
         if not np.isfinite(dyn.x_c_m) or abs(dyn.x_c_m - x_c) < tol_m:
             break
-        x_c = dyn.x_c_m
+        seen.append((x_c, dyn.x_c_m))
+        x_c = _next_lever_arm(seen)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # already warned once
-            vel = forward_velocity(imu, gps, replace(s, lever_arm_m=x_c, gps_lag_s=vel.gps_lag_s))
+            vel = prep.solve(x_c)
         dyn = dynamics_check(imu, vel.v_mps, dynamics)
-    if vel is not first:  # the lag estimated once: keep its uncertainty and notes
+    if vel is not first:  # notes of the first pass that a later one did not repeat
         extra = tuple(w for w in first.warnings if w not in vel.warnings)
-        vel = replace(vel, gps_lag_std_s=first.gps_lag_std_s, warnings=vel.warnings + extra)
+        vel = replace(vel, warnings=vel.warnings + extra)
     return vel, dyn
 
