@@ -23,10 +23,12 @@ All start points are evaluated at once on (starts x horizon) arrays, in chunks.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
+from numba import njit
 from scipy.integrate import cumulative_trapezoid
 
 from .errors import InsufficientDataError
@@ -370,6 +372,8 @@ def compare_with_gps(
         raise ValueError("stamp_s, v_forward_mps and heading_rad must have one length")
     if nn < 10:
         raise InsufficientDataError(f"dead reckoning needs at least 10 IMU samples, got {nn}")
+    if np.any(t[1:] < t[:-1]):
+        raise ValueError("stamp_s must be non-decreasing (sort the IMU samples by time)")
     if gps is None or len(gps) < 2:
         raise InsufficientDataError(
             "comparing dead reckoning with GPS needs a GPS stream with at least 2 fixes; "
@@ -512,7 +516,15 @@ def _causal_bias(t, acc, still, tg, speed_g, starts_t, s: DeadReckonSettings) ->
 
 
 def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
-          s: DeadReckonSettings, notes: list[str]) -> dict:
+          s: DeadReckonSettings, notes: list[str], *,
+          sin_psi: np.ndarray | None = None, cos_psi: np.ndarray | None = None) -> dict:
+    """(b): start points, their initial state from GPS, and one compiled pass per start.
+
+    ``sin_psi``/``cos_psi`` may be passed when the caller has them (the lab track needs
+    them too). The per-start navigation and its error statistics are
+    :func:`_fair_kernel`; the array version it replaced is the oracle in
+    ``tests/test_deadreckon_fair.py``.
+    """
     nn = t.shape[0]
     dt_med = float(np.median(np.diff(t)))
     if acc is None:
@@ -556,85 +568,25 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
         hi = np.searchsorted(tgc, t0s + 0.5, side="right")
         has = hi > lo
         offs[has] = np.angle(cz[hi[has]] - cz[lo[has]])
-    # enough samples for the horizon even where the rate jitters; masked by time below
+    # enough samples for the horizon even where the rate jitters; masked by time
     nh = int(np.ceil(1.2 * s.horizon_s / dt_med)) + 3
-    # GPS distance travelled, for the drift per distance
-    dist = np.concatenate([[0.0], np.cumsum(np.nan_to_num(np.hypot(np.diff(e_i), np.diff(n_i))))])
-    errs = []
-    for c0 in range(0, si.size, max(s.chunk, 1)):  # chunks of start points, not samples
-        sl = slice(c0, c0 + s.chunk)
-        idx = si[sl, None] + np.arange(nh)[None, :]
-        inside = idx < nn
-        idx = np.minimum(idx, nn - 1)
-        tt = t[idx]
-        a = acc[idx] - bias[sl, None]
-        dtt = np.diff(tt, axis=1)
-        vel = np.concatenate(
-            [np.zeros((idx.shape[0], 1)), np.cumsum(0.5 * (a[:, 1:] + a[:, :-1]) * dtt, axis=1)],
-            axis=1,
-        )
-        # a stop seen by the IMU counts only where the IMU's own speed says the car has
-        # slowed down (a smooth cruise can look as quiet as a stop); see below
-        v0 = v0_all[sl]
-        st = still_b[idx].copy()
-        st[:, 0] = False
-        # a run of stop samples counts if the IMU speed is low where it begins
-        first = st & ~np.concatenate([np.zeros((st.shape[0], 1), bool), st[:, :-1]], axis=1)
-        ok_first = first & (np.abs(vel + v0[:, None]) < s.zupt_max_speed_mps)
-        cols = np.arange(nh)[None, :]
-        run_start = np.maximum.accumulate(np.where(first, cols, 0), axis=1)
-        st &= np.take_along_axis(ok_first, run_start, axis=1)
-        # zero-velocity updates at IMU-detected stops: restart from zero after each
-        j = np.where(st, np.arange(nh)[None, :], 0)
-        anc = np.maximum.accumulate(j, axis=1)
-        vel = np.where(anc > 0, vel - np.take_along_axis(vel, anc, axis=1), vel + v0[:, None])
-        vel[st] = 0.0
-        if s.clamp_nonnegative:
-            vel = np.maximum(vel, 0.0)
-        hd = psi[idx] + offs[sl, None]
-        ve, vn = vel * np.sin(hd), vel * np.cos(hd)
-        if lateral is not None:
-            la = lateral[idx]
-            ve, vn = ve + la * np.cos(hd), vn - la * np.sin(hd)
-        de = np.concatenate(
-            [np.zeros((idx.shape[0], 1)), np.cumsum(0.5 * (ve[:, 1:] + ve[:, :-1]) * dtt, axis=1)],
-            axis=1,
-        )
-        dn = np.concatenate(
-            [np.zeros((idx.shape[0], 1)), np.cumsum(0.5 * (vn[:, 1:] + vn[:, :-1]) * dtt, axis=1)],
-            axis=1,
-        )
-        ee = e_i[si[sl], None] + de - e_i[idx]
-        en = n_i[si[sl], None] + dn - n_i[idx]
-        er = np.hypot(ee, en)
-        er[~inside | (tt - tt[:, :1] > s.horizon_s + 1.5 * dt_med)] = np.nan
-        errs.append(er)
-    err = np.vstack(errs)
-    tau = t[np.minimum(si[:, None] + np.arange(nh)[None, :], nn - 1)] - t0s[:, None]
-
-    def at(times: np.ndarray) -> np.ndarray:
-        j = np.searchsorted(t, t0s[:, None] + times[None, :]) - si[:, None]
-        okj = (j >= 0) & (j < nh)
-        out = np.full((si.size, times.size), np.nan)
-        rows = np.broadcast_to(np.arange(si.size)[:, None], j.shape)
-        out[okj] = err[rows[okj], j[okj]]
-        return out
-
-    err_at = at(report)
-    curve = at(curve_t)
-    with np.errstate(invalid="ignore"):
-        exceed = np.where(np.isfinite(err), err > s.threshold_m, False)
-    any_ex = exceed.any(axis=1)
-    first = np.argmax(exceed, axis=1)
-    valid_len = np.where(np.isfinite(err), tau, -np.inf).max(axis=1)
-    ttt = np.where(any_ex, tau[np.arange(si.size), first], valid_len)
-    # drift per distance at the last valid time of each row
-    lastj = np.where(np.isfinite(err), np.arange(nh)[None, :], -1).max(axis=1)
-    end_idx = np.minimum(si + lastj, nn - 1)
-    travelled = dist[end_idx] - dist[si]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        drift = 100.0 * err[np.arange(si.size), lastj] / travelled
-    drift[travelled < 1.0] = np.nan
+    if sin_psi is None or cos_psi is None:
+        sin_psi, cos_psi = np.sin(psi), np.cos(psi)
+    times = np.concatenate([report, curve_t])
+    vals = np.empty((si.size, times.size))
+    ttt = np.empty(si.size)
+    any_ex = np.empty(si.size, np.bool_)
+    drift = np.empty(si.size)
+    _fair_kernel(
+        t, acc, still_b, np.ascontiguousarray(sin_psi, float),
+        np.ascontiguousarray(cos_psi, float),
+        np.zeros(0) if lateral is None else np.ascontiguousarray(lateral, float),
+        e_i, n_i, si.astype(np.int64), bias, v0_all, np.cos(offs), np.sin(offs), nh,
+        s.horizon_s + 1.5 * dt_med, s.zupt_max_speed_mps, s.clamp_nonnegative,
+        s.threshold_m, times, vals, ttt, any_ex, drift,
+    )
+    err_at = vals[:, : report.size]
+    curve = vals[:, report.size :]
     import warnings as _w
 
     with _w.catch_warnings():
@@ -650,3 +602,141 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
             curve_t_s=curve_t, curve_median_m=np.nanmedian(curve, axis=0),
             curve_p90_m=np.nanpercentile(curve, 90, axis=0),
         )
+
+
+@njit(cache=True, nogil=True)
+def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0, off_c,
+                 off_s, nh, horizon_lim, zupt_max, clamp, threshold, times, vals, ttt,
+                 any_ex, drift):  # pragma: no cover - compiled
+    """(b) for every start point ``si[i]``, one pass over the samples up to the horizon.
+
+    The IMU alone from the GPS state at the start: the trapezoid integral of the forward
+    acceleration minus ``bias[i]`` from ``v0[i]``; a run of ``still`` samples restarts it
+    from zero if the IMU speed (from the start, without restarts) is below ``zupt_max``
+    where the run begins; clamped to >= 0 if ``clamp``; rotated by the heading plus the
+    start's offset (``off_c``/``off_s`` its cosine/sine, so that sin/cos of the heading are
+    taken once for the drive); plus ``lateral`` to the right if given (size N, else 0);
+    the trapezoid to position from the GPS start; the distance to GPS. The error is
+    masked beyond ``horizon_lim`` s (the loop stops there: stamps are non-decreasing)
+    and beyond ``nh`` samples. Out, per start: ``vals[i, k]`` the error at the first
+    sample at or after ``t0 + times[k]`` (``np.searchsorted``), ``ttt[i]`` the time until
+    it first exceeds ``threshold`` (else the last time with an error), ``any_ex[i]``
+    whether it did, ``drift[i]`` the last error / GPS distance travelled, percent.
+    Same operations in the same order as the array version (the test oracle), except
+    sin/cos(psi + offset) by the angle-sum formula (~1 ulp).
+    """
+    nn = t.shape[0]
+    has_lat = lateral.shape[0] == nn
+    # GPS distance travelled, cumulative, for the drift per distance
+    dist = np.empty(nn)
+    dist[0] = 0.0
+    acc_d = 0.0
+    for k in range(1, nn):
+        h = math.hypot(e_i[k] - e_i[k - 1], n_i[k] - n_i[k - 1])
+        if np.isfinite(h):
+            acc_d += h
+        dist[k] = acc_d
+    buf = np.empty(nh)
+    nt = times.shape[0]
+    for i in range(si.shape[0]):
+        s0 = si[i]
+        b = bias[i]
+        v0i = v0[i]
+        co = off_c[i]
+        so = off_s[i]
+        t0 = t[s0]
+        e0 = e_i[s0]
+        n0 = n_i[s0]
+        jmax = min(nh, nn - s0)
+        vraw = 0.0
+        a_prev = 0.0
+        t_prev = t0
+        ve_prev = 0.0
+        vn_prev = 0.0
+        de = 0.0
+        dn = 0.0
+        prev_st = False
+        run_ok = False
+        anchored = False
+        v_anchor = 0.0
+        exceeded = False
+        t_ex = 0.0
+        valid_len = -np.inf
+        lastj = -1
+        jend = 0
+        for j in range(jmax):
+            k = s0 + j
+            tk = t[k]
+            tau = tk - t0
+            if tau > horizon_lim:
+                break
+            jend = j + 1
+            ak = acc[k] - b
+            dt = tk - t_prev
+            if j > 0:
+                vraw += 0.5 * (ak + a_prev) * dt
+            stk = still[k] and j > 0
+            if stk and not prev_st:  # a run of stop samples begins
+                run_ok = abs(vraw + v0i) < zupt_max
+            prev_st = stk
+            if stk and run_ok:  # zero-velocity update: restart from zero after it
+                anchored = True
+                v_anchor = vraw
+                vel = 0.0
+            elif anchored:
+                vel = vraw - v_anchor
+            else:
+                vel = vraw + v0i
+            if clamp and vel < 0.0:
+                vel = 0.0
+            sp = sin_psi[k]
+            cp = cos_psi[k]
+            sh = sp * co + cp * so
+            ch = cp * co - sp * so
+            ve = vel * sh
+            vn = vel * ch
+            if has_lat:
+                la = lateral[k]
+                ve = ve + la * ch
+                vn = vn - la * sh
+            if j > 0:
+                de += 0.5 * (ve + ve_prev) * dt
+                dn += 0.5 * (vn + vn_prev) * dt
+            er = math.hypot(e0 + de - e_i[k], n0 + dn - n_i[k])
+            buf[j] = er
+            if np.isfinite(er):
+                lastj = j
+                if tau > valid_len:
+                    valid_len = tau
+                if not exceeded and er > threshold:
+                    exceeded = True
+                    t_ex = tau
+            a_prev = ak
+            t_prev = tk
+            ve_prev = ve
+            vn_prev = vn
+        ttt[i] = t_ex if exceeded else valid_len
+        any_ex[i] = exceeded
+        if lastj >= 0:
+            travelled = dist[min(s0 + lastj, nn - 1)] - dist[s0]
+            drift[i] = 100.0 * buf[lastj] / travelled if travelled >= 1.0 else np.nan
+        else:
+            drift[i] = np.nan
+        # the error at the first sample at or after t0 + times[m] (np.searchsorted, left)
+        for m in range(nt):
+            x = t0 + times[m]
+            out = np.nan
+            if x <= t0:
+                if (s0 == 0 or t[s0 - 1] < x) and jend > 0:
+                    out = buf[0]
+            elif jend > 1 and t[s0 + jend - 1] >= x:
+                lo = s0 + 1
+                hi = s0 + jend - 1
+                while lo < hi:
+                    mid = (lo + hi) >> 1
+                    if t[mid] < x:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                out = buf[lo - s0]
+            vals[i, m] = out
