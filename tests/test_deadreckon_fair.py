@@ -281,3 +281,68 @@ def test_compiled_fair_with_no_start_point(monkeypatch):
     new, ref = _both(monkeypatch, t, v, psi, gps, acc_forward_mps2=acc, settings=s)
     _assert_same(new, ref)
     assert new.start_stamp_s.size == 0
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _interp_gap_reference(t, tk, xk, max_gap):
+    """The former ``deadreckon._interp_gap`` (np.interp, then a searchsorted gap mask)."""
+    ok = np.isfinite(xk) & np.isfinite(tk)
+    tk, xk = tk[ok], xk[ok]
+    if tk.size < 2:
+        return np.full(t.shape, np.nan)
+    out = np.interp(t, tk, xk, left=np.nan, right=np.nan)
+    idx = np.clip(np.searchsorted(tk, t), 1, tk.size - 1)
+    out[(tk[idx] - tk[idx - 1]) > max_gap] = np.nan
+    return out
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_interp_gap_equals_np_interp_with_the_gap_mask(seed):
+    rng = np.random.default_rng(seed)
+    tk = np.cumsum(rng.choice([0.0, 0.2, 1.0, 1.0, 1.0, 5.0], 300))  # repeats and gaps
+    xk = rng.normal(0, 100, tk.size)
+    xk[rng.integers(0, tk.size, 10)] = np.nan
+    xk[rng.integers(0, tk.size, 3)] = np.inf
+    t = np.sort(np.concatenate([rng.uniform(-5, tk[-1] + 5, 3000), tk[::7], [tk[0], tk[-1]]]))
+    for max_gap in (0.5, 3.5, 1e9):
+        got = deadreckon._interp_gap(t, tk, xk, max_gap)
+        np.testing.assert_array_equal(got, _interp_gap_reference(t, tk, xk, max_gap))
+    assert np.all(np.isnan(deadreckon._interp_gap(t, tk[:1], xk[:1], 3.5)))
+
+
+def _dead_reckon_reference(t, v, psi, start_e_n=(0.0, 0.0), lateral=None):
+    """The former ``dead_reckon`` body: numpy products and scipy's cumulative trapezoid."""
+    from scipy.integrate import cumulative_trapezoid
+
+    ve, vn = v * np.sin(psi), v * np.cos(psi)
+    if lateral is not None:
+        ve, vn = ve + lateral * np.cos(psi), vn - lateral * np.sin(psi)
+    return (start_e_n[0] + cumulative_trapezoid(ve, t, initial=0.0),
+            start_e_n[1] + cumulative_trapezoid(vn, t, initial=0.0))
+
+
+@pytest.mark.parametrize("with_lateral", [False, True])
+def test_dead_reckon_equals_scipy_cumulative_trapezoid(with_lateral):
+    rng = np.random.default_rng(4)
+    t = np.cumsum(rng.uniform(0.001, 0.05, 5000))
+    v = rng.uniform(0, 15, t.size)
+    v[100] = np.nan
+    psi = np.cumsum(rng.normal(0, 0.05, t.size))
+    lat = rng.normal(0, 0.3, t.size) if with_lateral else None
+    got = dead_reckon(t, v, psi, start_e_n=(E0, N0), lateral_mps=lat)
+    ref = _dead_reckon_reference(t, v, psi, (E0, N0), lat)
+    for a, b in zip(got, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # a scalar lateral speed broadcasts, as before
+    e, _ = dead_reckon(t, np.zeros(t.size), np.zeros(t.size), lateral_mps=2.0)
+    assert e[-1] == pytest.approx(2.0 * (t[-1] - t[0]))
+
+
+def test_unsorted_stamps_are_refused():
+    t, v, psi, acc, still, rate, gps = _sim(1, duration=120.0)
+    t = t.copy()
+    t[[50, 51]] = t[[51, 50]]
+    with pytest.raises(ValueError, match="non-decreasing"):
+        compare_with_gps(t, v, psi, gps)

@@ -74,17 +74,47 @@ def dead_reckon(
             f"stamp_s, v_forward_mps and heading_rad must be 1-D of one length, got "
             f"{t.shape}, {v.shape}, {psi.shape}"
         )
-    ve = v * np.sin(psi)
-    vn = v * np.cos(psi)
-    if lateral_mps is not None:
-        lat = np.asarray(lateral_mps, float)
-        ve = ve + lat * np.cos(psi)
-        vn = vn - lat * np.sin(psi)
     if t.size == 0:
         return np.zeros(0), np.zeros(0)
-    e = start_e_n[0] + cumulative_trapezoid(ve, t, initial=0.0)
-    n = start_e_n[1] + cumulative_trapezoid(vn, t, initial=0.0)
-    return e, n
+    return _track(t, v, np.sin(psi), np.cos(psi), lateral_mps, start_e_n)
+
+
+def _track(t, v, sin_psi, cos_psi, lateral, start_e_n=(0.0, 0.0)):
+    """:func:`dead_reckon` from the sine and cosine of the (grid) heading."""
+    lat = (np.zeros(0) if lateral is None
+           else np.ascontiguousarray(np.broadcast_to(np.asarray(lateral, float), t.shape)))
+    return _track_kernel(t, np.ascontiguousarray(v, float), sin_psi, cos_psi, lat,
+                         float(start_e_n[0]), float(start_e_n[1]))
+
+
+@njit(cache=True, nogil=True)
+def _track_kernel(t, v, sin_psi, cos_psi, lateral, e0, n0):  # pragma: no cover - compiled
+    """(e, n): ``e0 + cumulative_trapezoid(v sin psi + lat cos psi, t, initial=0)`` and
+    the north one (``v cos psi - lat sin psi``), in one pass, bit for bit scipy's
+    ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``. ``lateral`` of size 0: none."""
+    n = t.shape[0]
+    has_lat = lateral.shape[0] == n
+    e = np.empty(n)
+    nn = np.empty(n)
+    ce = 0.0
+    cn = 0.0
+    ve_prev = 0.0
+    vn_prev = 0.0
+    for i in range(n):
+        ve = v[i] * sin_psi[i]
+        vn = v[i] * cos_psi[i]
+        if has_lat:
+            ve = ve + lateral[i] * cos_psi[i]
+            vn = vn - lateral[i] * sin_psi[i]
+        if i > 0:
+            d = t[i] - t[i - 1]
+            ce += d * (ve + ve_prev) / 2.0
+            cn += d * (vn + vn_prev) / 2.0
+        e[i] = e0 + ce
+        nn[i] = n0 + cn
+        ve_prev = ve
+        vn_prev = vn
+    return e, nn
 
 
 def grid_convergence_rad(gps: GpsData) -> float:
@@ -294,13 +324,54 @@ def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def _interp_gap(t: np.ndarray, tk: np.ndarray, xk: np.ndarray, max_gap: float) -> np.ndarray:
+    """``xk`` (at the finite ``tk``, sorted) linearly interpolated to the non-decreasing
+    ``t``: NaN outside and within gaps of ``tk`` longer than ``max_gap``."""
     ok = np.isfinite(xk) & np.isfinite(tk)
     tk, xk = tk[ok], xk[ok]
     if tk.size < 2:
         return np.full(t.shape, np.nan)
-    out = np.interp(t, tk, xk, left=np.nan, right=np.nan)
-    idx = np.clip(np.searchsorted(tk, t), 1, tk.size - 1)
-    out[(tk[idx] - tk[idx - 1]) > max_gap] = np.nan
+    return _interp_gap_kernel(np.ascontiguousarray(t, float), tk, xk, float(max_gap))
+
+
+@njit(cache=True, nogil=True)
+def _interp_gap_kernel(t, tk, xk, max_gap):  # pragma: no cover - compiled
+    """:func:`_interp_gap` in one merge-like walk over the sorted ``t`` and ``tk``.
+
+    Bit for bit ``np.interp(t, tk, xk, left=nan, right=nan)`` (its index rule
+    ``tk[j] <= x < tk[j + 1]``, its formula and NaN fallbacks), with the sample set to NaN
+    where ``tk[i] - tk[i - 1] > max_gap`` for ``i = clip(searchsorted(tk, x), 1, m - 1)``.
+    """
+    n = t.shape[0]
+    m = tk.shape[0]
+    out = np.empty(n)
+    p = 0  # first index with tk[p] >= x (searchsorted, left)
+    r = 0  # first index with tk[r] > x (searchsorted, right)
+    t_first = tk[0]
+    t_last = tk[m - 1]
+    for i in range(n):
+        x = t[i]
+        if np.isnan(x):
+            out[i] = np.nan
+            continue
+        while p < m and tk[p] < x:
+            p += 1
+        while r < m and tk[r] <= x:
+            r += 1
+        gi = min(max(p, 1), m - 1)
+        if tk[gi] - tk[gi - 1] > max_gap or x < t_first or x > t_last:
+            out[i] = np.nan
+            continue
+        j = r - 1
+        if j == m - 1 or tk[j] == x:
+            out[i] = xk[j]
+            continue
+        slope = (xk[j + 1] - xk[j]) / (tk[j + 1] - tk[j])
+        val = slope * (x - tk[j]) + xk[j]
+        if np.isnan(val):
+            val = slope * (x - tk[j + 1]) + xk[j + 1]
+            if np.isnan(val) and xk[j] == xk[j + 1]:
+                val = xk[j]
+        out[i] = val
     return out
 
 
@@ -415,8 +486,10 @@ def compare_with_gps(
         lateral = np.asarray(yaw_rate_rps, float) * lever_arm_m
 
     # ---------------- (a) the lab's comparison
-    i0 = int(np.flatnonzero(have)[0])
-    e_dr, n_dr = dead_reckon(t, v, psi, lateral_mps=lateral)
+    i0 = int(np.argmax(have))  # the first and the last sample with GPS
+    last = nn - 1 - int(np.argmax(have[::-1]))
+    sin_psi, cos_psi = np.sin(psi), np.cos(psi)  # for (a) and (b)
+    e_dr, n_dr = _track(t, v, sin_psi, cos_psi, lateral)
     e_dr = e_dr - e_dr[i0]
     n_dr = n_dr - n_dr[i0]
     rot = 0.0
@@ -437,7 +510,7 @@ def compare_with_gps(
     e_a = e_dr * cr + n_dr * sr
     n_a = -e_dr * sr + n_dr * cr
     # path lengths sampled every scale_step_s, so that GPS noise does not lengthen the path
-    ts = np.arange(t[i0], t[np.flatnonzero(have)[-1]], s.scale_step_s)
+    ts = np.arange(t[i0], t[last], s.scale_step_s)
     len_gps = _path_length(np.interp(ts, t, e_i), np.interp(ts, t, n_i))
     len_dr = _path_length(np.interp(ts, t, e_a), np.interp(ts, t, n_a))
     scale = len_gps / len_dr if len_dr > 0 else float("nan")
@@ -447,18 +520,20 @@ def compare_with_gps(
     n_a = n_a + n_i[i0]
     err = np.hypot(e_a - e_i, n_a - n_i)
     sp_i = _interp_gap(t, tg, speed_g, s.max_gap_s)
-    moving = np.flatnonzero(sp_i > 0.5)
-    t_move = t[moving[0]] if moving.size else t[i0]
-    over = np.flatnonzero((err > s.threshold_m) & (t >= t_move))
-    t_out = t[over[0]] if over.size else t[np.flatnonzero(have)[-1]]
+    moving = sp_i > 0.5
+    k = int(np.argmax(moving))
+    t_move = t[k] if moving[k] else t[i0]
+    over = err > s.threshold_m
+    over &= t >= t_move
+    k = int(np.argmax(over))
+    t_out = t[k] if over[k] else t[last]
     time_within = float(t_out - t_move)
-    last = int(np.flatnonzero(have)[-1])
     final_err = float(err[last])
     rms_err = float(np.sqrt(np.nanmean(err[have] ** 2)))
 
     # ---------------- (b) the fair multi-start comparison
     fair = _fair(t, v, psi, acc_forward_mps2, stationary, lateral, tg, course,
-                 speed_g, e_i, n_i, sp_i, s, notes)
+                 speed_g, e_i, n_i, sp_i, s, notes, sin_psi=sin_psi, cos_psi=cos_psi)
     return DeadReckoningResult(
         stamp_s=t, e_m=e_a, n_m=n_a, gps_e_m=e_i, gps_n_m=n_i, err_m=err,
         time_within_2m_s=time_within, rotation_rad=rot, scale=float(scale),
