@@ -730,3 +730,17 @@ def test_lever_arm_iteration_reaches_the_fixed_point(sim_run):
     assert abs(dyn.x_c_m - x) < 1e-5
     assert np.max(np.abs(given.v_mps - vel.v_mps)) < 0.01
     assert abs(given.rms_vs_gps_mps - vel.rms_vs_gps_mps) < 1e-3
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.booleans(), min_size=1, max_size=300), st.integers(0, 60))
+def test_gap_dilation_equals_the_convolution(mask, half):
+    """The O(N) dilation of the GPS-gap mask equals the convolution it replaced."""
+    from imunav.velocity import _dilate
+
+    m = np.array(mask)
+    width = 2 * half + 1
+    ref = np.convolve(m.astype(float), np.ones(width), "same") > 0
+    if width > m.size:  # np.convolve "same" keeps the longer input's length
+        ref = (np.convolve(m.astype(float), np.ones(width), "full") > 0)[half: half + m.size]
+    assert np.array_equal(_dilate(m, width), ref)

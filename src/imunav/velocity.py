@@ -347,7 +347,8 @@ class _PitchModel:
             # kept out of 'auto' by the coverage rule instead.)
             near = self.near
             if near.any() and (~near).sum() >= 2:
-                pitch_acc = np.interp(t, t[~near], pitch_acc[~near])
+                far = ~near  # (np.interp at its own knots returns their values exactly)
+                pitch_acc[near] = np.interp(t[near], t[far], pitch_acc[far])
             return _lowpass(pitch_acc, self.fc_hz, dt) + self.gyro_part
         pitch_acc = np.arctan2(ax, self.hyp)
         means = _period_means(pitch_acc, self.starts, self.stops)
@@ -380,12 +381,22 @@ def _gps_pitch_reference(imu: ImuData, gps: GpsData | None, dt: float
     if frac < 0.2:
         return frac, np.zeros(0), np.zeros(0, bool)  # the caller raises
     a_ref = np.gradient(_lowpass(_fill_nan(t, sp)[0], 0.25, dt), t)
-    near = np.convolve((~known).astype(float), np.ones(int(4.0 / dt) | 1), "same") > 0
+    near = _dilate(~known, int(4.0 / dt) | 1)
     a_ref.flags.writeable = False
     near.flags.writeable = False
     out = (frac, a_ref, near)
     _PITCH_REF_CACHE.put(imu, key, src, out)
     return out
+
+
+def _dilate(mask: np.ndarray, width: int) -> np.ndarray:
+    """(N,) bool: True within ``width // 2`` samples of a True of ``mask`` (``width`` odd);
+    = ``np.convolve(mask, np.ones(width), "same") > 0`` by a cumulative count, O(N)."""
+    n = mask.shape[0]
+    h = width // 2
+    c = np.concatenate([[0], np.cumsum(mask, dtype=np.int64)])
+    i = np.arange(n)
+    return c[np.minimum(i + h + 1, n)] - c[np.maximum(i - h, 0)] > 0
 
 
 def forward_acceleration(
@@ -641,12 +652,13 @@ def _hold_outside_gps(t, a, still, v, bias, scale, tg, sg, close):
         after = float(t[-1] - t_hi)
     i_lo = int(np.searchsorted(t, t_lo, side="left"))
     if i_lo > 0:
-        # the same, backwards in time: v'(t') = v(t) with t' = -t, so dv'/dt' = -(a - b)
-        n = t.shape[0]
-        vr, br = v[::-1].copy(), -bias[::-1]
-        _past_coverage(-t[::-1], -a[::-1], still[::-1], vr, br, scale, n - 1 - i_lo, close)
-        v[:] = vr[::-1]
-        bias[:] = -br[::-1]
+        # the same, backwards in time: v'(t') = v(t) with t' = -t, so dv'/dt' = -(a - b);
+        # only samples 0..i_lo take part (reversed, i_lo is the first)
+        lo = slice(i_lo, None, -1)
+        vr, br = v[lo].copy(), -bias[lo]
+        _past_coverage(-t[lo], -a[lo], still[lo], vr, br, scale, 0, close)
+        v[: i_lo + 1] = vr[::-1]
+        bias[: i_lo + 1] = -br[::-1]
         before = float(t_lo - t[0])
     return before, after
 
