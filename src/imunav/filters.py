@@ -107,11 +107,14 @@ def weighted_lowpass(
         first = {k: v for k, v in kw.items() if k not in ("kind", "order")}
         bridge = weighted_lowpass(x, w, fs_hz, cutoff_hz, kind="first", **first)
         return lowpass(np.where(ok, x, bridge), fs_hz, cutoff_hz, **kw)
-    w = np.where(ok, w, 0.0)
-    xs = np.where(ok, x, 0.0)
-    num = lowpass(w * xs, fs_hz, cutoff_hz, **kw)
+    if not ok.all():
+        w = np.where(ok, w, 0.0)
+        x = np.where(ok, x, 0.0)
+    num = lowpass(w * x, fs_hz, cutoff_hz, **kw)
     den = lowpass(w, fs_hz, cutoff_hz, **kw)
     good = den > 1e-3 * float(np.max(den))
+    if good.all():
+        return num / den
     out = np.full(x.shape[0], np.nan)
     out[good] = num[good] / den[good]
     if not good.all():
@@ -123,17 +126,31 @@ def weighted_lowpass(
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     """(N,) centred moving average over ``window`` samples (shrinking at the ends).
 
-    Cumulative-sum form: O(N) for any window. ``x`` must be finite.
+    Cumulative-sum form: O(N) for any window. ``x`` must be finite. The full windows are
+    one slice difference of the running sum; only the ``window`` samples at the ends take
+    index arrays (the same sums and divisions as for every sample, so the same bits).
     """
     x = np.asarray(x, float)
     if window <= 1 or x.shape[0] == 0:
         return x.copy()
-    c = np.concatenate([[0.0], np.cumsum(x)])
     n = x.shape[0]
-    i = np.arange(n)
-    lo = np.clip(i - window // 2, 0, n)
-    hi = np.clip(i + window - window // 2, 0, n)
-    return (c[hi] - c[lo]) / (hi - lo)
+    c = np.empty(n + 1)
+    c[0] = 0.0
+    np.cumsum(x, out=c[1:])
+    h = window // 2
+    r = window - h
+    out = np.empty(n)
+    if n >= window:
+        # i in [h, n - r]: lo = i - h, hi = i + r, a full window
+        np.subtract(c[window:], c[: n - window + 1], out=out[h: n - r + 1])
+        out[h: n - r + 1] /= float(window)
+        ends = np.concatenate([np.arange(h), np.arange(n - r + 1, n)])
+    else:
+        ends = np.arange(n)
+    lo = np.clip(ends - h, 0, n)
+    hi = np.clip(ends + r, 0, n)
+    out[ends] = (c[hi] - c[lo]) / (hi - lo)
+    return out
 
 
 def unwrap(p: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -148,16 +165,21 @@ def unwrap(p: np.ndarray, axis: int = -1) -> np.ndarray:
     if a.dtype != np.float64 or a.ndim == 0 or a.shape[axis] < 2:
         return np.unwrap(a, axis=axis)
     dd = np.diff(a, axis=axis)
-    jump = ~(np.abs(dd) < np.pi)
+    ad = np.abs(dd)
+    sl = [slice(None)] * a.ndim
+    sl[axis] = slice(1, None)
+    sl = tuple(sl)
+    if ad.size and ad.max() < np.pi:  # no step to correct (and no NaN, whose max is NaN): a + 0
+        up = a.copy()
+        up[sl] += 0.0
+        return up
+    jump = ~(ad < np.pi)
     ph = np.zeros_like(dd)
     if jump.any():
         dj = dd[jump]
         m = np.mod(dj - (-np.pi), 2 * np.pi) + (-np.pi)
         np.copyto(m, np.pi, where=(m == -np.pi) & (dj > 0))
         ph[jump] = m - dj
-    sl = [slice(None)] * a.ndim
-    sl[axis] = slice(1, None)
-    sl = tuple(sl)
     up = a.copy()
     up[sl] = a[sl] + ph.cumsum(axis)
     return up

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from .calibration import MagCalibration, level_field, roll_pitch
 from .errors import ImunavError, InsufficientDataError
@@ -72,6 +73,165 @@ __all__ = [
 
 AUTO_CUTOFFS_HZ: tuple[float, ...] = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1)
 """Cut-offs tried by ``cutoff="auto"``."""
+
+_PI = np.pi
+_TWO_PI = 2.0 * np.pi
+
+
+# --- compiled passes (numba) ----------------------------------------------------------------
+# Each replaces several numpy passes over the N samples with one, computing the same
+# expressions in the same order (IEEE, no fastmath), so the results are numpy's bit for bit
+# except where a comment says otherwise. error_model="numpy": x / 0 gives inf/NaN as numpy
+# does, instead of raising.
+@njit(cache=True, nogil=True, error_model="numpy")
+def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled)
+    """``first``: d = wrap_rad(a - b), and the sums of sin d and cos d over the finite
+    samples (with ``use_w``: and ``w > 0``) and their count; else wrap_rad(a - ref) + ref.
+
+    ``wrap_rad(x) = pi - mod(pi - x, 2 pi)`` as numpy computes it, bit for bit: the fast
+    branches are the cases where ``pi - x`` is within one period of [0, 2 pi) (numpy's
+    fmod returns it unchanged, the sign fix adds 2 pi to a negative one); every other
+    sample (and NaN) takes the remainder in a second loop, so that the compiler cannot
+    speculate the slow fmod into the main loop. The sums are Neumaier-compensated (as
+    accurate as numpy's pairwise sums or better; equal to rounding).
+    """
+    n = a.shape[0]
+    out = np.empty(n)
+    slow = np.empty(n + 1, np.int64)
+    ns = 0
+    for i in range(n):
+        y = _PI - (a[i] - b[i] if first else a[i] - ref)
+        if y >= 0.0 and y < _TWO_PI:
+            out[i] = _PI - y
+        elif y < 0.0 and y > -_TWO_PI:
+            out[i] = _PI - (y + _TWO_PI)
+        else:
+            slow[ns] = i
+            ns += 1
+    for k in range(ns):
+        i = slow[k]
+        out[i] = _PI - (_PI - (a[i] - b[i] if first else a[i] - ref)) % _TWO_PI
+    ss = 0.0
+    cs = 0.0
+    ess = 0.0
+    ecs = 0.0
+    cnt = 0
+    if not first:
+        for i in range(n):
+            out[i] += ref
+        return out, ss, cs, cnt
+    for i in range(n):
+        v = out[i]
+        if np.isfinite(v) and (not use_w or w[i] > 0):
+            sv = np.sin(v)
+            t = ss + sv
+            if abs(ss) >= abs(sv):
+                ess += (ss - t) + sv
+            else:
+                ess += (sv - t) + ss
+            ss = t
+            cv = np.cos(v)
+            t = cs + cv
+            if abs(cs) >= abs(cv):
+                ecs += (cs - t) + cv
+            else:
+                ecs += (cv - t) + cs
+            cs = t
+            cnt += 1
+    return out, ss + ess, cs + ecs, cnt
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _gradient_kernel(f, x):  # pragma: no cover (compiled)
+    """``np.gradient(f, x)`` (1-D, edge_order 1), the same expressions in the same order,
+    including numpy's switch to the scalar-spacing formula when every step is equal."""
+    n = f.shape[0]
+    out = np.empty(n)
+    dx0 = x[1] - x[0]
+    uniform = True
+    for i in range(1, n - 1):
+        if x[i + 1] - x[i] != dx0:
+            uniform = False
+            break
+    if uniform:
+        two = 2.0 * dx0
+        for i in range(1, n - 1):
+            out[i] = (f[i + 1] - f[i - 1]) / two
+        out[0] = (f[1] - f[0]) / dx0
+        out[n - 1] = (f[n - 1] - f[n - 2]) / dx0
+        return out
+    for i in range(1, n - 1):
+        dx1 = x[i] - x[i - 1]
+        dx2 = x[i + 1] - x[i]
+        a = -dx2 / (dx1 * (dx1 + dx2))
+        b = (dx2 - dx1) / (dx1 * dx2)
+        c = dx1 / (dx2 * (dx1 + dx2))
+        out[i] = a * f[i - 1] + b * f[i] + c * f[i + 1]
+    out[0] = (f[1] - f[0]) / dx0
+    out[n - 1] = (f[n - 1] - f[n - 2]) / (x[n - 1] - x[n - 2])
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _block_stats_kernel(x, w, nwin):  # pragma: no cover (compiled)
+    """(mean, std) (nwin, k) of consecutive ``w``-sample blocks of ``x`` (N, k), NaN
+    skipped (``np.nanmean`` / ``np.nanstd``: mean, then the mean squared deviation; NaN
+    for an all-NaN block). Sequential sums: equal to numpy's to rounding (~1e-16)."""
+    k = x.shape[1]
+    mean = np.empty((nwin, k))
+    std = np.empty((nwin, k))
+    s = np.empty(k)
+    q = np.empty(k)
+    c = np.empty(k, np.int64)
+    for blk in range(nwin):
+        i0 = blk * w
+        s[:] = 0.0
+        q[:] = 0.0
+        c[:] = 0
+        for i in range(i0, i0 + w):
+            for j in range(k):
+                v = x[i, j]
+                if not np.isnan(v):
+                    s[j] += v
+                    c[j] += 1
+        for j in range(k):
+            s[j] = s[j] / c[j] if c[j] > 0 else np.nan
+        for i in range(i0, i0 + w):
+            for j in range(k):
+                v = x[i, j]
+                if not np.isnan(v):
+                    d = v - s[j]
+                    q[j] += d * d
+        for j in range(k):
+            mean[blk, j] = s[j]
+            std[blk, j] = np.sqrt(q[j] / c[j]) if c[j] > 0 else np.nan
+    return mean, std
+
+
+def _wrapped_difference(a: np.ndarray, b: np.ndarray, weights: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, float, float, int]:
+    """(wrap_rad(a - b), sum sin, sum cos, count) over the finite (and ``weights > 0``)
+    samples; see :func:`_wrap_diff_kernel`."""
+    a = np.ascontiguousarray(a, dtype=float)
+    b = np.ascontiguousarray(b, dtype=float)
+    w = np.empty(0) if weights is None else np.ascontiguousarray(weights, dtype=float)
+    out, ss, cs, cnt = _wrap_diff_kernel(a, b, 0.0, w, True, weights is not None)
+    return out, float(ss), float(cs), int(cnt)
+
+
+def _wrap_about(d: np.ndarray, ref: float) -> np.ndarray:
+    """``wrap_rad(d - ref) + ref`` in one compiled pass (bit for bit)."""
+    d = np.ascontiguousarray(d, dtype=float)
+    return _wrap_diff_kernel(d, d, float(ref), np.empty(0), False, False)[0]
+
+
+def _gradient(f: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``np.gradient(f, x)`` for 1-D float arrays, in one compiled pass."""
+    f = np.ascontiguousarray(f, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
+    if f.shape[0] < 3 or x.shape != f.shape:
+        return np.gradient(f, x)
+    return _gradient_kernel(f, x)
 
 
 # --- elementary estimates ----------------------------------------------------------------
@@ -187,28 +347,40 @@ def gyro_bias_from_stationary(
     rate over those windows; (0.0, s) when fewer than ``min_total_s`` seconds qualify.
     """
     t = np.asarray(stamp_s, float)
-    g = np.asarray(gyro_b, float)
     if t.shape[0] < 4:
         return 0.0, 0.0
-    fs = nominal_rate(t)
+    return _gyro_bias(t, nominal_rate(t), gyro_b, acc_b, window_s=window_s,
+                      max_std_rad_s=max_std_rad_s, max_mean_rad_s=max_mean_rad_s,
+                      max_acc_std=max_acc_std, min_total_s=min_total_s)
+
+
+def _gyro_bias(t: np.ndarray, fs: float, gyro_b: np.ndarray, acc_b: np.ndarray | None, *,
+               window_s: float = 1.0, max_std_rad_s: float = 0.005,
+               max_mean_rad_s: float = 0.01, max_acc_std: float = 0.15,
+               min_total_s: float = 2.0) -> tuple[float, float]:
+    """:func:`gyro_bias_from_stationary` at the nominal rate ``fs`` (computed once by the
+    caller); the block means and stds in one compiled pass per sensor."""
+    if t.shape[0] < 4:
+        return 0.0, 0.0
+    g = np.asarray(gyro_b, float)
     w = max(4, int(round(window_s * fs)))
     nwin = g.shape[0] // w
     if nwin == 0:
         return 0.0, 0.0
-    blocks = g[: nwin * w].reshape(nwin, w, 3)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        std = np.nanstd(blocks, axis=1)
-        mean = np.nanmean(blocks, axis=1)
+    mean, std = _block_stats_kernel(np.ascontiguousarray(g[: nwin * w]), w, nwin)
+    with np.errstate(invalid="ignore"):
         quiet = np.all(std < max_std_rad_s, axis=1) & np.all(np.abs(mean) < max_mean_rad_s,
                                                               axis=1)
         if acc_b is not None:
-            a = np.asarray(acc_b, float)[: nwin * w].reshape(nwin, w, 3)
-            quiet &= np.all(np.nanstd(a, axis=1) < max_acc_std, axis=1)
+            a = np.ascontiguousarray(np.asarray(acc_b, float)[: nwin * w])
+            quiet &= np.all(_block_stats_kernel(a, w, nwin)[1] < max_acc_std, axis=1)
     total = float(quiet.sum() * w / fs)
     if total < min_total_s:
         return 0.0, total
-    return float(np.nanmedian(blocks[quiet][:, :, 2])), total
+    blocks = g[: nwin * w].reshape(nwin, w, g.shape[1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(np.nanmedian(blocks[quiet][:, :, 2])), total
 
 
 def _unwrap(a: np.ndarray) -> np.ndarray:
@@ -285,15 +457,14 @@ def _mag_minus_gyro(
     Unwrapping the difference would carry a 2 pi slip forever after a disturbance that
     spins the magnetometer yaw; the gyro stays within tens of degrees of the truth, so
     the difference is taken within +/- pi of its (trusted-sample) circular mean.
+    Two compiled passes (the wrapped difference with its sin/cos sums, then the wrap
+    about the mean) instead of about ten numpy ones.
     """
-    d = wrap_rad(np.asarray(yaw_mag, float) - np.asarray(yaw_gyro, float))
-    ok = np.isfinite(d)
-    if weights is not None:
-        ok &= np.asarray(weights) > 0
-    if not ok.any():
-        ok = np.isfinite(d)
-    ref = float(np.arctan2(np.mean(np.sin(d[ok])), np.mean(np.cos(d[ok])))) if ok.any() else 0.0
-    return wrap_rad(d - ref) + ref
+    d, ss, cs, cnt = _wrapped_difference(yaw_mag, yaw_gyro, weights)
+    if cnt == 0 and weights is not None:  # no trusted sample: every finite one
+        d, ss, cs, cnt = _wrapped_difference(yaw_mag, yaw_gyro)
+    ref = float(np.arctan2(ss / cnt, cs / cnt)) if cnt else 0.0
+    return _wrap_about(d, ref)
 
 
 def _fill(x: np.ndarray) -> np.ndarray:
@@ -334,8 +505,20 @@ def disturbance_weights(
     Samples without a magnetometer reading get weight 0 (and are not grown).
     """
     t = np.asarray(stamp_s, float)
+    return _disturbance_weights(
+        t, nominal_rate(t), mag_corr_b, yaw_mag, gyro_z, radius_t=radius_t,
+        radius_rel_tol=radius_rel_tol, rate_tol_rad_s=rate_tol_rad_s, magnitude=magnitude,
+        dip_rad=dip_rad, dip_tol_rad=dip_tol_rad, smooth_s=smooth_s, grow_s=grow_s)
+
+
+def _disturbance_weights(
+    t: np.ndarray, fs: float, mag_corr_b: np.ndarray, yaw_mag: np.ndarray,
+    gyro_z: np.ndarray, *, radius_t: float, radius_rel_tol: float, rate_tol_rad_s: float,
+    magnitude: str, dip_rad: float | None, dip_tol_rad: float, smooth_s: float,
+    grow_s: float,
+) -> np.ndarray:
+    """:func:`disturbance_weights` at the nominal rate ``fs`` (computed once by the caller)."""
     m = np.asarray(mag_corr_b, float)
-    fs = nominal_rate(t)
     h = np.hypot(m[:, 0], m[:, 1])
     size = h if magnitude == "horizontal" else np.hypot(h, m[:, 2])
     missing = ~np.isfinite(size)
@@ -346,13 +529,29 @@ def disturbance_weights(
     win = max(1, int(round(smooth_s * fs)))
     psi = _fill(_unwrap(np.asarray(yaw_mag, float)))
     psi_s = moving_average(psi, win)
-    rate_m = np.gradient(psi_s, t)
+    rate_m = _gradient(psi_s, t)
     rate_g = moving_average(_fill(np.asarray(gyro_z, float)), win)
-    bad |= np.abs(rate_m - rate_g) > rate_tol_rad_s
+    with np.errstate(invalid="ignore"):
+        bad |= np.abs(rate_m - rate_g) > rate_tol_rad_s
     g = int(round(grow_s * fs))
+    n = bad.shape[0]
     if g > 0 and bad.any():
-        k = np.ones(2 * g + 1)
-        bad = np.convolve(bad.astype(float), k, mode="same") > 0.5
+        if 2 * g + 1 <= n:
+            # np.convolve(bad, ones(2 g + 1), "same") > 0.5, i.e. any disturbed sample
+            # within g of this one, from a running count (integers: exact)
+            c = np.empty(n + 1, np.int64)
+            c[0] = 0
+            np.cumsum(bad, out=c[1:])
+            hi = np.empty(n, np.int64)
+            hi[: n - g] = c[g + 1:]
+            hi[n - g:] = c[n]
+            lo = np.empty(n, np.int64)
+            lo[:g] = 0
+            lo[g:] = c[: n - g]
+            bad = hi > lo
+        else:
+            k = np.ones(2 * g + 1)
+            bad = np.convolve(bad.astype(float), k, mode="same") > 0.5
     return (~(bad | missing)).astype(float)
 
 
@@ -419,6 +618,48 @@ def interp_angle(t_new: np.ndarray, t: np.ndarray, yaw: np.ndarray, *,
     return wrap_rad(out)
 
 
+def _continuous(y: np.ndarray) -> bool:
+    """True when ``unwrap(y)`` is ``y`` itself: finite, every step below pi."""
+    if y.shape[0] < 2:
+        return False
+    d = np.diff(y)
+    np.abs(d, out=d)
+    return bool(d.max() < np.pi)  # NaN max: False
+
+
+class _AngleAt:
+    """:func:`interp_angle` at the same stamps ``ts`` for many series on the same ``t``.
+
+    The search, the gap test and the neighbour indices are set up once; a continuous
+    series (the usual case: they are unwrapped already) is then interpolated on just the
+    samples next to the fixes, ``np.interp(ts, t[idx], y[idx])``: the same bracketing
+    pair and the same formula as on the whole series, so the same numbers. Anything else
+    (a NaN, a step of pi or more, unsorted stamps) goes to :func:`interp_angle`.
+    """
+
+    def __init__(self, t: np.ndarray, ts: np.ndarray, max_gap_s: float = 1.0) -> None:
+        self.t = np.asarray(t, float)
+        self.ts = np.asarray(ts, float)
+        self.max_gap_s = max_gap_s
+        n = self.t.shape[0]
+        self.fast = bool(n >= 2 and np.all(np.isfinite(self.t))
+                         and np.all(self.t[1:] >= self.t[:-1]))
+        if self.fast:
+            j = np.searchsorted(self.t, self.ts, side="right") - 1
+            self.idx = np.unique(np.clip(np.concatenate([j, j + 1]), 0, n - 1))
+            self.t_idx = self.t[self.idx]
+            i = np.clip(np.searchsorted(self.t, self.ts), 1, n - 1)
+            self.gap = (self.t[i] - self.t[i - 1]) > max_gap_s
+
+    def __call__(self, yaw: np.ndarray) -> np.ndarray:
+        y = np.asarray(yaw, float)
+        if self.fast and y.shape == self.t.shape and _continuous(y):
+            out = np.interp(self.ts, self.t_idx, y[self.idx], left=np.nan, right=np.nan)
+            out[self.gap] = np.nan
+            return wrap_rad(out)
+        return interp_angle(self.ts, self.t, y, max_gap_s=self.max_gap_s)
+
+
 def gps_latency(
     stamp_s: np.ndarray,
     yaw_rel: np.ndarray,
@@ -477,12 +718,20 @@ def score_heading(
     note: str = "",
 ) -> HeadingScore:
     """Score a true-north heading series against the GPS course (``window``: UNIX s)."""
-    ts = truth.stamp_s
-    sel = np.ones(ts.shape[0], bool)
-    if window is not None:
-        sel = (ts >= window[0]) & (ts <= window[1])
-    est = interp_angle(ts[sel], stamp_s, yaw_true_rad)
-    err = np.degrees(wrap_rad(est + offset_rad - truth.course_rad[sel]))
+    sel = _window(truth.stamp_s, window)
+    est = interp_angle(truth.stamp_s[sel], stamp_s, yaw_true_rad)
+    return _score(est, truth.course_rad[sel], offset_rad, note)
+
+
+def _window(ts: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
+    if window is None:
+        return np.ones(ts.shape[0], bool)
+    return (ts >= window[0]) & (ts <= window[1])
+
+
+def _score(est: np.ndarray, course: np.ndarray, offset_rad: float, note: str) -> HeadingScore:
+    """The score of the interpolated heading ``est`` against ``course`` (same fixes)."""
+    err = np.degrees(wrap_rad(est + offset_rad - course))
     err = err[np.isfinite(err)]
     if err.size == 0:
         nan = float("nan")
@@ -513,17 +762,22 @@ def mounting_offset(
     ``max_turn_rad_s``. Add the offset to the heading to get the vehicle's course.
     """
     t = np.asarray(stamp_s, float)
-    fs = nominal_rate(t)
+    r_at = _turn_rate_at(t, nominal_rate(t), gyro_z, truth.stamp_s, turn_window_s)
+    sel = _window(truth.stamp_s, window) & (r_at < max_turn_rad_s)
+    est = interp_angle(truth.stamp_s[sel], t, yaw_true_rad)
+    return _offset(est, truth.course_rad[sel])
+
+
+def _turn_rate_at(t: np.ndarray, fs: float, gyro_z: np.ndarray, ts: np.ndarray,
+                  turn_window_s: float = 3.0) -> np.ndarray:
+    """|gyro z| averaged over ``turn_window_s``, at the fixes ``ts`` (inf outside ``t``)."""
     w = max(1, int(round(turn_window_s * fs)))
     rate = np.abs(moving_average(_fill(np.asarray(gyro_z, float)), w))
-    ts = truth.stamp_s
-    sel = np.ones(ts.shape[0], bool)
-    if window is not None:
-        sel = (ts >= window[0]) & (ts <= window[1])
-    r_at = np.interp(ts, t, rate, left=np.inf, right=np.inf)
-    sel &= r_at < max_turn_rad_s
-    est = interp_angle(ts[sel], t, yaw_true_rad)
-    d = wrap_rad(truth.course_rad[sel] - est)
+    return np.interp(ts, t, rate, left=np.inf, right=np.inf)
+
+
+def _offset(est: np.ndarray, course: np.ndarray) -> tuple[float, int]:
+    d = wrap_rad(course - est)
     d = d[np.isfinite(d)]
     if d.size < 5:
         return 0.0, int(d.size)
@@ -714,6 +968,11 @@ def estimate_headings(
     ``gps`` None: nothing is scored (declination from ``settings`` or 0). ``calibration``
     None: the raw magnetometer is used (an identity calibration; said in ``notes``).
     """
+    # Speed: the nominal rate, the unwrapped raw yaw, the bias-corrected rate, the turn
+    # rate at the fixes and each series' interpolation to the fixes are computed once
+    # and shared by the steps that need them (the functions they replace are public and
+    # unchanged); tests/test_heading_oracle.py holds the earlier code and checks that the
+    # numbers are the same.
     s = settings or HeadingSettings()
     notes: list[str] = []
     if calibration is None:
@@ -751,14 +1010,14 @@ def estimate_headings(
         yaw_m = mag_yaw(lev, roll=roll, pitch=pitch)
     else:
         yaw_m = mag_yaw(corr)
-    yaw_m_unw = _fill(_unwrap(yaw_m))
 
     gz = np.asarray(imu.gyro_b, float)[:, 2]
     if s.gyro_bias == "auto":
-        bias, still = gyro_bias_from_stationary(t, imu.gyro_b, imu.acc_b)
+        bias, still = _gyro_bias(t, fs, imu.gyro_b, imu.acc_b)
         notes.append(f"gyro z bias {np.degrees(bias) * 3600:.1f} deg/h from {still:.0f} s stationary")
     else:
         bias = float(s.gyro_bias or 0.0)
+    gz_b = gz - bias
 
     # weights before the start value so that the start uses trusted samples
     three_d = calibration.model == "3d"
@@ -781,10 +1040,10 @@ def estimate_headings(
             gate_field = level_field(corr, roll, pitch)
         dip_all = np.arctan2(gate_field[:, 2], np.hypot(gate_field[:, 0], gate_field[:, 1]))
         dip_ref = float(np.nanmedian(dip_all))
-    w = disturbance_weights(
-        t, gate_field, yaw_m, gz - bias, radius_t=radius, radius_rel_tol=float(tol),
+    w = _disturbance_weights(
+        t, fs, gate_field, yaw_m, gz_b, radius_t=radius, radius_rel_tol=float(tol),
         rate_tol_rad_s=s.rate_tol_rad_s, magnitude="total" if three_d else "horizontal",
-        dip_rad=dip_ref)
+        dip_rad=dip_ref, dip_tol_rad=np.radians(5.0), smooth_s=1.0, grow_s=1.0)
     if not s.adaptive or not w.any():
         w_used = np.ones_like(w)
     else:
@@ -794,9 +1053,10 @@ def estimate_headings(
     # start value: circular mean of (mag yaw - relative gyro yaw) over the first seconds,
     # trusted samples only where possible (exact even if the car turns meanwhile)
     yaw_rel = gyro_yaw(t, gz, 0.0, bias_rad_s=bias, max_gap_s=s.max_gap_s)
-    first = t <= t[0] + s.initial_yaw_s
-    pick = first & (w_used > 0)
-    yaw0 = _circ_mean(wrap_rad(yaw_m - yaw_rel)[pick if pick.any() else first])
+    first = np.flatnonzero(t <= t[0] + s.initial_yaw_s)
+    d_first = wrap_rad(yaw_m[first] - yaw_rel[first])
+    pick = w_used[first] > 0
+    yaw0 = _circ_mean(d_first[pick] if pick.any() else d_first)
     yaw_g = yaw_rel + yaw0
     yaw_g, n_gaps = reanchor_after_gaps(t, yaw_g, yaw_m, w_used, max_gap_s=s.max_gap_s)
     if n_gaps:
@@ -834,7 +1094,7 @@ def estimate_headings(
                 antenna = float(s.gps_antenna_ahead_m or 0.0)
             if np.isfinite(antenna) and antenna != 0.0:
                 # the antenna's course leads the heading in turns by x_a w / v
-                wz = np.gradient(_fill(yaw_g), t)
+                wz = _gradient(_fill(yaw_g), t)
                 k = max(1, int(round(fs)))
                 wz = moving_average(wz, k)
                 w_at = np.interp(truth.stamp_s - latency, t, wz)
@@ -846,11 +1106,16 @@ def estimate_headings(
             ts = truth.stamp_s
             split = ts[0] + s.train_fraction * (ts[-1] - ts[0])
             train = (float(ts[0]), float(split))
+    at_fix = _AngleAt(t, truth.stamp_s) if truth is not None else None
+    train_sel = _window(truth.stamp_s, train) if truth is not None else None
 
     filt = dict(kind=s.filter_kind, order=s.filter_order, zero_phase=s.zero_phase)
+    acf_memo: dict[float, np.ndarray] = {}
 
     def acf(fc: float) -> np.ndarray:
-        return adaptive_complementary(yaw_m_unw, yaw_g, w_used, fs, fc, **filt)
+        if fc not in acf_memo:
+            acf_memo[fc] = adaptive_complementary(yaw_m_unw, yaw_g, w_used, fs, fc, **filt)
+        return acf_memo[fc]
 
     if s.cutoff_hz == "auto":
         if truth is not None:
@@ -858,11 +1123,15 @@ def estimate_headings(
             for fc in AUTO_CUTOFFS_HZ:
                 if fc >= fs / 2:
                     continue
-                sc = score_heading(t, acf(fc) + decl, truth, window=train)
+                sc = _score(at_fix(acf(fc) + decl)[train_sel], truth.course_rad[train_sel],
+                            0.0, "")
                 if best is None or sc.rms_deg < best[1]:
                     best = (fc, sc.rms_deg)
             fc_used = float(best[0])
             notes.append(f"cut-off {fc_used:g} Hz chosen on the training part of the GPS course")
+            for fc in list(acf_memo):
+                if fc != fc_used:
+                    del acf_memo[fc]
         else:
             fc_used = 0.002
             notes.append("cut-off auto without GPS: 0.002 Hz")
@@ -874,42 +1143,49 @@ def estimate_headings(
     yaw_imu = None
     if imu.ypr is not None and np.isfinite(imu.ypr[:, 0]).any():
         yaw_imu = _unwrap(imu.ypr[:, 0])
+    yaw_mag_raw = _unwrap(yaw_raw)
 
     scores: dict[str, HeadingScore] = {}
     offset = 0.0
     best_series = yaw_acf if s.adaptive else yaw_cf
+    best_true = best_series + decl
     if truth is not None:
         series = {
-            "mag_raw": _unwrap(yaw_raw), "mag": yaw_m_unw, "gyro": yaw_g, "lowpass_mag": lp_m,
+            "mag_raw": yaw_mag_raw, "mag": yaw_m_unw, "gyro": yaw_g, "lowpass_mag": lp_m,
             "cf": yaw_cf, "acf": yaw_acf,
         }
         if yaw_imu is not None:
             series["imu"] = yaw_imu
+        course = truth.course_rad
+        base = "acf" if s.adaptive else "cf"
+        est_best = None
         for name, y in series.items():
-            scores[name] = score_heading(t, y + decl, truth, note="whole drive, no offset")
+            est = at_fix(best_true if name == base else y + decl)
+            if name == base:
+                est_best = est
+            scores[name] = _score(est, course, 0.0, "whole drive, no offset")
         if latency != 0.0 and raw_truth is not None:
-            base0 = "acf" if s.adaptive else "cf"
-            scores[f"{base0}_no_latency"] = score_heading(
-                t, series[base0] + decl, raw_truth,
-                note="whole drive, no offset, GPS stamps as recorded")
+            scores[f"{base}_no_latency"] = score_heading(
+                t, best_true, raw_truth, note="whole drive, no offset, GPS stamps as recorded")
         test = (train[1], float(truth.stamp_s[-1]))
-        offset, n_off = mounting_offset(t, best_series + decl, gz - bias, truth, window=train)
+        test_sel = _window(truth.stamp_s, test)
+        straight = _turn_rate_at(t, fs, gz_b, truth.stamp_s) < 0.05
+        off_sel = train_sel & straight
+        offset, n_off = _offset(est_best[off_sel], course[off_sel])
         notes.append(f"mounting offset {np.degrees(offset):.2f} deg from {n_off} straight fixes "
                      "of the training part")
-        base = "acf" if s.adaptive else "cf"
-        scores[f"{base}_test"] = score_heading(t, best_series + decl, truth, window=test,
-                                               note="test part, no offset")
-        scores[f"{base}+offset_test"] = score_heading(
-            t, best_series + decl, truth, window=test, offset_rad=offset,
-            note="test part, offset from the training part")
-        off_all, _ = mounting_offset(t, best_series + decl, gz - bias, truth)
-        scores[f"{base}+offset_insample"] = score_heading(
-            t, best_series + decl, truth, offset_rad=off_all,
-            note=f"whole drive, offset {np.degrees(off_all):.2f} deg fitted on the same drive "
+        scores[f"{base}_test"] = _score(est_best[test_sel], course[test_sel], 0.0,
+                                        "test part, no offset")
+        scores[f"{base}+offset_test"] = _score(est_best[test_sel], course[test_sel], offset,
+                                               "test part, offset from the training part")
+        off_all, _ = _offset(est_best[straight], course[straight])
+        scores[f"{base}+offset_insample"] = _score(
+            est_best, course, off_all,
+            f"whole drive, offset {np.degrees(off_all):.2f} deg fitted on the same drive "
             "(in-sample, optimistic)")
     return HeadingResult(
         stamp_s=t,
-        yaw_mag_raw=_unwrap(yaw_raw),
+        yaw_mag_raw=yaw_mag_raw,
         yaw_mag=yaw_m_unw,
         yaw_gyro=yaw_g,
         yaw_lowpass_mag=lp_m,
@@ -925,7 +1201,7 @@ def estimate_headings(
         mounting_offset_rad=float(offset),
         gps_latency_s=float(latency),
         gps_latency_std_s=float(latency_std),
-        heading_true=best_series + decl + (offset if s.apply_mounting_offset else 0.0),
+        heading_true=best_true + (offset if s.apply_mounting_offset else 0.0),
         scores=scores,
         truth=truth,
         train_window=train,
