@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.integrate import cumulative_trapezoid
 
 from .filters import unwrap
@@ -454,6 +455,479 @@ def antenna_from_course(
     return float("nan") if fit is None else float(fit[1][0])
 
 
+# --- compiled kernels of the latency search (one pass each over fixes x lags) -------------
+@njit(cache=True, nogil=True)
+def _interp_row(t, f, tm, lags, off, j, out):  # pragma: no cover - compiled
+    """``out[i] = np.interp((tm - lags[i]) + off, t, f)`` bit for bit (numpy's branches
+    and arithmetic) for ascending ``lags``, walking the index from ``j`` (any index);
+    returns the last index. One call per fix: the walk is a step or two per lag."""
+    n = t.size
+    t0 = t[0]
+    tn = t[n - 1]
+    for i in range(lags.size - 1, -1, -1):
+        q = (tm - lags[i]) + off
+        if q < t0:
+            out[i] = f[0]
+            continue
+        if q >= tn:
+            out[i] = f[n - 1]
+            continue
+        while j > 0 and t[j] > q:
+            j -= 1
+        while t[j + 1] <= q:
+            j += 1
+        if t[j] == q:
+            out[i] = f[j]
+            continue
+        slope = (f[j + 1] - f[j]) / (t[j + 1] - t[j])
+        r = slope * (q - t[j]) + f[j]
+        if np.isnan(r):
+            r = slope * (q - t[j + 1]) + f[j + 1]
+            if np.isnan(r) and f[j] == f[j + 1]:
+                r = f[j]
+        out[i] = r
+    return j
+
+
+@njit(cache=True, nogil=True)
+def _speed_rows(t, pos, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):  # pragma: no cover
+    """The speed signal of every fix and lag in one pass: ``P[m, i]`` = ``pos`` at
+    ``tk[m] - lags[i]`` (np.interp), and per block of fixes the sums of ``D`` and ``D^2``
+    over the ``keep`` fixes, ``D`` = the GPS-style derivative of the GPS-style speed of
+    ``P`` (as :func:`_speed_cost`: central differences, then ``np.gradient`` with the
+    coefficients ``ga, gb, gc`` or, ``uniform``, ``ga[0]`` the spacing) minus ``dg``."""
+    m_n, nl = tk.size, lags.size
+    p = np.empty((m_n, nl))
+    for m in range(m_n):
+        _interp_row(t, pos, tk[m], lags, 0.0, max(j0[m], 0), p[m])
+    s1 = np.zeros((nblk, nl))
+    s2 = np.zeros((nblk, nl))
+    if m_n < 3:
+        return p, s1, s2
+    prev = np.empty(nl)
+    cur = np.empty(nl)
+    nxt = np.empty(nl)
+    # spd[k] for k = 0, 1 (spd[0] = spd[1])
+    dt = tk[2] - tk[0]
+    for i in range(nl):
+        cur[i] = (p[2, i] - p[0, i]) / dt
+        prev[i] = cur[i]
+    for k in range(1, m_n - 1):
+        if k + 1 <= m_n - 2:
+            dt = tk[k + 2] - tk[k]
+            for i in range(nl):
+                nxt[i] = (p[k + 2, i] - p[k, i]) / dt
+        else:
+            for i in range(nl):
+                nxt[i] = cur[i]
+        if keep[k]:
+            b = blk[k]
+            for i in range(nl):
+                if uniform:
+                    di = (nxt[i] - prev[i]) / (2.0 * ga[0])
+                else:
+                    di = ga[k] * prev[i] + gb[k] * cur[i] + gc[k] * nxt[i]
+                d = di - dg[k]
+                s1[b, i] += d
+                s2[b, i] += d * d
+        for i in range(nl):
+            prev[i] = cur[i]
+            cur[i] = nxt[i]
+    return p, s1, s2
+
+
+@njit(cache=True, nogil=True)
+def _course_rows(t, y, ts, c, v, lags, h, j0):  # pragma: no cover - compiled
+    """The course signals of every fix and lag in one pass: ``d[m, i]`` = course minus
+    yaw at ``ts[m] - lags[i]`` (np.interp), unwrapped along the fixes (np.unwrap's
+    correction, per lag), and ``u[m, i]`` = the yaw rate there (central difference over
+    +/- ``h``) over the speed ``v[m]``."""
+    m_n, nl = ts.size, lags.size
+    d = np.empty((m_n, nl))
+    u = np.empty((m_n, nl))
+    corr = np.zeros(nl)
+    prev = np.zeros(nl)
+    ya = np.empty(nl)
+    yb = np.empty(nl)
+    yc = np.empty(nl)
+    for m in range(m_n):
+        j = max(j0[m], 0)
+        _interp_row(t, y, ts[m], lags, 0.0, j, ya)
+        _interp_row(t, y, ts[m], lags, h, j, yb)
+        _interp_row(t, y, ts[m], lags, -h, j, yc)
+        for i in range(nl):
+            x = c[m] - ya[i]
+            u[m, i] = (yb[i] - yc[i]) / (2 * h) / v[m]
+            if m > 0:
+                dd = x - prev[i]
+                if not abs(dd) < np.pi:
+                    md = np.mod(dd + np.pi, 2 * np.pi) - np.pi
+                    if md == -np.pi and dd > 0:
+                        md = np.pi
+                    corr[i] += md - dd
+            prev[i] = x
+            d[m, i] = x + corr[i]
+    return d, u
+
+
+@njit(cache=True, nogil=True)
+def _course_stats(d, u, lo, hi, j, w, blk, nblk, nk, coef, xa):  # pragma: no cover
+    """Per block of the fixes ``lo:hi``, per lag: the sums of ``r``, ``r^2``, ``u``,
+    ``u^2``, ``r u`` and the hat-basis products ``B^T r``, ``B^T u`` (fix ``m`` has the
+    weights ``1 - w[m]``, ``w[m]`` on the knots ``j[m]``, ``j[m] + 1``), where ``r`` is
+    ``d`` minus the baseline ``B coef + xa u`` (a fit close to the answer, so that no
+    sum of large squares cancels)."""
+    nl = d.shape[1]
+    sr = np.zeros((nblk, nl))
+    srr = np.zeros((nblk, nl))
+    su = np.zeros((nblk, nl))
+    suu = np.zeros((nblk, nl))
+    sru = np.zeros((nblk, nl))
+    br = np.zeros((nblk, nk, nl))
+    bu = np.zeros((nblk, nk, nl))
+    for m in range(lo, hi):
+        b = blk[m]
+        k = j[m]
+        w1 = w[m]
+        w0 = 1.0 - w1
+        for i in range(nl):
+            um = u[m, i]
+            r = d[m, i] - (w0 * coef[k, i] + w1 * coef[k + 1, i]) - xa[i] * um
+            sr[b, i] += r
+            srr[b, i] += r * r
+            su[b, i] += um
+            suu[b, i] += um * um
+            sru[b, i] += r * um
+            br[b, k, i] += w0 * r
+            br[b, k + 1, i] += w1 * r
+            bu[b, k, i] += w0 * um
+            bu[b, k + 1, i] += w1 * um
+    return sr, srr, su, suu, sru, br, bu
+
+
+# --- the latency jackknife from per-block sums --------------------------------------------
+# Every estimate of estimate_gps_latency (the whole drive and each leave-one-block-out
+# subset) is a function of sums over the fixes. One compiled pass over (fixes x lags) gives
+# those sums per block; a subset's sums are the sums of its blocks plus the few terms its
+# removed block changes (the fixes next to the hole, the course's unwrap step across it);
+# only a subset whose hat-basis knots move (first or last block left out) needs one more
+# pass over its fixes. The arithmetic per element is that of the reference path
+# (_speed_cost, _course_solve), so the result is the same to rounding (tests/
+# test_gpsvel_speed_oracle.py compares with the previous implementation).
+
+
+def _knots_of(ts: np.ndarray, knot_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(knots, j, w) of the hat basis over the span of ``ts``: fix ``m`` has the weights
+    ``1 - w[m]`` and ``w[m]`` on the knots ``j[m]`` and ``j[m] + 1``."""
+    span = float(ts[-1] - ts[0])
+    k = max(int(np.ceil(span / knot_s)), 1)
+    knots = ts[0] + np.linspace(0.0, span, k + 1)
+    j = np.clip(np.searchsorted(knots, ts, side="right") - 1, 0, k - 1)
+    w = np.clip((ts - knots[j]) / (knots[j + 1] - knots[j]), 0.0, 1.0)
+    return knots, j, w
+
+
+def _solve_sums(j, w, nk: int, cnt: int, rr, uu, ru, rb, ub):
+    """(cost per lag, x_a per lag, drift coefficients (knots, lags)) of the least squares
+    ``r ~ B c + x_a u`` from its sums (``rr`` = sum r^2, ``uu``, ``ru``, ``rb`` = B^T r,
+    ``ub`` = B^T u; ``j, w`` of the fixes for B^T B); the drift projected out through the
+    tridiagonal normal matrix (Frisch-Waugh), as :func:`_course_solve_banded`. None when
+    that matrix is (near) singular."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+
+    w0 = 1.0 - w
+    diag = np.bincount(j, w0 * w0, nk) + np.bincount(j + 1, w * w, nk)
+    off = np.bincount(j, w0 * w, nk)[:-1]
+    empty = diag == 0.0
+    diag[empty] = 1.0
+    ab = np.zeros((2, nk))
+    ab[0, 1:] = off
+    ab[1] = diag
+    try:
+        fac = cholesky_banded(ab, lower=False)
+    except np.linalg.LinAlgError:
+        return None
+    piv = fac[1] ** 2
+    if not np.all(np.isfinite(piv)) or piv.min() < 1e-9 * piv.max():
+        return None
+    nl = rr.size
+    rhs = np.concatenate([rb, ub], axis=1)
+    rhs[empty] = 0.0
+    sol = cho_solve_banded((fac, False), rhs)
+    cr, cu = sol[:, :nl], sol[:, nl:]
+    rr_p = rr - np.sum(rhs[:, :nl] * cr, axis=0)
+    uu_p = uu - np.sum(rhs[:, nl:] * cu, axis=0)
+    ru_p = ru - np.sum(rhs[:, :nl] * cu, axis=0)
+    xa = np.where(uu_p > 0, ru_p / np.where(uu_p > 0, uu_p, 1.0), 0.0)
+    cost_sq = np.maximum((rr_p - 2.0 * xa * ru_p + xa * xa * uu_p) / cnt, 0.0)
+    return np.sqrt(cost_sq), xa, cr - xa[None, :] * cu
+
+
+def _unwrap_step(dd: np.ndarray) -> np.ndarray:
+    """np.unwrap's correction of the steps ``dd`` (0 where ``|dd| < pi``)."""
+    jump = ~(np.abs(dd) < np.pi)
+    out = np.zeros_like(dd)
+    if jump.any():
+        dj = dd[jump]
+        m = np.mod(dj - (-np.pi), 2 * np.pi) + (-np.pi)
+        np.copyto(m, np.pi, where=(m == -np.pi) & (dj > 0))
+        out[jump] = m - dj
+    return out
+
+
+def _block_ranges(idx: np.ndarray, m: int, blocks: int) -> np.ndarray:
+    """(blocks + 1,) positions in the sorted item indices ``idx`` where each of
+    :func:`_jackknife`'s ``blocks`` contiguous blocks of ``m`` items starts."""
+    edges = np.linspace(0, m, blocks + 1).astype(int)
+    return np.searchsorted(idx, edges, side="left")
+
+
+def _jackknife_se(est: list[float]) -> float:
+    """The block-jackknife standard error of the finite leave-one-block-out estimates
+    (NaN when fewer than 3)."""
+    e = np.asarray([x for x in est if np.isfinite(x)], float)
+    if e.size < 3:
+        return float("nan")
+    k = e.size
+    return float(np.sqrt((k - 1) / k * np.sum((e - e.mean()) ** 2)))
+
+
+def _speed_keep(tk: np.ndarray, sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(fixes :func:`_speed_cost` compares, GPS speed derivative at every fix)."""
+    dg = np.gradient(sk, tk)
+    keep = np.concatenate([[False], np.diff(tk) < 1.6 * np.median(np.diff(tk))])
+    keep[:-1] &= keep[1:]
+    moving = sk > 1.0
+    keep &= moving & np.concatenate([[False], moving[:-1]]) & np.concatenate([moving[1:], [False]])
+    keep[[0, -1]] = False
+    return keep, dg
+
+
+def _grad_coefs(tk: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray]:
+    """np.gradient's interior coefficients along ``tk``, aligned with the fixes (uniform
+    spacing: the spacing in the first array, as numpy then uses its other formula)."""
+    dx = np.diff(tk)
+    if (dx == dx[0]).all():
+        return True, dx[:1].copy(), dx[:1].copy(), dx[:1].copy()
+    dx1, dx2 = dx[:-1], dx[1:]
+    a = np.zeros(tk.size)
+    b = np.zeros(tk.size)
+    c = np.zeros(tk.size)
+    a[1:-1] = -(dx2) / (dx1 * (dx1 + dx2))
+    b[1:-1] = (dx2 - dx1) / (dx1 * dx2)
+    c[1:-1] = dx1 / (dx2 * (dx1 + dx2))
+    return False, a, b, c
+
+
+def _speed_d_at(p: np.ndarray, rows: np.ndarray, tq: np.ndarray, ks: np.ndarray,
+                dg: np.ndarray) -> np.ndarray:
+    """(len(ks), lags) the ``D`` of :func:`_speed_rows` at the positions ``ks`` (all in
+    1..n-2) of the fix sequence ``rows`` (rows of ``p``, stamps ``tq``, GPS derivative
+    ``dg``), with numpy's formulas for that sequence."""
+    n = rows.size
+
+    def spd(k: np.ndarray) -> np.ndarray:
+        kk = np.clip(k, 1, n - 2)
+        return (p[rows[kk + 1]] - p[rows[kk - 1]]) / (tq[kk + 1] - tq[kk - 1])[:, None]
+
+    uniform, ga, gb, gc = _grad_coefs(tq)
+    sm, s0, sp = spd(ks - 1), spd(ks), spd(ks + 1)
+    if uniform:
+        di = (sp - sm) / (2.0 * ga[0])
+    else:
+        di = ga[ks][:, None] * sm + gb[ks][:, None] * s0 + gc[ks][:, None] * sp
+    return di - dg[ks][:, None]
+
+
+def _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks: int):
+    """(latency from the speed, its block-jackknife std) of :func:`estimate_gps_latency`
+    (NaN, NaN when not observable)."""
+    nan = float("nan")
+    rows_g = np.flatnonzero(ok_sp)
+    tk, sk = tg[rows_g], sg[rows_g]
+    m = tk.size
+    if m < 20:
+        return nan, nan
+    keep_f, dg_f = _speed_keep(tk, sk)
+    if keep_f.sum() < 20 or np.std(dg_f[keep_f]) < 0.05:
+        return nan, nan
+    a = np.asarray(acc, float)
+    pos = cumulative_trapezoid(cumulative_trapezoid(a, t, initial=0.0), t, initial=0.0)
+    starts = _block_ranges(rows_g, tg.size, blocks)
+    blk = np.repeat(np.arange(blocks), np.diff(starts))
+    uniform, ga, gb, gc = _grad_coefs(tk)
+    j0 = np.searchsorted(t, tk - lags[-1] - 1e-3, side="right") - 1
+    p, s1b, s2b = _speed_rows(t, pos, tk, lags, j0, uniform, ga, gb, gc, dg_f, keep_f,
+                              blk, blocks)
+
+    def cost(s1: np.ndarray, s2: np.ndarray, n: int) -> float:
+        mean = s1 / n
+        return _parabola_min(lags, np.sqrt(np.maximum(s2 / n - mean * mean, 0.0)))
+
+    full = cost(s1b.sum(axis=0), s2b.sum(axis=0), int(keep_f.sum()))
+    if not np.isfinite(full):
+        return nan, nan
+    all_rows = np.arange(m)
+    est = []
+    for b in range(blocks):
+        q0, q1 = int(starts[b]), int(starts[b + 1])
+        if q0 == q1:
+            est.append(full)
+            continue
+        rows_s = np.concatenate([all_rows[:q0], all_rows[q1:]])
+        n_s = rows_s.size
+        if n_s < 20:
+            est.append(nan)
+            continue
+        tks, sks = tk[rows_s], sk[rows_s]
+        keep_s, dg_s = _speed_keep(tks, sks)
+        if keep_s.sum() < 20 or np.std(dg_s[keep_s]) < 0.05:
+            est.append(nan)
+            continue
+        # positions whose comparison the hole (or the new end) changes
+        near = []
+        if q0 > 0 and q1 < m:
+            near.append(np.arange(q0 - 3, q0 + 3))
+        if q0 == 0:
+            near.append(np.arange(0, 3))
+        if q1 == m:
+            near.append(np.arange(n_s - 3, n_s))
+        near.append(np.flatnonzero(keep_s != keep_f[rows_s]))
+        ch = np.unique(np.concatenate(near))
+        ch = ch[(ch >= 0) & (ch < n_s)]
+        s1 = s1b.sum(axis=0) - s1b[b]
+        s2 = s2b.sum(axis=0) - s2b[b]
+        old = rows_s[ch]
+        old = old[keep_f[old]]
+        if old.size:
+            d_old = _speed_d_at(p, all_rows, tk, old, dg_f)
+            s1 = s1 - d_old.sum(axis=0)
+            s2 = s2 - (d_old * d_old).sum(axis=0)
+        new = ch[keep_s[ch]]
+        if new.size:
+            d_new = _speed_d_at(p, rows_s, tks, new, dg_s)
+            s1 = s1 + d_new.sum(axis=0)
+            s2 = s2 + (d_new * d_new).sum(axis=0)
+        est.append(cost(s1, s2, int(keep_s.sum())))
+    return full, _jackknife_se(est)
+
+
+def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
+    """(latency from the course, its block-jackknife std, antenna lever arm) of
+    :func:`estimate_gps_latency` (NaN where not observable)."""
+    nan = float("nan")
+    rows_c = np.flatnonzero(okc)
+    m = rows_c.size
+    if m < 20:
+        return nan, nan, nan
+    ts, c, v = tc[rows_c], cc[rows_c], vc[rows_c]
+    h = 0.5
+    # the yaw rate at the middle lag, exactly as _course_signals has it (the turns test)
+    tq = ts - lags[lags.size // 2]
+    w_mid = (np.interp(tq + h, ty, yy) - np.interp(tq - h, ty, yy)) / (2 * h)
+    if float(np.std(w_mid)) < 0.02:
+        return nan, nan, nan
+    j0 = np.searchsorted(ty, ts - lags[-1] - h - 1e-3, side="right") - 1
+    d, u = _course_rows(ty, yy, ts, c, v, lags, h, j0)
+    starts = _block_ranges(rows_c, tc.size, blocks)
+    blk = np.repeat(np.arange(blocks), np.diff(starts))
+    zero_blk = np.zeros(m, np.int64)
+    nl = lags.size
+
+    def direct(sel: np.ndarray):  # the reference solvers, when the banded one declines
+        dd = unwrap(np.ascontiguousarray(d[sel].T), axis=1)
+        uu = np.ascontiguousarray(u[sel].T)
+        out = _course_solve_banded(dd, uu, ts[sel], _DRIFT_KNOT_S)
+        return out if out is not None else _course_solve_lstsq(dd, uu, ts[sel], lags,
+                                                                _DRIFT_KNOT_S)
+
+    def lag_of(cost: np.ndarray) -> float:
+        return _parabola_min(lags, cost)
+
+    knots, j, w = _knots_of(ts, _DRIFT_KNOT_S)
+    nk = knots.size
+    # pass 1: the fit of the whole drive (a baseline); pass 2: the sums of its residuals
+    st = _course_stats(d, u, 0, m, j, w, zero_blk, 1, nk, np.zeros((nk, nl)), np.zeros(nl))
+    fit0 = _solve_sums(j, w, nk, m, st[1][0], st[3][0], st[4][0], st[5][0], st[6][0])
+    if fit0 is None:
+        full_cost, full_xa = direct(np.ones(m, bool))
+        l_co = lag_of(full_cost)
+        x_a = float(np.interp(l_co, lags, full_xa)) if np.isfinite(l_co) else nan
+        if not np.isfinite(l_co):
+            return nan, nan, nan
+        est = []
+        for b in range(blocks):
+            sel = np.ones(m, bool)
+            sel[starts[b]:starts[b + 1]] = False
+            if sel.sum() < 20 or float(np.std(w_mid[sel])) < 0.02:
+                est.append(nan)
+            else:
+                est.append(lag_of(direct(sel)[0]))
+        return l_co, _jackknife_se(est), x_a
+    _, xa0, c0 = fit0
+    sr, srr, su, suu, sru, br, bu = _course_stats(d, u, 0, m, j, w, blk, blocks, nk, c0, xa0)
+    tot = [a.sum(axis=0) for a in (sr, srr, su, suu, sru, br, bu)]
+    fit1 = _solve_sums(j, w, nk, m, tot[1], tot[3], tot[4], tot[5], tot[6])
+    if fit1 is None:  # pragma: no cover - pass 1 solved the same matrix
+        return nan, nan, nan
+    full_cost, xa_r, c_r = fit1
+    full_xa = xa0 + xa_r
+    coef_full = c0 + c_r
+    l_co = lag_of(full_cost)
+    if not np.isfinite(l_co):
+        return nan, nan, nan
+    x_a = float(np.interp(l_co, lags, full_xa))
+    w0 = 1.0 - w
+    est = []
+    for b in range(blocks):
+        q0, q1 = int(starts[b]), int(starts[b + 1])
+        if q0 == q1:
+            est.append(l_co)
+            continue
+        sel = np.ones(m, bool)
+        sel[q0:q1] = False
+        n_s = m - (q1 - q0)
+        if n_s < 20 or float(np.std(w_mid[sel])) < 0.02:
+            est.append(nan)
+            continue
+        if 0 < q0 and q1 < m:  # same span, same knots: the sums of the other blocks
+            s_rr = tot[1] - srr[b]
+            s_uu = tot[3] - suu[b]
+            s_ru = tot[4] - sru[b]
+            s_rb = tot[5] - br[b]
+            s_ub = tot[6] - bu[b]
+            # unwrapped without the block, the fixes after the hole move by 2 pi k
+            delta = _unwrap_step(d[q1] - d[q0 - 1])
+            if np.any(delta != 0.0):
+                n_post = m - q1
+                sr_post = sr[b + 1:].sum(axis=0)
+                su_post = su[b + 1:].sum(axis=0)
+                b1_post = (np.bincount(j[q1:], w0[q1:], nk)
+                           + np.bincount(j[q1:] + 1, w[q1:], nk))
+                s_rr = s_rr + 2.0 * delta * sr_post + delta * delta * n_post
+                s_ru = s_ru + delta * su_post
+                s_rb = s_rb + b1_post[:, None] * delta[None, :]
+            fit = _solve_sums(j[sel], w[sel], nk, n_s, s_rr, s_uu, s_ru, s_rb, s_ub)
+            est.append(lag_of(fit[0]) if fit is not None else lag_of(direct(sel)[0]))
+            continue
+        # first or last block left out: the span, so the knots, change; one pass over the
+        # rest with the whole drive's fit (evaluated at the new knots) as the baseline
+        lo, hi = (q1, m) if q0 == 0 else (0, q0)
+        kn_s, j_s, w_s = _knots_of(ts[lo:hi], _DRIFT_KNOT_S)
+        nks = kn_s.size
+        jk = np.clip(np.searchsorted(knots, kn_s, side="right") - 1, 0, nk - 2)
+        wk = np.clip((kn_s - knots[jk]) / (knots[jk + 1] - knots[jk]), 0.0, 1.0)
+        base = (1.0 - wk)[:, None] * coef_full[jk] + wk[:, None] * coef_full[jk + 1]
+        jj = np.zeros(m, np.int64)
+        ww = np.zeros(m)
+        jj[lo:hi], ww[lo:hi] = j_s, w_s
+        st = _course_stats(d, u, lo, hi, jj, ww, zero_blk, 1, nks, base, full_xa)
+        fit = _solve_sums(j_s, w_s, nks, n_s, st[1][0], st[3][0], st[4][0], st[5][0],
+                          st[6][0])
+        est.append(lag_of(fit[0]) if fit is not None else lag_of(direct(sel)[0]))
+    return l_co, _jackknife_se(est), x_a
+
+
 def _jackknife(fn, m: int, blocks: int) -> float:
     """Block-jackknife standard error of ``fn(keep_mask)`` over ``blocks`` contiguous
     blocks of ``m`` items (NaN when fewer than 3 leave-one-block-out estimates exist)."""
@@ -465,11 +939,7 @@ def _jackknife(fn, m: int, blocks: int) -> float:
         e = fn(keep)
         if np.isfinite(e):
             est.append(e)
-    if len(est) < 3:
-        return float("nan")
-    est = np.asarray(est)
-    k = est.size
-    return float(np.sqrt((k - 1) / k * np.sum((est - est.mean()) ** 2)))
+    return _jackknife_se(est)
 
 
 def estimate_gps_latency(
@@ -508,28 +978,21 @@ def estimate_gps_latency(
     acc = np.asarray(acc_forward_mps2, float)
     sg = gps_speed_at(tg, gps, max_gap_s=max_gap_s) if tg.size >= 2 else np.zeros(0)
 
-    # every estimate (the whole drive and each jackknife subset) uses the same per-fix
-    # interpolations: computed once, then the columns of the subset are picked
+    # every estimate (the whole drive and each jackknife subset) from per-block sums of
+    # one compiled pass over (fixes x lags): see _speed_latency_jackknife and
+    # _course_latency_jackknife
     lags = np.arange(-max_lag_s, max_lag_s + 0.5 * _STEP_S, _STEP_S)
     ok_sp = (_speed_ok(t, tg, sg, max_lag_s) if t.size >= 2 and tg.size >= 3
              else np.zeros(tg.size, bool))
-    p_sp = _speed_positions(t, acc, tg[ok_sp], lags) if ok_sp.sum() >= 20 else None
-
-    def speed_est(keep: np.ndarray) -> float:
-        sel = keep & ok_sp
-        if p_sp is None or sel.sum() < 20:
-            return nan
-        return _speed_cost(tg[sel], sg[sel], p_sp[:, keep[ok_sp]], lags)
-
-    l_sp = speed_est(np.ones(tg.size, bool)) if tg.size >= 3 else nan
-    s_sp = _jackknife(speed_est, tg.size, blocks) if np.isfinite(l_sp) else nan
+    l_sp, s_sp = _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks)
 
     if yaw_rel is None:
         gz = np.asarray(imu.gyro_b[:, 2], float)
         ok = np.isfinite(gz)
         if ok.sum() >= 2:
-            gz = np.interp(t, t[ok], gz[ok])
             dt = np.diff(t)
+            if not (ok.all() and np.all(dt > 0)):  # else np.interp(t, t, gz) is gz
+                gz = np.interp(t, t[ok], gz[ok])
             dt = np.where((dt > 1.0) | (dt < 0), 0.0, dt)
             yaw_rel = np.concatenate([[0.0], np.cumsum(0.5 * (gz[1:] + gz[:-1]) * dt)])
     l_co = x_a = s_co = nan
@@ -540,33 +1003,14 @@ def estimate_gps_latency(
 
         yr = np.asarray(yaw_rel, float)
         ok_y = np.isfinite(yr)
-        okc = np.zeros(tc.size, bool)
         if ok_y.sum() >= 2:
-            ty, yy = t[ok_y], unwrap(yr[ok_y])
+            ty, yy = t[ok_y], (yr if ok_y.all() else yr[ok_y])
+            if not np.all(np.abs(np.diff(yy)) < np.pi):  # else unwrap is the identity
+                yy = unwrap(yy)
             okc = (np.isfinite(cc) & np.isfinite(vc) & (vc > 0.5)
                    & (tc - max_lag_s - 0.5 >= ty[0]) & (tc + max_lag_s + 0.5 <= ty[-1]))
-            yq, wq = _course_signals(ty, yy, tc[okc], lags)
-            dq = _wrap_diff(cc[okc], yq)
-            ezq = np.exp(1j * dq)
-
-        def course_fit(keep: np.ndarray):
-            sel = keep & okc
-            if sel.sum() < 20:
-                return None
-            cols = keep[okc]
-            return _course_solve(dq[:, cols], wq[:, cols], tc[sel], vc[sel], lags, True,
-                                 _DRIFT_KNOT_S, ezq[:, cols])
-
-        def course_est(keep: np.ndarray) -> float:
-            fit = course_fit(keep)
-            return nan if fit is None else _parabola_min(lags, fit[0])
-
-        fit = course_fit(np.ones(tc.size, bool))
-        if fit is not None:
-            l_co = _parabola_min(lags, fit[0])
-            if np.isfinite(l_co):
-                x_a = float(np.interp(l_co, lags, fit[1]))
-        s_co = _jackknife(course_est, tc.size, blocks) if np.isfinite(l_co) else nan
+            l_co, s_co, x_a = _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags,
+                                                         blocks)
 
     est = [(v, max(s, min_std_s)) for v, s in ((l_sp, s_sp), (l_co, s_co))
            if np.isfinite(v) and np.isfinite(s)]
