@@ -744,3 +744,37 @@ def test_gap_dilation_equals_the_convolution(mask, half):
     if width > m.size:  # np.convolve "same" keeps the longer input's length
         ref = (np.convolve(m.astype(float), np.ones(width), "full") > 0)[half: half + m.size]
     assert np.array_equal(_dilate(m, width), ref)
+
+
+def test_normal_equation_solver_equals_svd_least_squares():
+    """The Cholesky solve of the gps_ls normal equations equals numpy's SVD least squares
+    on well-posed systems, and gives the SVD's minimum-norm answer on a singular one (a
+    knot with no observation and no penalty row)."""
+    from imunav.velocity import _solve_normal
+
+    rng = np.random.default_rng(5)
+    for k in (3, 40, 400):
+        a = rng.normal(size=(3 * k, k))
+        a /= np.linalg.norm(a, axis=0)
+        ata, atb = a.T @ a, a.T @ rng.normal(size=3 * k)
+        np.testing.assert_allclose(_solve_normal(ata, atb),
+                                   np.linalg.lstsq(ata, atb, rcond=None)[0], rtol=1e-8)
+    a = rng.normal(size=(60, 6))
+    a[:, 3] = 0.0  # a column without data
+    ata, atb = a.T @ a, a.T @ rng.normal(size=60)
+    ref = np.linalg.lstsq(ata, atb, rcond=None)[0]
+    np.testing.assert_allclose(_solve_normal(ata, atb), ref, atol=1e-12)
+    assert ref[3] == pytest.approx(0.0, abs=1e-12)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.floats(-50, 50), min_size=1, max_size=200),
+       st.lists(st.floats(-60, 60), min_size=1, max_size=20), st.booleans())
+def test_count_of_edges_equals_searchsorted(ts, edges, sort_t):
+    """The cumulative-count binning equals np.searchsorted(edges, t, 'right'), sorted
+    stamps or not, with ties on the edges."""
+    from imunav.velocity import _count_le
+
+    e = np.sort(np.array(edges + ts[:2]))  # some edges exactly on samples
+    t = np.sort(np.array(ts)) if sort_t else np.array(ts)
+    assert np.array_equal(_count_le(e, t), np.searchsorted(e, t, side="right"))

@@ -523,6 +523,34 @@ def _close_segments(t, a_corr, still, bias):
     return bias + extra
 
 
+def _count_le(edges: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(N,) int: how many of the sorted ``edges`` are <= each ``t`` (=
+    ``np.searchsorted(edges, t, side="right")``); for sorted ``t`` (IMU stamps) from the
+    few positions of the edges in ``t`` and one cumulative sum instead of a binary search
+    per sample."""
+    if t.shape[0] < 2 or not bool(np.all(t[1:] >= t[:-1])):
+        return np.searchsorted(edges, t, side="right")
+    pos = np.searchsorted(t, edges, side="left")  # first sample at or after each edge
+    return np.cumsum(np.bincount(pos, minlength=t.shape[0] + 1)[: t.shape[0]])
+
+
+def _solve_normal(ata: np.ndarray, atb: np.ndarray) -> np.ndarray:
+    """Solve the (K x K, unit-diagonal) normal equations of the gps_ls fit by Cholesky
+    (K^3/3 flops; on a 7-hour drive K = 418: ~5 ms against ~90 ms for the SVD), falling
+    back to the SVD least squares (minimum norm) when the matrix is not clearly positive
+    definite: a Cholesky pivot below 1e-6 of the largest means cond > ~1e12."""
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+    try:
+        cf = cho_factor(ata, lower=False, check_finite=True)
+        piv = np.abs(np.diag(cf[0]))
+        if piv.min() > 1e-6 * piv.max():
+            return cho_solve(cf, atb)
+    except (LinAlgError, ValueError):
+        pass
+    return np.linalg.lstsq(ata, atb, rcond=None)[0]
+
+
 def _bias_gps_ls(t, a, still, tg, sg, s: VelocitySettings, dt: float):
     """Piecewise-constant bias (and scale) by least squares to GPS speed and stops.
 
@@ -590,7 +618,7 @@ def _bias_gps_ls(t, a, still, tg, sg, s: VelocitySettings, dt: float):
     ds = design @ sparse.diags(1.0 / norms)
     ata = (ds.T @ ds).toarray()
     atb = ds.T @ rhs
-    sol = np.linalg.lstsq(ata, atb, rcond=None)[0] / norms
+    sol = _solve_normal(ata, atb) / norms
     if s.gps_fit_scale:
         scale, c, b_k = float(sol[0]), float(sol[1]), sol[2:]
         if not (0.5 < scale < 2.0):
@@ -600,7 +628,7 @@ def _bias_gps_ls(t, a, still, tg, sg, s: VelocitySettings, dt: float):
         scale, c, b_k = 1.0, float(sol[0]), sol[1:]
     b_knots = np.concatenate([[0.0], b_k])
     bias_piece = np.diff(b_knots) / seg_len
-    piece = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, k - 1)
+    piece = np.clip(_count_le(knots, t) - 1, 0, k - 1)
     v = scale * big + c - np.interp(t, knots, b_knots)
     return bias_piece[piece] / scale, scale, v
 
