@@ -91,10 +91,27 @@ def bench_parsing(n: int) -> None:
         print(f"{name:58s} {count:9d} {t:9.4f} {count / t:12,.0f}")
 
 
-def bench_latency(seconds: float, stamp_process: bool = True) -> None:
+def _stallprobe():
+    """tests/drivers/_stallprobe.py (the machine-stall probe the e2e test uses)."""
+    from pathlib import Path
+
+    here = str(Path(__file__).resolve().parents[1] / "tests" / "drivers")
+    if here not in sys.path:
+        sys.path.insert(0, here)
+    import _stallprobe
+
+    return _stallprobe
+
+
+def bench_latency(seconds: float, stamp_process: bool = True, probe: bool = True,
+                  period_s: float = 0.0005) -> None:
     """Writer here, SerialLineSource (the recorder's reader: a stamping child process, or
-    with ``--thread`` the former reader thread) in a subprocess on a pty."""
+    with ``--thread`` the former reader thread) in a subprocess on a pty; with ``probe``
+    the machine-stall probe runs alongside and every late line is attributed (excused
+    when the machine stalled in its interval, else unexplained)."""
     import tty
+
+    from imunav.drivers.serialport import normal_priority, try_realtime
 
     m, s = os.openpty()
     tty.setraw(s)
@@ -113,6 +130,10 @@ print(" ".join(f"{{int(sl.line[1:].split(b',')[0])}}:{{sl.stamp_ns}}" for sl in 
 """
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
+    sp = _stallprobe().StallProbe(period_s=period_s).start() if probe else None
+    cfs = (_stallprobe().StallProbe(period_s=0.001, priority=0).start()
+           if os.environ.get("CFSPROBE") else None)
+    rt = try_realtime(20)  # as the emulators write: on time even on a busy machine
     n = int(seconds * 40)
     sent = np.zeros(n, dtype=np.int64)
     t0 = time.time_ns()
@@ -125,15 +146,32 @@ print(" ".join(f"{{int(sl.line[1:].split(b',')[0])}}:{{sl.stamp_ns}}" for sl in 
             os.write(m, b"$%d," % k + b"0" * 110 + b"\r\n")
         except BlockingIOError:
             pass
+    if rt:
+        normal_priority()
     got = [x.split(":") for x in p.communicate(timeout=seconds + 30)[0].split()]
+    pr = sp.stop() if sp is not None else None
     os.close(m)
-    d = np.array([(int(t) - sent[int(k)]) / 1e6 for k, t in got])
+    k_got = np.array([int(k) for k, _ in got], dtype=np.int64)
+    stamps = np.array([int(t) for _, t in got], dtype=np.int64)
+    d = (stamps - sent[k_got]) / 1e6
     pct = np.percentile(d, [50, 90, 95, 99, 100])
     how = "stamping process" if stamp_process else "reader thread"
     print(f"\nstamp latency over a pty ({how}), 40 Hz, {len(d)}/{n} lines received "
           f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     print("median {:.3f} ms, p90 {:.3f}, p95 {:.3f}, p99 {:.3f}, max {:.3f} ms".format(*pct))
     print(f"within 5 ms: {np.mean(d < 5) * 100:.1f} %")
+    if pr is not None:
+        sp_mod = _stallprobe()
+        print(pr.summary())
+        att = sp_mod.attribute(sent[k_got], stamps, pr.stalls)
+        print(att.summary())
+        if cfs is not None:
+            cr = cfs.stop()
+            print("SCHED_OTHER", cr.summary())
+            un = att.unexplained
+            a2 = sp_mod.attribute(sent[k_got][un], stamps[un], cr.stalls)
+            print("unexplained lines vs SCHED_OTHER stalls:", a2.summary())
+            print(np.round(att.latency_ms[un], 2))
 
 
 def main() -> None:
@@ -142,10 +180,18 @@ def main() -> None:
     ap.add_argument("--latency", action="store_true", help="also measure pty stamp latency")
     ap.add_argument("--thread", action="store_true",
                     help="--latency with the reader thread instead of the stamping process")
+    ap.add_argument("--no-probe", action="store_true",
+                    help="--latency without the machine-stall probe alongside")
+    ap.add_argument("--latency-only", action="store_true", help="skip the parsing benchmark")
+    ap.add_argument("--seconds", type=float, default=None, help="--latency duration, s")
+    ap.add_argument("--probe-period", type=float, default=0.5, help="probe sleep, ms")
     a = ap.parse_args()
-    bench_parsing(100_000 if a.quick else 1_000_000)
-    if a.latency:
-        bench_latency(5.0 if a.quick else 20.0, stamp_process=not a.thread)
+    if not a.latency_only:
+        bench_parsing(100_000 if a.quick else 1_000_000)
+    if a.latency or a.latency_only:
+        secs = a.seconds if a.seconds else (5.0 if a.quick else 20.0)
+        bench_latency(secs, stamp_process=not a.thread, probe=not a.no_probe,
+                      period_s=a.probe_period / 1e3)
 
 
 if __name__ == "__main__":
