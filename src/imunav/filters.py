@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from numba import njit
 from scipy import signal
 
 from .errors import ImunavError
@@ -25,6 +26,73 @@ __all__ = ["FilterKind", "lowpass", "highpass", "weighted_lowpass", "moving_aver
            "unwrap"]
 
 FilterKind = Literal["first", "butter"]
+
+_PI = np.pi
+_TWO_PI = 2.0 * np.pi
+_PAD = 3
+"""Odd padding of the zero-phase first-order filter (``filtfilt``'s ``padlen``)."""
+
+
+@njit(cache=True, nogil=True)
+def _filtfilt1_kernel(x, b0, b1, a1, zi):  # pragma: no cover (compiled)
+    """``signal.filtfilt([b0], [1, a1], x, padtype="odd", padlen=3)``, the same steps in
+    the same order: the odd extension, scipy's direct form II transposed recursion
+    (``y = z + b0 x``, ``z = x b1 - y a1``, ``b1 = 0`` the zero-padded numerator) started
+    at ``zi`` times the first value, forwards then backwards. Needs ``len(x) > 3``."""
+    n = x.shape[0]
+    m = n + 2 * _PAD
+    y = np.empty(m)
+    x0 = 2 * x[0]
+    xn = 2 * x[n - 1]
+    for k in range(_PAD):
+        y[k] = x0 - x[_PAD - k]
+        y[n + _PAD + k] = xn - x[n - 2 - k]
+    for i in range(n):
+        y[_PAD + i] = x[i]
+    z = zi * y[0]
+    for i in range(m):
+        v = y[i]
+        out = z + b0 * v
+        z = v * b1 - out * a1
+        y[i] = out
+    z = zi * y[m - 1]
+    for i in range(m - 1, -1, -1):
+        v = y[i]
+        out = z + b0 * v
+        z = v * b1 - out * a1
+        y[i] = out
+    return y[_PAD: _PAD + n].copy()
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _unwrap_kernel(a):  # pragma: no cover (compiled)
+    """``np.unwrap(a)`` of a 1-D float64 array bit for bit: numpy's correction of each step
+    of at least pi (or NaN), then ``a + cumsum(correction)`` (a sequential sum over exact
+    zeros elsewhere, so added one stretch at a time). The steps are found branch-free and
+    the remainder is taken in a separate loop over them (no slow fmod in the main loop)."""
+    n = a.shape[0]
+    jumps = np.empty(n, np.int64)
+    nj = 0
+    for k in range(n - 1):
+        jumps[nj] = k
+        nj += not (abs(a[k + 1] - a[k]) < _PI)
+    out = np.empty(n)
+    out[0] = a[0]
+    cum = 0.0
+    pos = 1
+    for j in range(nj):
+        k = jumps[j]
+        for i in range(pos, k + 1):
+            out[i] = a[i] + cum
+        dd = a[k + 1] - a[k]
+        m = (dd - (-_PI)) % _TWO_PI + (-_PI)
+        if m == -_PI and dd > 0:
+            m = _PI
+        cum += m - dd
+        pos = k + 1
+    for i in range(pos, n):
+        out[i] = a[i] + cum
+    return out
 
 
 def _check(cutoff_hz: float, fs_hz: float) -> None:
@@ -60,7 +128,10 @@ def lowpass(
         a = 1.0 - np.exp(-2.0 * np.pi * cutoff_hz / fs_hz)
         b_coef, a_coef = np.array([a]), np.array([1.0, a - 1.0])
         if zero_phase and n > 6:
-            return signal.filtfilt(b_coef, a_coef, x, padtype="odd", padlen=min(n - 1, 3 * 1))
+            # filtfilt(b, a, x, padtype="odd", padlen=3) in one compiled pass
+            zi = float(signal.lfilter_zi(b_coef, a_coef)[0])
+            return _filtfilt1_kernel(np.ascontiguousarray(x), float(b_coef[0]), 0.0,
+                                     float(a_coef[1]), zi)
         zi = signal.lfilter_zi(b_coef, a_coef) * x[0]
         return signal.lfilter(b_coef, a_coef, x, zi=zi)[0]
     if kind == "butter":
@@ -164,6 +235,8 @@ def unwrap(p: np.ndarray, axis: int = -1) -> np.ndarray:
     a = np.asarray(p)
     if a.dtype != np.float64 or a.ndim == 0 or a.shape[axis] < 2:
         return np.unwrap(a, axis=axis)
+    if a.ndim == 1:
+        return _unwrap_kernel(np.ascontiguousarray(a))
     dd = np.diff(a, axis=axis)
     ad = np.abs(dd)
     sl = [slice(None)] * a.ndim

@@ -83,10 +83,21 @@ _TWO_PI = 2.0 * np.pi
 # expressions in the same order (IEEE, no fastmath), so the results are numpy's bit for bit
 # except where a comment says otherwise. error_model="numpy": x / 0 gives inf/NaN as numpy
 # does, instead of raising.
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _neumaier(total, comp, v):  # pragma: no cover (compiled)
+    t = total + v
+    if abs(total) >= abs(v):
+        comp += (total - t) + v
+    else:
+        comp += (v - t) + total
+    return t, comp
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled)
-    """``first``: d = wrap_rad(a - b), and the sums of sin d and cos d over the finite
-    samples (with ``use_w``: and ``w > 0``) and their count; else wrap_rad(a - ref) + ref.
+    """``first``: d = wrap_rad(a - b) and ``sums`` = [sum sin d, sum cos d, count] over the
+    finite samples, then the same over the finite samples with ``w > 0`` (``use_w``);
+    else: wrap_rad(a - ref) + ref (``b`` unused, no sums).
 
     ``wrap_rad(x) = pi - mod(pi - x, 2 pi)`` as numpy computes it, bit for bit: the fast
     branches are the cases where ``pi - x`` is within one period of [0, 2 pi) (numpy's
@@ -111,34 +122,33 @@ def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled
     for k in range(ns):
         i = slow[k]
         out[i] = _PI - (_PI - (a[i] - b[i] if first else a[i] - ref)) % _TWO_PI
-    ss = 0.0
-    cs = 0.0
-    ess = 0.0
-    ecs = 0.0
-    cnt = 0
+    sums = np.zeros(6)
     if not first:
         for i in range(n):
             out[i] += ref
-        return out, ss, cs, cnt
+        return out, sums
+    ss = cs = ess = ecs = 0.0
+    ssw = csw = essw = ecsw = 0.0
+    cnt = cntw = 0
     for i in range(n):
         v = out[i]
-        if np.isfinite(v) and (not use_w or w[i] > 0):
+        if np.isfinite(v):
             sv = np.sin(v)
-            t = ss + sv
-            if abs(ss) >= abs(sv):
-                ess += (ss - t) + sv
-            else:
-                ess += (sv - t) + ss
-            ss = t
             cv = np.cos(v)
-            t = cs + cv
-            if abs(cs) >= abs(cv):
-                ecs += (cs - t) + cv
-            else:
-                ecs += (cv - t) + cs
-            cs = t
+            ss, ess = _neumaier(ss, ess, sv)
+            cs, ecs = _neumaier(cs, ecs, cv)
             cnt += 1
-    return out, ss + ess, cs + ecs, cnt
+            if use_w and w[i] > 0:
+                ssw, essw = _neumaier(ssw, essw, sv)
+                csw, ecsw = _neumaier(csw, ecsw, cv)
+                cntw += 1
+    sums[0] = ss + ess
+    sums[1] = cs + ecs
+    sums[2] = cnt
+    sums[3] = ssw + essw
+    sums[4] = csw + ecsw
+    sums[5] = cntw
+    return out, sums
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -174,49 +184,90 @@ def _gradient_kernel(f, x):  # pragma: no cover (compiled)
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _block_stats_kernel(x, w, nwin):  # pragma: no cover (compiled)
-    """(mean, std) (nwin, k) of consecutive ``w``-sample blocks of ``x`` (N, k), NaN
-    skipped (``np.nanmean`` / ``np.nanstd``: mean, then the mean squared deviation; NaN
-    for an all-NaN block). Sequential sums: equal to numpy's to rounding (~1e-16)."""
+    """(mean, std) (nwin, k) of consecutive ``w``-sample blocks of each column of ``x``
+    (N, k), NaN skipped (``np.nanmean`` / ``np.nanstd``: the mean, then the mean squared
+    deviation from it; NaN for an all-NaN block). Sequential sums: equal to numpy's to
+    rounding (~1e-16), which only matters against the thresholds, exactly at them."""
     k = x.shape[1]
     mean = np.empty((nwin, k))
     std = np.empty((nwin, k))
-    s = np.empty(k)
-    q = np.empty(k)
-    c = np.empty(k, np.int64)
-    for blk in range(nwin):
-        i0 = blk * w
-        s[:] = 0.0
-        q[:] = 0.0
-        c[:] = 0
-        for i in range(i0, i0 + w):
-            for j in range(k):
+    for j in range(k):
+        for blk in range(nwin):
+            i0 = blk * w
+            s = 0.0
+            c = 0
+            for i in range(i0, i0 + w):
                 v = x[i, j]
-                if not np.isnan(v):
-                    s[j] += v
-                    c[j] += 1
-        for j in range(k):
-            s[j] = s[j] / c[j] if c[j] > 0 else np.nan
-        for i in range(i0, i0 + w):
-            for j in range(k):
+                if v == v:  # not NaN
+                    s += v
+                    c += 1
+            if c == 0:
+                mean[blk, j] = np.nan
+                std[blk, j] = np.nan
+                continue
+            m = s / c
+            q = 0.0
+            for i in range(i0, i0 + w):
                 v = x[i, j]
-                if not np.isnan(v):
-                    d = v - s[j]
-                    q[j] += d * d
-        for j in range(k):
-            mean[blk, j] = s[j]
-            std[blk, j] = np.sqrt(q[j] / c[j]) if c[j] > 0 else np.nan
+                if v == v:
+                    q += (v - m) * (v - m)
+            mean[blk, j] = m
+            std[blk, j] = np.sqrt(q / c)
     return mean, std
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _disturbed_kernel(size, radius, rel_tol, bad_in, psi_s, t, rate_g, rate_tol,
+                      grow):  # pragma: no cover (compiled)
+    """The weights of :func:`disturbance_weights` from its pieces, in two passes: a sample
+    is bad when ``|size / radius - 1| > rel_tol``, ``bad_in`` (if given: the dip test) or
+    ``|gradient(psi_s, t) - rate_g| > rate_tol`` (NaN compares False, as in numpy); bad
+    samples are grown by ``grow`` each side (what ``np.convolve(bad, ones(2 grow + 1),
+    "same") > 0.5`` marks: the distance to the nearest bad sample is at most ``grow``);
+    the weight is 0 there and where ``size`` is not finite, else 1."""
+    n = size.shape[0]
+    rate_m = _gradient_kernel(psi_s, t)
+    has_in = bad_in.shape[0] == n
+    bad = np.empty(n, np.bool_)
+    nbad = 0
+    for i in range(n):
+        b = abs(size[i] / radius - 1.0) > rel_tol
+        b = b or abs(rate_m[i] - rate_g[i]) > rate_tol
+        if has_in:
+            b = b or bad_in[i]
+        bad[i] = b
+        nbad += b
+    out = np.empty(n)
+    last = -n - grow - 1  # the nearest bad sample before, and after
+    for i in range(n):
+        if bad[i]:
+            last = i
+        out[i] = 0.0 if (nbad > 0 and i - last <= grow) else 1.0
+    nxt = 2 * n + grow + 1
+    for i in range(n - 1, -1, -1):
+        if bad[i]:
+            nxt = i
+        if nbad > 0 and nxt - i <= grow:
+            out[i] = 0.0
+        if not np.isfinite(size[i]):
+            out[i] = 0.0
+    return out
+
+
 def _wrapped_difference(a: np.ndarray, b: np.ndarray, weights: np.ndarray | None = None
-                        ) -> tuple[np.ndarray, float, float, int]:
-    """(wrap_rad(a - b), sum sin, sum cos, count) over the finite (and ``weights > 0``)
-    samples; see :func:`_wrap_diff_kernel`."""
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """(wrap_rad(a - b), sums): see :func:`_wrap_diff_kernel`."""
     a = np.ascontiguousarray(a, dtype=float)
     b = np.ascontiguousarray(b, dtype=float)
     w = np.empty(0) if weights is None else np.ascontiguousarray(weights, dtype=float)
-    out, ss, cs, cnt = _wrap_diff_kernel(a, b, 0.0, w, True, weights is not None)
-    return out, float(ss), float(cs), int(cnt)
+    return _wrap_diff_kernel(a, b, 0.0, w, True, weights is not None)
+
+
+def _circ_ref(sums: np.ndarray, trusted: bool) -> float:
+    """The circular mean of :func:`_wrapped_difference`'s samples: the trusted ones when
+    asked and there are any, else every finite one; 0 without any."""
+    ss, cs, cnt = sums[3:6] if trusted and sums[5] > 0 else sums[0:3]
+    return float(np.arctan2(ss / cnt, cs / cnt)) if cnt else 0.0
 
 
 def _wrap_about(d: np.ndarray, ref: float) -> np.ndarray:
@@ -410,9 +461,14 @@ def complementary(
     magnetometer yaw is unwrapped consistently with the gyro yaw (its wrapped difference
     to the gyro yaw is unwrapped), so the result is continuous.
     """
-    kw = dict(kind=kind, order=order, zero_phase=zero_phase)
     g = np.asarray(yaw_gyro, float)
-    e = _mag_minus_gyro(yaw_mag, g)
+    return _complementary_e(_mag_minus_gyro(yaw_mag, g), g, fs_hz, cutoff_hz, kind=kind,
+                            order=order, zero_phase=zero_phase)
+
+
+def _complementary_e(e: np.ndarray, g: np.ndarray, fs_hz: float, cutoff_hz: float,
+                     **kw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`complementary` from ``e = _mag_minus_gyro(yaw_mag, g)``."""
     m = g + e  # psi_m on the gyro's branch
     lp_m = lowpass(_fill(m), fs_hz, cutoff_hz, **kw)
     hp_g = g - lowpass(g, fs_hz, cutoff_hz, **kw)
@@ -460,11 +516,8 @@ def _mag_minus_gyro(
     Two compiled passes (the wrapped difference with its sin/cos sums, then the wrap
     about the mean) instead of about ten numpy ones.
     """
-    d, ss, cs, cnt = _wrapped_difference(yaw_mag, yaw_gyro, weights)
-    if cnt == 0 and weights is not None:  # no trusted sample: every finite one
-        d, ss, cs, cnt = _wrapped_difference(yaw_mag, yaw_gyro)
-    ref = float(np.arctan2(ss / cnt, cs / cnt)) if cnt else 0.0
-    return _wrap_about(d, ref)
+    d, sums = _wrapped_difference(yaw_mag, yaw_gyro, weights)
+    return _wrap_about(d, _circ_ref(sums, weights is not None))
 
 
 def _fill(x: np.ndarray) -> np.ndarray:
@@ -521,38 +574,30 @@ def _disturbance_weights(
     m = np.asarray(mag_corr_b, float)
     h = np.hypot(m[:, 0], m[:, 1])
     size = h if magnitude == "horizontal" else np.hypot(h, m[:, 2])
-    missing = ~np.isfinite(size)
-    with np.errstate(invalid="ignore"):
-        bad = np.abs(size / radius_t - 1.0) > radius_rel_tol  # NaN compares False
-        if dip_rad is not None and np.isfinite(dip_rad):
-            bad |= np.abs(np.arctan2(m[:, 2], h) - dip_rad) > dip_tol_rad
+    bad_in = np.empty(0, bool)
+    if dip_rad is not None and np.isfinite(dip_rad):
+        with np.errstate(invalid="ignore"):
+            bad_in = np.abs(np.arctan2(m[:, 2], h) - dip_rad) > dip_tol_rad
     win = max(1, int(round(smooth_s * fs)))
     psi = _fill(_unwrap(np.asarray(yaw_mag, float)))
     psi_s = moving_average(psi, win)
-    rate_m = _gradient(psi_s, t)
     rate_g = moving_average(_fill(np.asarray(gyro_z, float)), win)
-    with np.errstate(invalid="ignore"):
-        bad |= np.abs(rate_m - rate_g) > rate_tol_rad_s
     g = int(round(grow_s * fs))
-    n = bad.shape[0]
+    n = size.shape[0]
+    if n >= 3 and t.shape == size.shape and 0 <= 2 * g + 1 <= n:
+        return _disturbed_kernel(np.ascontiguousarray(size), float(radius_t),
+                                 float(radius_rel_tol), bad_in, psi_s,
+                                 np.ascontiguousarray(t), rate_g, float(rate_tol_rad_s),
+                                 max(g, 0))
+    with np.errstate(invalid="ignore"):  # tiny inputs: the plain array version
+        bad = np.abs(size / radius_t - 1.0) > radius_rel_tol  # NaN compares False
+        if bad_in.shape[0] == n:
+            bad |= bad_in
+        bad |= np.abs(np.gradient(psi_s, t) - rate_g) > rate_tol_rad_s
     if g > 0 and bad.any():
-        if 2 * g + 1 <= n:
-            # np.convolve(bad, ones(2 g + 1), "same") > 0.5, i.e. any disturbed sample
-            # within g of this one, from a running count (integers: exact)
-            c = np.empty(n + 1, np.int64)
-            c[0] = 0
-            np.cumsum(bad, out=c[1:])
-            hi = np.empty(n, np.int64)
-            hi[: n - g] = c[g + 1:]
-            hi[n - g:] = c[n]
-            lo = np.empty(n, np.int64)
-            lo[:g] = 0
-            lo[g:] = c[: n - g]
-            bad = hi > lo
-        else:
-            k = np.ones(2 * g + 1)
-            bad = np.convolve(bad.astype(float), k, mode="same") > 0.5
-    return (~(bad | missing)).astype(float)
+        k = np.ones(2 * g + 1)
+        bad = np.convolve(bad.astype(float), k, mode="same") > 0.5
+    return (~(bad | ~np.isfinite(size))).astype(float)
 
 
 def adaptive_complementary(
@@ -572,10 +617,14 @@ def adaptive_complementary(
     (weight 0) do not pull the estimate: the gyro carries the heading through them.
     """
     g = np.asarray(yaw_gyro, float)
-    e = _fill(_mag_minus_gyro(yaw_mag, g, weights))
-    corr = weighted_lowpass(e, weights, fs_hz, cutoff_hz, kind=kind, order=order,
-                            zero_phase=zero_phase)
-    return g + corr
+    return _adaptive_e(_mag_minus_gyro(yaw_mag, g, weights), g, weights, fs_hz, cutoff_hz,
+                       kind=kind, order=order, zero_phase=zero_phase)
+
+
+def _adaptive_e(e: np.ndarray, g: np.ndarray, weights: np.ndarray, fs_hz: float,
+                cutoff_hz: float, **kw) -> np.ndarray:
+    """:func:`adaptive_complementary` from ``e = _mag_minus_gyro(yaw_mag, g, weights)``."""
+    return g + weighted_lowpass(_fill(e), weights, fs_hz, cutoff_hz, **kw)
 
 
 # --- GPS truth and scores ----------------------------------------------------------------
@@ -1110,11 +1159,18 @@ def estimate_headings(
     train_sel = _window(truth.stamp_s, train) if truth is not None else None
 
     filt = dict(kind=s.filter_kind, order=s.filter_order, zero_phase=s.zero_phase)
+    # psi_m - psi_g about its circular mean, once with every sample (the complementary
+    # filter) and once with the trusted ones (the adaptive one): one pass for both sums
+    d, sums = _wrapped_difference(yaw_m_unw, yaw_g, w_used)
+    ref_cf, ref_acf = _circ_ref(sums, False), _circ_ref(sums, True)
+    e_cf = _wrap_about(d, ref_cf)
+    e_acf = e_cf if ref_acf == ref_cf else _wrap_about(d, ref_acf)
+    del d
     acf_memo: dict[float, np.ndarray] = {}
 
     def acf(fc: float) -> np.ndarray:
         if fc not in acf_memo:
-            acf_memo[fc] = adaptive_complementary(yaw_m_unw, yaw_g, w_used, fs, fc, **filt)
+            acf_memo[fc] = _adaptive_e(e_acf, yaw_g, w_used, fs, fc, **filt)
         return acf_memo[fc]
 
     if s.cutoff_hz == "auto":
@@ -1138,7 +1194,8 @@ def estimate_headings(
     else:
         fc_used = float(s.cutoff_hz)
 
-    yaw_cf, lp_m, hp_g = complementary(yaw_m_unw, yaw_g, fs, fc_used, **filt)
+    yaw_cf, lp_m, hp_g = _complementary_e(e_cf, yaw_g, fs, fc_used, **filt)
+    del e_cf
     yaw_acf = acf(fc_used)
     yaw_imu = None
     if imu.ypr is not None and np.isfinite(imu.ypr[:, 0]).any():
