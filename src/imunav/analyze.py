@@ -51,6 +51,7 @@ __all__ = [
     "Truth",
     "Analysis",
     "Progress",
+    "AhrsHeading",
     "OutputFiles",
     "STAGES",
     "moving_mean_speed_mps",
@@ -200,7 +201,7 @@ class Analysis:
     heading: Any = None
     """The heading result (:mod:`imunav.heading`)."""
     ahrs: dict[str, Any] = field(default_factory=dict)
-    """Filter name -> :class:`imunav.ahrs.AhrsResult` on the driving run."""
+    """Filter name -> :class:`AhrsHeading` (the filter's heading) on the driving run."""
     velocity: Any = None
     """:class:`imunav.velocity.VelocityResult`."""
     dynamics: Any = None
@@ -547,8 +548,26 @@ def _stage_ahrs(driving: Recording, calibration: Any) -> dict[str, Any]:
     for name in ("madgwick", "mahony"):
         fn = getattr(ahrs, name, None)
         if fn is not None:
-            out[name] = fn(imu.acc_b, imu.gyro_b, mag, imu.stamp_s)
+            res = fn(imu.acc_b, imu.gyro_b, mag, imu.stamp_s)
+            out[name] = AhrsHeading(method=res.method, yaw=res.yaw, used_mag=res.used_mag,
+                                    counts=dict(res.counts))
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class AhrsHeading:
+    """What the analysis keeps of one AHRS filter run (:mod:`imunav.ahrs`): its heading.
+    The quaternions and Mahony's bias history, seven times the size, are not kept; run
+    :func:`imunav.ahrs.madgwick` / :func:`imunav.ahrs.mahony` for them."""
+
+    method: str
+    """'madgwick' or 'mahony' ('-imu' appended when run without magnetometer)."""
+    yaw: np.ndarray
+    """(N,) rad, clockwise from the calibrated field's north, in (-pi, pi]."""
+    used_mag: bool = True
+    """Whether the magnetometer was used."""
+    counts: dict[str, int] = field(default_factory=dict)
+    """Steps not fully used, by reason (see :class:`imunav.ahrs.AhrsResult`)."""
 
 
 def _stage_velocity(driving: Recording, settings: AnalyzeSettings, latency_s: float | None):
