@@ -450,3 +450,20 @@ def test_interp_row_is_np_interp_bit_for_bit():
         for m in range(ts.size):
             _interp_row(t, f, ts[m], lags, off, int(rng.integers(0, t.size)), out)
             np.testing.assert_array_equal(out, ref[m])
+
+
+def test_speed_pass_integrates_like_cumulative_trapezoid():
+    """The compiled speed pass's double integral is scipy's, bit for bit."""
+    from imunav.gpsvel import _speed_rows
+
+    rng = np.random.default_rng(4)
+    t = 1.7e9 + np.cumsum(rng.uniform(0.02, 0.03, 5000))
+    acc = rng.normal(size=t.size)
+    tk = t[100:4900:40]
+    lags = np.arange(-1.5, 1.5 + 0.01, 0.02)
+    one = np.ones(1)
+    *_, pos = _speed_rows(t, acc, tk, lags, np.zeros(tk.size, np.int64), True, one, one, one,
+                          np.zeros(tk.size), np.zeros(tk.size, bool),
+                          np.zeros(tk.size, np.int64), 1)
+    ref = cumulative_trapezoid(cumulative_trapezoid(acc, t, initial=0.0), t, initial=0.0)
+    np.testing.assert_array_equal(pos, ref)

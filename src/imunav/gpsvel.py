@@ -31,6 +31,7 @@ import numpy as np
 from numba import njit
 from scipy.integrate import cumulative_trapezoid
 
+from ._memo import RecordMemo
 from .filters import unwrap
 from .geo import meridian_convergence_rad
 from .model import GpsData, ImuData
@@ -74,9 +75,31 @@ def _convergence_rad(gps: GpsData) -> np.ndarray:
     return np.nan_to_num(conv, nan=0.0)
 
 
+_VELOCITY_MEMO = RecordMemo()
+"""GpsData -> {max_gap_s: (its arrays, GpsVelocity)}: the analysis asks for the velocity of
+one GPS record several times (the GPS stage, the latency, the stop mask, the heading)."""
+
+
 def gps_velocity(gps: GpsData, *, max_gap_s: float = 3.5) -> GpsVelocity:
-    """Velocity and course of every fix by central differences of the UTM track."""
-    t = np.asarray(gps.stamp_s, float)
+    """Velocity and course of every fix by central differences of the UTM track.
+
+    Computed once per record and gap setting (remembered while the record lives and holds
+    the same arrays); the arrays of the result are read-only for that reason."""
+    src = (gps.stamp_s, gps.utm_e_m, gps.utm_n_m, gps.lat_deg, gps.lon_deg, gps.utm_zone)
+    key = float(max_gap_s)
+    hit = _VELOCITY_MEMO.get(gps, key, src)
+    if hit is not RecordMemo.MISSING:
+        return hit
+    out = _gps_velocity(gps, max_gap_s=max_gap_s)
+    for a in (out.stamp_s, out.vel_e, out.vel_n, out.speed_mps, out.course_rad, out.repeated):
+        a.flags.writeable = False
+    _VELOCITY_MEMO.put(gps, key, src, out)
+    return out
+
+
+def _gps_velocity(gps: GpsData, *, max_gap_s: float) -> GpsVelocity:
+    """:func:`gps_velocity` without the memo."""
+    t = np.array(gps.stamp_s, float)
     e = np.asarray(gps.utm_e_m, float)
     n = np.asarray(gps.utm_n_m, float)
     m = t.shape[0]
@@ -490,12 +513,25 @@ def _interp_row(t, f, tm, lags, off, j, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _speed_rows(t, pos, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):  # pragma: no cover
-    """The speed signal of every fix and lag in one pass: ``P[m, i]`` = ``pos`` at
-    ``tk[m] - lags[i]`` (np.interp), and per block of fixes the sums of ``D`` and ``D^2``
+def _speed_rows(t, acc, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):  # pragma: no cover
+    """The speed signal of every fix and lag in one pass: ``pos`` = ``acc`` integrated
+    twice (as two ``cumulative_trapezoid``: the same terms, summed in the same order),
+    ``P[m, i]`` = ``pos`` at ``tk[m] - lags[i]`` (np.interp), and per block of fixes the sums of ``D`` and ``D^2``
     over the ``keep`` fixes, ``D`` = the GPS-style derivative of the GPS-style speed of
     ``P`` (as :func:`_speed_cost`: central differences, then ``np.gradient`` with the
     coefficients ``ga, gb, gc`` or, ``uniform``, ``ga[0]`` the spacing) minus ``dg``."""
+    n = t.size
+    pos = np.empty(n)
+    if n:
+        pos[0] = 0.0
+    vel = 0.0
+    s = 0.0
+    for k in range(n - 1):
+        dt = t[k + 1] - t[k]
+        v1 = vel + dt * (acc[k + 1] + acc[k]) / 2.0
+        s += dt * (v1 + vel) / 2.0
+        vel = v1
+        pos[k + 1] = s
     m_n, nl = tk.size, lags.size
     p = np.empty((m_n, nl))
     for m in range(m_n):
@@ -503,7 +539,7 @@ def _speed_rows(t, pos, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):
     s1 = np.zeros((nblk, nl))
     s2 = np.zeros((nblk, nl))
     if m_n < 3:
-        return p, s1, s2
+        return p, s1, s2, pos
     prev = np.empty(nl)
     cur = np.empty(nl)
     nxt = np.empty(nl)
@@ -533,7 +569,7 @@ def _speed_rows(t, pos, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):
         for i in range(nl):
             prev[i] = cur[i]
             cur[i] = nxt[i]
-    return p, s1, s2
+    return p, s1, s2, pos
 
 
 @njit(cache=True, nogil=True)
@@ -571,21 +607,20 @@ def _course_rows(t, y, ts, c, v, lags, h, j0):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _course_stats(d, u, lo, hi, j, w, blk, nblk, nk, coef, xa):  # pragma: no cover
-    """Per block of the fixes ``lo:hi``, per lag: the sums of ``r``, ``r^2``, ``u``,
-    ``u^2``, ``r u`` and the hat-basis products ``B^T r``, ``B^T u`` (fix ``m`` has the
-    weights ``1 - w[m]``, ``w[m]`` on the knots ``j[m]``, ``j[m] + 1``), where ``r`` is
-    ``d`` minus the baseline ``B coef + xa u`` (a fit close to the answer, so that no
-    sum of large squares cancels)."""
+def _course_stats(d, u, lo, hi, step, j, w, blk, nblk, nk, coef, xa):  # pragma: no cover
+    """Per block of the fixes ``lo:hi:step``, per lag: the sums of ``r^2``, ``u^2``,
+    ``r u`` and the hat-basis products ``B^T r``, ``B^T u`` (fix ``m`` has the weights
+    ``1 - w[m]``, ``w[m]`` on the knots ``j[m]``, ``j[m] + 1``; the sums of ``r`` and
+    ``u`` are those of ``B^T r``, ``B^T u`` over the knots), where ``r`` is ``d`` minus
+    the baseline ``B coef + xa u`` (a fit close to the answer, so that no sum of large
+    squares cancels)."""
     nl = d.shape[1]
-    sr = np.zeros((nblk, nl))
     srr = np.zeros((nblk, nl))
-    su = np.zeros((nblk, nl))
     suu = np.zeros((nblk, nl))
     sru = np.zeros((nblk, nl))
     br = np.zeros((nblk, nk, nl))
     bu = np.zeros((nblk, nk, nl))
-    for m in range(lo, hi):
+    for m in range(lo, hi, step):
         b = blk[m]
         k = j[m]
         w1 = w[m]
@@ -593,16 +628,14 @@ def _course_stats(d, u, lo, hi, j, w, blk, nblk, nk, coef, xa):  # pragma: no co
         for i in range(nl):
             um = u[m, i]
             r = d[m, i] - (w0 * coef[k, i] + w1 * coef[k + 1, i]) - xa[i] * um
-            sr[b, i] += r
             srr[b, i] += r * r
-            su[b, i] += um
             suu[b, i] += um * um
             sru[b, i] += r * um
             br[b, k, i] += w0 * r
             br[b, k + 1, i] += w1 * r
             bu[b, k, i] += w0 * um
             bu[b, k + 1, i] += w1 * um
-    return sr, srr, su, suu, sru, br, bu
+    return srr, suu, sru, br, bu
 
 
 # --- the latency jackknife from per-block sums --------------------------------------------
@@ -644,7 +677,7 @@ def _solve_sums(j, w, nk: int, cnt: int, rr, uu, ru, rb, ub):
     ab[0, 1:] = off
     ab[1] = diag
     try:
-        fac = cholesky_banded(ab, lower=False)
+        fac = cholesky_banded(ab, lower=False, check_finite=False)
     except np.linalg.LinAlgError:
         return None
     piv = fac[1] ** 2
@@ -653,7 +686,7 @@ def _solve_sums(j, w, nk: int, cnt: int, rr, uu, ru, rb, ub):
     nl = rr.size
     rhs = np.concatenate([rb, ub], axis=1)
     rhs[empty] = 0.0
-    sol = cho_solve_banded((fac, False), rhs)
+    sol = cho_solve_banded((fac, False), rhs, check_finite=False)
     cr, cu = sol[:, :nl], sol[:, nl:]
     rr_p = rr - np.sum(rhs[:, :nl] * cr, axis=0)
     uu_p = uu - np.sum(rhs[:, nl:] * cu, axis=0)
@@ -751,14 +784,12 @@ def _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks: int):
     keep_f, dg_f = _speed_keep(tk, sk)
     if keep_f.sum() < 20 or np.std(dg_f[keep_f]) < 0.05:
         return nan, nan
-    a = np.asarray(acc, float)
-    pos = cumulative_trapezoid(cumulative_trapezoid(a, t, initial=0.0), t, initial=0.0)
     starts = _block_ranges(rows_g, tg.size, blocks)
     blk = np.repeat(np.arange(blocks), np.diff(starts))
     uniform, ga, gb, gc = _grad_coefs(tk)
     j0 = np.searchsorted(t, tk - lags[-1] - 1e-3, side="right") - 1
-    p, s1b, s2b = _speed_rows(t, pos, tk, lags, j0, uniform, ga, gb, gc, dg_f, keep_f,
-                              blk, blocks)
+    p, s1b, s2b, _ = _speed_rows(t, np.asarray(acc, float), tk, lags, j0, uniform, ga, gb,
+                                 gc, dg_f, keep_f, blk, blocks)
 
     def cost(s1: np.ndarray, s2: np.ndarray, n: int) -> float:
         mean = s1 / n
@@ -847,8 +878,15 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
     knots, j, w = _knots_of(ts, _DRIFT_KNOT_S)
     nk = knots.size
     # pass 1: the fit of the whole drive (a baseline); pass 2: the sums of its residuals
-    st = _course_stats(d, u, 0, m, j, w, zero_blk, 1, nk, np.zeros((nk, nl)), np.zeros(nl))
-    fit0 = _solve_sums(j, w, nk, m, st[1][0], st[3][0], st[4][0], st[5][0], st[6][0])
+    # (every 8th fix is plenty for a baseline; all of them if that leaves a knot bare)
+    fit0 = None
+    for step in (8, 1):
+        st = _course_stats(d, u, 0, m, step, j, w, zero_blk, 1, nk, np.zeros((nk, nl)),
+                           np.zeros(nl))
+        fit0 = _solve_sums(j[::step], w[::step], nk, len(range(0, m, step)),
+                           *(a[0] for a in st))
+        if fit0 is not None:
+            break
     if fit0 is None:
         full_cost, full_xa = direct(np.ones(m, bool))
         l_co = lag_of(full_cost)
@@ -865,9 +903,9 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
                 est.append(lag_of(direct(sel)[0]))
         return l_co, _jackknife_se(est), x_a
     _, xa0, c0 = fit0
-    sr, srr, su, suu, sru, br, bu = _course_stats(d, u, 0, m, j, w, blk, blocks, nk, c0, xa0)
-    tot = [a.sum(axis=0) for a in (sr, srr, su, suu, sru, br, bu)]
-    fit1 = _solve_sums(j, w, nk, m, tot[1], tot[3], tot[4], tot[5], tot[6])
+    srr, suu, sru, br, bu = _course_stats(d, u, 0, m, 1, j, w, blk, blocks, nk, c0, xa0)
+    tot = [a.sum(axis=0) for a in (srr, suu, sru, br, bu)]
+    fit1 = _solve_sums(j, w, nk, m, *tot)
     if fit1 is None:  # pragma: no cover - pass 1 solved the same matrix
         return nan, nan, nan
     full_cost, xa_r, c_r = fit1
@@ -891,17 +929,17 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
             est.append(nan)
             continue
         if 0 < q0 and q1 < m:  # same span, same knots: the sums of the other blocks
-            s_rr = tot[1] - srr[b]
-            s_uu = tot[3] - suu[b]
-            s_ru = tot[4] - sru[b]
-            s_rb = tot[5] - br[b]
-            s_ub = tot[6] - bu[b]
+            s_rr = tot[0] - srr[b]
+            s_uu = tot[1] - suu[b]
+            s_ru = tot[2] - sru[b]
+            s_rb = tot[3] - br[b]
+            s_ub = tot[4] - bu[b]
             # unwrapped without the block, the fixes after the hole move by 2 pi k
             delta = _unwrap_step(d[q1] - d[q0 - 1])
             if np.any(delta != 0.0):
                 n_post = m - q1
-                sr_post = sr[b + 1:].sum(axis=0)
-                su_post = su[b + 1:].sum(axis=0)
+                sr_post = br[b + 1:].sum(axis=(0, 1))
+                su_post = bu[b + 1:].sum(axis=(0, 1))
                 b1_post = (np.bincount(j[q1:], w0[q1:], nk)
                            + np.bincount(j[q1:] + 1, w[q1:], nk))
                 s_rr = s_rr + 2.0 * delta * sr_post + delta * delta * n_post
@@ -921,9 +959,8 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
         jj = np.zeros(m, np.int64)
         ww = np.zeros(m)
         jj[lo:hi], ww[lo:hi] = j_s, w_s
-        st = _course_stats(d, u, lo, hi, jj, ww, zero_blk, 1, nks, base, full_xa)
-        fit = _solve_sums(j_s, w_s, nks, n_s, st[1][0], st[3][0], st[4][0], st[5][0],
-                          st[6][0])
+        st = _course_stats(d, u, lo, hi, 1, jj, ww, zero_blk, 1, nks, base, full_xa)
+        fit = _solve_sums(j_s, w_s, nks, n_s, *(a[0] for a in st))
         est.append(lag_of(fit[0]) if fit is not None else lag_of(direct(sel)[0]))
     return l_co, _jackknife_se(est), x_a
 
