@@ -288,10 +288,11 @@ def load_runs(circles_paths: Sequence[str | Path], driving_paths: Sequence[str |
 
 def _median_field_t(imu: ImuData) -> float:
     m = np.asarray(imu.mag_b, float)
-    ok = np.all(np.isfinite(m), axis=1)
+    n2 = np.einsum("ij,ij->i", m, m)  # |m|^2 per row without copying the rows; NaN stays
+    ok = np.isfinite(n2)
     if not ok.any():
         return float("nan")
-    return float(np.median(np.linalg.norm(m[ok], axis=1)))
+    return float(np.median(np.sqrt(n2[ok])))
 
 
 def _net_turn_deg(imu: ImuData) -> tuple[float, float]:
