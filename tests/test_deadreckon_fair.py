@@ -312,6 +312,15 @@ def test_interp_gap_equals_np_interp_with_the_gap_mask(seed):
     assert np.all(np.isnan(deadreckon._interp_gap(t, tk[:1], xk[:1], 3.5)))
 
 
+def test_interp_gap_at_repeated_first_and_last_fixes():
+    tk = np.array([0.0, 0.0, 1.0, 2.0, 2.0, 6.0, 7.0, 7.0, 7.0])
+    xk = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0])
+    t = np.sort(np.concatenate([tk, tk, [-1.0, 0.5, 1.5, 3.0, 6.5, 8.0]]))
+    for max_gap in (0.5, 1.0, 3.5):
+        np.testing.assert_array_equal(deadreckon._interp_gap(t, tk, xk, max_gap),
+                                      _interp_gap_reference(t, tk, xk, max_gap))
+
+
 def _dead_reckon_reference(t, v, psi, start_e_n=(0.0, 0.0), lateral=None):
     """The former ``dead_reckon`` body: numpy products and scipy's cumulative trapezoid."""
     from scipy.integrate import cumulative_trapezoid

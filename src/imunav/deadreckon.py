@@ -335,43 +335,61 @@ def _interp_gap(t: np.ndarray, tk: np.ndarray, xk: np.ndarray, max_gap: float) -
 
 @njit(cache=True, nogil=True)
 def _interp_gap_kernel(t, tk, xk, max_gap):  # pragma: no cover - compiled
-    """:func:`_interp_gap` in one merge-like walk over the sorted ``t`` and ``tk``.
+    """:func:`_interp_gap` in one walk over the sorted ``t``, interval by interval of ``tk``.
 
-    Bit for bit ``np.interp(t, tk, xk, left=nan, right=nan)`` (its index rule
-    ``tk[j] <= x < tk[j + 1]``, its formula and NaN fallbacks), with the sample set to NaN
-    where ``tk[i] - tk[i - 1] > max_gap`` for ``i = clip(searchsorted(tk, x), 1, m - 1)``.
+    Bit for bit ``np.interp(t, tk, xk, left=nan, right=nan)`` (its bracket
+    ``tk[j] <= x < tk[j + 1]``, ``xk[j]`` where ``x == tk[j]``, its formula and NaN
+    fallbacks), with the sample set to NaN where ``tk[i] - tk[i - 1] > max_gap`` for
+    ``i = clip(searchsorted(tk, x), 1, m - 1)``. ``t`` must be sorted and finite.
     """
     n = t.shape[0]
     m = tk.shape[0]
     out = np.empty(n)
-    p = 0  # first index with tk[p] >= x (searchsorted, left)
-    r = 0  # first index with tk[r] > x (searchsorted, right)
-    t_first = tk[0]
-    t_last = tk[m - 1]
-    for i in range(n):
-        x = t[i]
-        if np.isnan(x):
-            out[i] = np.nan
+    i = 0
+    while i < n and t[i] < tk[0]:
+        out[i] = np.nan
+        i += 1
+    f = 0  # first index with the value tk[j] (searchsorted, left, of x == tk[j])
+    for j in range(m - 1):
+        if j > 0 and tk[j] != tk[j - 1]:
+            f = j
+        a = tk[j]
+        b = tk[j + 1]
+        if not b > a:  # repeated stamp: its samples belong to the last repeat
             continue
-        while p < m and tk[p] < x:
-            p += 1
-        while r < m and tk[r] <= x:
-            r += 1
-        gi = min(max(p, 1), m - 1)
-        if tk[gi] - tk[gi - 1] > max_gap or x < t_first or x > t_last:
-            out[i] = np.nan
+        g = max(f, 1)
+        masked = tk[g] - tk[g - 1] > max_gap
+        while i < n and t[i] == a:
+            out[i] = np.nan if masked else xk[j]
+            i += 1
+        if b - a > max_gap:  # inside a gap: searchsorted gives j + 1
+            while i < n and t[i] < b:
+                out[i] = np.nan
+                i += 1
             continue
-        j = r - 1
-        if j == m - 1 or tk[j] == x:
-            out[i] = xk[j]
-            continue
-        slope = (xk[j + 1] - xk[j]) / (tk[j + 1] - tk[j])
-        val = slope * (x - tk[j]) + xk[j]
-        if np.isnan(val):
-            val = slope * (x - tk[j + 1]) + xk[j + 1]
-            if np.isnan(val) and xk[j] == xk[j + 1]:
-                val = xk[j]
-        out[i] = val
+        y0 = xk[j]
+        y1 = xk[j + 1]
+        slope = (y1 - y0) / (b - a)
+        while i < n and t[i] < b:
+            x = t[i]
+            val = slope * (x - a) + y0
+            if np.isnan(val):
+                val = slope * (x - b) + y1
+                if np.isnan(val) and y0 == y1:
+                    val = y0
+            out[i] = val
+            i += 1
+    f = m - 1
+    while f > 0 and tk[f - 1] == tk[m - 1]:
+        f -= 1
+    g = min(max(f, 1), m - 1)
+    masked = tk[g] - tk[g - 1] > max_gap
+    while i < n and t[i] == tk[m - 1]:
+        out[i] = np.nan if masked else xk[m - 1]
+        i += 1
+    while i < n:
+        out[i] = np.nan
+        i += 1
     return out
 
 
@@ -410,6 +428,55 @@ def _path_length(e: np.ndarray, n: np.ndarray) -> float:
     return float(np.sum(np.hypot(np.diff(e[ok]), np.diff(n[ok]))))
 
 
+@njit(cache=True, nogil=True)
+def _lab_kernel(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i, sp_i, i0,
+                threshold):  # pragma: no cover - compiled
+    """(a) in one pass: the track relative to sample ``i0`` rotated by (``cr``, ``sr``),
+    optionally scaled, moved to the GPS at ``i0``; its distance to GPS; and
+    (t_move, t_out, sum, count): the first time GPS speed exceeds 0.5 m/s (else
+    ``t[i0]``), the first time at or after it the distance exceeds ``threshold`` (NaN if
+    never), the sum of squared distances where GPS is (NaN ones left out, as
+    ``np.nanmean``) and their count. Element for element the array expressions it
+    replaced (distance: sqrt(x^2 + y^2), ~1 ulp from hypot; the sum: sequential)."""
+    n = t.shape[0]
+    e_a = np.empty(n)
+    n_a = np.empty(n)
+    err = np.empty(n)
+    t_move = t[i0]
+    for j in range(n):
+        if sp_i[j] > 0.5:
+            t_move = t[j]
+            break
+    e_off = e_i[i0]
+    n_off = n_i[i0]
+    t_out = np.nan
+    sum_sq = 0.0
+    cnt = 0
+    for j in range(n):
+        de = e_dr[j] - e_r0
+        dn = n_dr[j] - n_r0
+        ea = de * cr + dn * sr
+        na = -de * sr + dn * cr
+        if apply_scale:
+            ea = ea * scale
+            na = na * scale
+        ea = ea + e_off
+        na = na + n_off
+        dx = ea - e_i[j]
+        dy = na - n_i[j]
+        q = dx * dx + dy * dy
+        r = math.sqrt(q)
+        e_a[j] = ea
+        n_a[j] = na
+        err[j] = r
+        if t_out != t_out and r > threshold and t[j] >= t_move:
+            t_out = t[j]
+        if np.isfinite(e_i[j]) and not np.isnan(q):
+            sum_sq += q
+            cnt += 1
+    return e_a, n_a, err, (t_move, t_out, sum_sq, cnt)
+
+
 def compare_with_gps(
     stamp_s: np.ndarray,
     v_forward_mps: np.ndarray,
@@ -443,8 +510,9 @@ def compare_with_gps(
         raise ValueError("stamp_s, v_forward_mps and heading_rad must have one length")
     if nn < 10:
         raise InsufficientDataError(f"dead reckoning needs at least 10 IMU samples, got {nn}")
-    if np.any(t[1:] < t[:-1]):
-        raise ValueError("stamp_s must be non-decreasing (sort the IMU samples by time)")
+    if not np.all(t[1:] >= t[:-1]):
+        raise ValueError("stamp_s must be finite and non-decreasing (sort the IMU samples "
+                         "by time)")
     if gps is None or len(gps) < 2:
         raise InsufficientDataError(
             "comparing dead reckoning with GPS needs a GPS stream with at least 2 fixes; "
@@ -490,8 +558,8 @@ def compare_with_gps(
     last = nn - 1 - int(np.argmax(have[::-1]))
     sin_psi, cos_psi = np.sin(psi), np.cos(psi)  # for (a) and (b)
     e_dr, n_dr = _track(t, v, sin_psi, cos_psi, lateral)
-    e_dr = e_dr - e_dr[i0]
-    n_dr = n_dr - n_dr[i0]
+    # the track relative to its first GPS sample, e_dr - e_dr[i0], is formed where used
+    e_r0, n_r0 = e_dr[i0], n_dr[i0]
     rot = 0.0
     seg = _first_straight(tg, course, speed_g, s)
     if seg is None:
@@ -502,34 +570,35 @@ def compare_with_gps(
         ib = min(ib, nn - 1)
         d_gps = np.arctan2(gv.vel_e[seg[0] : seg[1] + 1], gv.vel_n[seg[0] : seg[1] + 1])
         c_gps = np.arctan2(np.nanmean(np.sin(d_gps)), np.nanmean(np.cos(d_gps)))
-        c_dr = np.arctan2(e_dr[ib] - e_dr[ia], n_dr[ib] - n_dr[ia])
-        if np.hypot(e_dr[ib] - e_dr[ia], n_dr[ib] - n_dr[ia]) > 1.0:
+        de_ab = (e_dr[ib] - e_r0) - (e_dr[ia] - e_r0)
+        dn_ab = (n_dr[ib] - n_r0) - (n_dr[ia] - n_r0)
+        c_dr = np.arctan2(de_ab, dn_ab)
+        if np.hypot(de_ab, dn_ab) > 1.0:
             rot = float(wrap_rad(c_gps - c_dr))
     # rotate clockwise by rot (heading + rot): east' = e cos + n sin, north' = -e sin + n cos
-    cr, sr = np.cos(rot), np.sin(rot)
-    e_a = e_dr * cr + n_dr * sr
-    n_a = -e_dr * sr + n_dr * cr
+    cr, sr = float(np.cos(rot)), float(np.sin(rot))
     # path lengths sampled every scale_step_s, so that GPS noise does not lengthen the path
     ts = np.arange(t[i0], t[last], s.scale_step_s)
     len_gps = _path_length(np.interp(ts, t, e_i), np.interp(ts, t, n_i))
-    len_dr = _path_length(np.interp(ts, t, e_a), np.interp(ts, t, n_a))
+    # the rotated track at ts: np.interp on the samples around each ts only (the same
+    # bracketing samples, so the same numbers as on the whole rotated track)
+    nb = np.searchsorted(t, ts, side="right") - 1
+    nb = np.unique(np.clip(np.concatenate([nb, nb + 1]), 0, nn - 1))
+    e_nb, n_nb = e_dr[nb] - e_r0, n_dr[nb] - n_r0
+    len_dr = _path_length(np.interp(ts, t[nb], e_nb * cr + n_nb * sr),
+                          np.interp(ts, t[nb], -e_nb * sr + n_nb * cr))
     scale = len_gps / len_dr if len_dr > 0 else float("nan")
-    if s.lab_apply_scale and np.isfinite(scale):
-        e_a, n_a = e_a * scale, n_a * scale
-    e_a = e_a + e_i[i0]
-    n_a = n_a + n_i[i0]
-    err = np.hypot(e_a - e_i, n_a - n_i)
     sp_i = _interp_gap(t, tg, speed_g, s.max_gap_s)
-    moving = sp_i > 0.5
-    k = int(np.argmax(moving))
-    t_move = t[k] if moving[k] else t[i0]
-    over = err > s.threshold_m
-    over &= t >= t_move
-    k = int(np.argmax(over))
-    t_out = t[k] if over[k] else t[last]
+    e_a, n_a, err, lab = _lab_kernel(
+        t, e_dr, n_dr, e_r0, n_r0, cr, sr, float(scale),
+        bool(s.lab_apply_scale and np.isfinite(scale)), e_i, n_i, sp_i, i0, float(s.threshold_m),
+    )
+    t_move, t_out, sum_sq, cnt = lab
+    if t_out != t_out:  # never left the threshold
+        t_out = t[last]
     time_within = float(t_out - t_move)
     final_err = float(err[last])
-    rms_err = float(np.sqrt(np.nanmean(err[have] ** 2)))
+    rms_err = float(np.sqrt(sum_sq / cnt)) if cnt else float("nan")
 
     # ---------------- (b) the fair multi-start comparison
     fair = _fair(t, v, psi, acc_forward_mps2, stationary, lateral, tg, course,
@@ -698,7 +767,8 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
     it first exceeds ``threshold`` (else the last time with an error), ``any_ex[i]``
     whether it did, ``drift[i]`` the last error / GPS distance travelled, percent.
     Same operations in the same order as the array version (the test oracle), except
-    sin/cos(psi + offset) by the angle-sum formula (~1 ulp).
+    sin/cos(psi + offset) by the angle-sum formula and distances by sqrt(x^2 + y^2)
+    instead of hypot (each ~1 ulp).
     """
     nn = t.shape[0]
     has_lat = lateral.shape[0] == nn
@@ -707,7 +777,9 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
     dist[0] = 0.0
     acc_d = 0.0
     for k in range(1, nn):
-        h = math.hypot(e_i[k] - e_i[k - 1], n_i[k] - n_i[k - 1])
+        dx = e_i[k] - e_i[k - 1]
+        dy = n_i[k] - n_i[k - 1]
+        h = math.sqrt(dx * dx + dy * dy)
         if np.isfinite(h):
             acc_d += h
         dist[k] = acc_d
@@ -777,7 +849,9 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
             if j > 0:
                 de += 0.5 * (ve + ve_prev) * dt
                 dn += 0.5 * (vn + vn_prev) * dt
-            er = math.hypot(e0 + de - e_i[k], n0 + dn - n_i[k])
+            ex = e0 + de - e_i[k]
+            ey = n0 + dn - n_i[k]
+            er = math.sqrt(ex * ex + ey * ey)  # not hypot: a libm call, 40% of the time
             buf[j] = er
             if np.isfinite(er):
                 lastj = j
