@@ -536,46 +536,62 @@ def bench_allan(data: dict[str, np.ndarray], repeat: int) -> list[Row]:
 
 
 def bench_analyze(n: int) -> list[Row]:
-    """imunav.analyze.analyze on a simulated circles run and an N-sample simulated drive."""
+    """imunav.analyze.analyze on a simulated circles run and an N-sample simulated drive,
+    at 200 Hz (N/200 s, a fix a second) and at the lab's 40 Hz (N/40 s: 5x the GPS fixes)."""
     try:
         from imunav.analyze import analyze
         from imunav.sim import get_scenario, simulate
     except ImportError:
         return []
-    rate = 200.0
     circles = simulate("circles", seed=0, rate_hz=FS)
-    drive = simulate(get_scenario("driving", duration_s=n / rate), seed=1, rate_hz=rate)
-    nd = len(drive.recording.imu)
-    imu = drive.recording.imu
+    rows: list[Row] = []
+    for rate in (200.0, 40.0):
+        drive = simulate(get_scenario("driving", duration_s=n / rate), seed=1, rate_hz=rate)
+        rows += _bench_analyze_one(analyze, circles.recording, drive.recording, rate)
+        del drive
+    return rows
+
+
+def _bench_analyze_one(analyze, circles, drive, rate: float) -> list[Row]:
+    imu = drive.imu
+    nd = len(imu)
     in_bytes = sum(
         a.nbytes for a in (imu.stamp_s, imu.acc_b, imu.gyro_b, imu.mag_b) if a is not None
     )
-    # first run under tracemalloc: it also warms up (imports, numba caches)
-    tracemalloc.start()
-    t_mem = timed(lambda: analyze(circles.recording, drive.recording))
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    task = f"analyze: whole analysis, {rate:.0f} Hz"
+    analyze(circles, drive)  # warm-up: imports, numba caches
     box = []
-    total = timed(lambda: box.append(analyze(circles.recording, drive.recording)))
+    total = timed(lambda: box.append(analyze(circles, drive)))
     res = box[0]
+    box.clear()
+    # memory of one more (warm) run: everything the analysis allocates, at its peak, and
+    # what its result keeps (start-up allocations such as compiling are not counted)
+    tracemalloc.start()
+    kept = [None]
+    t_mem = timed(lambda: kept.__setitem__(0, analyze(circles, drive)))
+    retained, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    kept.clear()
     rows = [
         Row(
-            "analyze: whole analysis",
+            task,
             "imunav.analyze.analyze",
             nd,
             total,
             nd,
-            note=f"simulated drive at {rate:.0f} Hz + circles run; after start-up",
+            note=f"simulated drive, {nd / rate / 3600:.1f} h, {len(drive.gps):,} GPS fixes, "
+            "+ circles run; after start-up",
             cpu_seconds=total.cpu,
         ),
         Row(
-            "analyze: whole analysis",
-            "  memory (tracemalloc peak, first run)",
+            task,
+            "  memory (tracemalloc, a warm run)",
             nd,
             t_mem,
             nd,
-            note=f"IMU input {in_bytes / 1e6:.0f} MB, peak new {peak / 1e6:.0f} MB "
-            f"= {peak / in_bytes:.1f}x input",
+            note=f"IMU input {in_bytes / 1e6:.0f} MB; the analysis allocates at most "
+            f"{peak / 1e6:.0f} MB = {peak / in_bytes:.1f}x input, its result keeps "
+            f"{retained / 1e6:.0f} MB = {retained / in_bytes:.1f}x",
             cpu_seconds=t_mem.cpu,
         ),
     ]
@@ -583,7 +599,7 @@ def bench_analyze(n: int) -> list[Row]:
         if st.seconds > 0.005 * total:
             rows.append(
                 Row(
-                    "analyze: whole analysis",
+                    task,
                     f"  stage {st.key} ({st.state})",
                     nd,
                     st.seconds,

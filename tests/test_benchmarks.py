@@ -54,7 +54,8 @@ def test_every_section_runs_without_failure(rows, bench):
         "parse: $VNYMR lines",
         "parse: $GPGGA lines",
         "allan: overlapping ADEV, 1 axis",
-        "analyze: whole analysis",
+        "analyze: whole analysis, 200 Hz",
+        "analyze: whole analysis, 40 Hz",
         "memory: Madgwick MARG + yaw",
         "memory: process",
     }
@@ -134,3 +135,14 @@ def test_import_rows_count_every_message(rows):
     assert imp["imunav.io.load"].measured_n == 100_000  # every message of the bag decoded
     if _have("rosbags"):
         assert imp["rosbags"].measured_n == 20_000 and imp["rosbags"].extrapolated
+
+
+def test_analysis_memory_is_a_few_times_the_input(rows):
+    """The warm analysis allocates at most a few times the IMU input (tracemalloc peak) and
+    its result keeps less than that (measured 3.8x and 2.7x at 100,000 and 1,000,000)."""
+    mem = [r for r in rows if r.task.startswith("analyze:") and "memory" in r.impl]
+    assert len(mem) == 2
+    for r in mem:
+        peak = float(r.note.split("MB = ")[1].split("x")[0])
+        kept = float(r.note.split("MB = ")[2].split("x")[0])
+        assert 0.5 < kept < peak < 5.0, r.note
