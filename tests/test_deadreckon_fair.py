@@ -355,3 +355,87 @@ def test_unsorted_stamps_are_refused():
     t[[50, 51]] = t[[51, 50]]
     with pytest.raises(ValueError, match="non-decreasing"):
         compare_with_gps(t, v, psi, gps)
+
+
+# ----------------------------------------------------------------------------- (a)
+
+
+def _lab_reference(t, v, heading, gps, lateral, s: DeadReckonSettings, gps_lag_s=0.0):
+    """The former array version of (a), the lab's comparison, from the track on."""
+    from dataclasses import replace
+
+    from imunav.gpsvel import gps_velocity
+    from imunav.stationary import gps_speed_at
+    from imunav.units import wrap_rad
+
+    conv = deadreckon.grid_convergence_rad(gps)
+    psi = heading - conv
+    gps = replace(gps, stamp_s=gps.stamp_s - gps_lag_s)
+    tg = gps.stamp_s
+    gv = gps_velocity(gps, max_gap_s=s.max_gap_s)
+    course = np.asarray(gps.course_rad, float)
+    if np.isfinite(course).mean() < 0.5:
+        course = gv.course_rad
+    course = course - conv
+    speed_g = gps_speed_at(tg, gps, max_gap_s=s.max_gap_s)
+    e_i = _interp_gap_reference(t, tg, gps.utm_e_m, s.max_gap_s)
+    n_i = _interp_gap_reference(t, tg, gps.utm_n_m, s.max_gap_s)
+    have = np.isfinite(e_i)
+    i0 = int(np.flatnonzero(have)[0])
+    e_dr, n_dr = _dead_reckon_reference(t, v, psi, lateral=lateral)
+    e_dr = e_dr - e_dr[i0]
+    n_dr = n_dr - n_dr[i0]
+    rot = 0.0
+    seg = deadreckon._first_straight(tg, course, speed_g, s)
+    if seg is not None:
+        ta, tb = tg[seg[0]], tg[seg[1]]
+        ia, ib = np.searchsorted(t, [ta, tb])
+        ib = min(ib, t.size - 1)
+        d_gps = np.arctan2(gv.vel_e[seg[0] : seg[1] + 1], gv.vel_n[seg[0] : seg[1] + 1])
+        c_gps = np.arctan2(np.nanmean(np.sin(d_gps)), np.nanmean(np.cos(d_gps)))
+        c_dr = np.arctan2(e_dr[ib] - e_dr[ia], n_dr[ib] - n_dr[ia])
+        if np.hypot(e_dr[ib] - e_dr[ia], n_dr[ib] - n_dr[ia]) > 1.0:
+            rot = float(wrap_rad(c_gps - c_dr))
+    cr, sr = np.cos(rot), np.sin(rot)
+    e_a = e_dr * cr + n_dr * sr
+    n_a = -e_dr * sr + n_dr * cr
+    ts = np.arange(t[i0], t[np.flatnonzero(have)[-1]], s.scale_step_s)
+    len_gps = deadreckon._path_length(np.interp(ts, t, e_i), np.interp(ts, t, n_i))
+    len_dr = deadreckon._path_length(np.interp(ts, t, e_a), np.interp(ts, t, n_a))
+    scale = len_gps / len_dr if len_dr > 0 else float("nan")
+    if s.lab_apply_scale and np.isfinite(scale):
+        e_a, n_a = e_a * scale, n_a * scale
+    e_a = e_a + e_i[i0]
+    n_a = n_a + n_i[i0]
+    err = np.hypot(e_a - e_i, n_a - n_i)
+    sp_i = _interp_gap_reference(t, tg, speed_g, s.max_gap_s)
+    moving = np.flatnonzero(sp_i > 0.5)
+    t_move = t[moving[0]] if moving.size else t[i0]
+    over = np.flatnonzero((err > s.threshold_m) & (t >= t_move))
+    t_out = t[over[0]] if over.size else t[np.flatnonzero(have)[-1]]
+    last = int(np.flatnonzero(have)[-1])
+    return dict(e_m=e_a, n_m=n_a, gps_e_m=e_i, gps_n_m=n_i, err_m=err,
+                time_within_2m_s=float(t_out - t_move), rotation_rad=rot, scale=float(scale),
+                final_err_m=float(err[last]), rms_err_m=float(np.sqrt(np.nanmean(err[have] ** 2))))
+
+
+@pytest.mark.parametrize("case", [dict(), dict(lab_apply_scale=True),
+                                  dict(straight_max_turn_rad=1e-6), dict(threshold_m=0.3)])
+@pytest.mark.parametrize("irregular", [False, True])
+@pytest.mark.parametrize("nan_rate", [False, True])
+def test_lab_comparison_equals_the_array_version(case, irregular, nan_rate):
+    t, v, psi, acc, still, rate, gps = _sim(20 + len(case), irregular=irregular)
+    if not nan_rate:
+        rate = np.nan_to_num(rate)
+    s = DeadReckonSettings(**case)
+    lateral = rate * 0.8
+    res = compare_with_gps(t, v, psi, gps, acc_forward_mps2=acc, stationary=still,
+                           yaw_rate_rps=rate, lever_arm_m=0.8, gps_lag_s=0.05, settings=s)
+    ref = _lab_reference(t, v, psi, gps, lateral, s, gps_lag_s=0.05)
+    for name, want in ref.items():
+        np.testing.assert_allclose(getattr(res, name), want, rtol=1e-12, atol=1e-9,
+                                   err_msg=name)
+    assert (ref["rotation_rad"] == 0.0) == ("straight_max_turn_rad" in case)
+    assert np.isnan(ref["err_m"]).any()  # the GPS gap
+    late = (t > T0 + 380) & (t < T0 + 400)
+    assert np.isfinite(ref["err_m"][late]).all() != nan_rate  # NaN rate: NaN from there on
