@@ -467,3 +467,25 @@ def test_speed_pass_integrates_like_cumulative_trapezoid():
                           np.zeros(tk.size, np.int64), 1)
     ref = cumulative_trapezoid(cumulative_trapezoid(acc, t, initial=0.0), t, initial=0.0)
     np.testing.assert_array_equal(pos, ref)
+
+
+def test_same_as_before_with_a_gappy_gyro_and_a_wrapped_yaw():
+    """The plain paths of the yaw: NaN gyro samples and a repeated IMU stamp (the gyro is
+    interpolated), and a given yaw wrapped to (-pi, pi] with NaNs (it is unwrapped)."""
+    from test_gpsvel import _turning_drive
+
+    imu, gps = _turning_drive(0.5, antenna_m=1.0, seed=6)
+    gyro = imu.gyro_b.copy()
+    gyro[1000:1040, 2] = np.nan
+    t = imu.stamp_s.copy()
+    t[5001] = t[5000]
+    bad = ImuData(stamp_s=t, acc_b=imu.acc_b, gyro_b=gyro, mag_b=imu.mag_b)
+    _assert_same(*_both(bad, gps))
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (imu.gyro_b[1:, 2] + imu.gyro_b[:-1, 2])
+                                           * np.diff(imu.stamp_s))])
+    wrapped = np.angle(np.exp(1j * (yaw + 3.0)))
+    wrapped[[7000, 7001, 15000]] = np.nan
+    new, old = _both(imu, gps, yaw_rel=wrapped)
+    assert np.isfinite(old.from_course_s)
+    _assert_same(new, old)
+    _assert_same(*_both(imu, gps, yaw_rel=yaw + 3.0))

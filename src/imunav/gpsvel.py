@@ -513,6 +513,42 @@ def _interp_row(t, f, tm, lags, off, j, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _yaw_scan(t, g, integrate, out):  # pragma: no cover - compiled
+    """One pass over the IMU for the course signal. ``integrate``: ``out`` = ``g`` (the
+    gyro z) integrated by the trapezoid rule, steps over gaps > 1 s or backwards dropped
+    (``np.cumsum(0.5 * (g[1:] + g[:-1]) * dt)`` term by term); else ``out`` is unused and
+    ``g`` is the yaw. (every value finite and, integrating, the stamps increasing; every
+    step of the yaw below pi, so that np.unwrap leaves it as it is)."""
+    n = t.size
+    clean = True
+    smooth = True
+    if integrate:
+        if n:
+            out[0] = 0.0
+        for k in range(n - 1):
+            dt = t[k + 1] - t[k]
+            if not (dt > 0):
+                clean = False
+            if not np.isfinite(g[k + 1]):
+                clean = False
+            if (dt > 1.0) or (dt < 0):
+                dt = 0.0
+            out[k + 1] = out[k] + 0.5 * (g[k + 1] + g[k]) * dt
+            if not abs(out[k + 1] - out[k]) < np.pi:
+                smooth = False
+        if n and not np.isfinite(g[0]):
+            clean = False
+    else:
+        for k in range(n):
+            if not np.isfinite(g[k]):
+                clean = False
+        for k in range(n - 1):
+            if not abs(g[k + 1] - g[k]) < np.pi:
+                smooth = False
+    return clean, smooth
+
+
+@njit(cache=True, nogil=True)
 def _speed_rows(t, acc, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):  # pragma: no cover
     """The speed signal of every fix and lag in one pass: ``pos`` = ``acc`` integrated
     twice (as two ``cumulative_trapezoid``: the same terms, summed in the same order),
@@ -1023,27 +1059,41 @@ def estimate_gps_latency(
              else np.zeros(tg.size, bool))
     l_sp, s_sp = _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks)
 
+    smooth = False  # the yaw's steps all below pi (known from the gyro pass)
     if yaw_rel is None:
-        gz = np.asarray(imu.gyro_b[:, 2], float)
-        ok = np.isfinite(gz)
-        if ok.sum() >= 2:
-            dt = np.diff(t)
-            if not (ok.all() and np.all(dt > 0)):  # else np.interp(t, t, gz) is gz
+        gz = np.ascontiguousarray(imu.gyro_b[:, 2], dtype=float)
+        yaw_rel = np.empty(t.size)
+        clean, smooth = _yaw_scan(t, gz, True, yaw_rel)
+        if not clean:  # gaps or repeated stamps: the plain path
+            smooth = False
+            ok = np.isfinite(gz)
+            if ok.sum() >= 2:
                 gz = np.interp(t, t[ok], gz[ok])
-            dt = np.where((dt > 1.0) | (dt < 0), 0.0, dt)
-            yaw_rel = np.concatenate([[0.0], np.cumsum(0.5 * (gz[1:] + gz[:-1]) * dt)])
+                dt = np.diff(t)
+                dt = np.where((dt > 1.0) | (dt < 0), 0.0, dt)
+                yaw_rel = np.concatenate([[0.0], np.cumsum(0.5 * (gz[1:] + gz[:-1]) * dt)])
+            else:
+                yaw_rel = None
     l_co = x_a = s_co = nan
     if yaw_rel is not None and tg.size >= 3:
         gv = gps_velocity(gps, max_gap_s=max_gap_s)
         sel = np.isfinite(gv.course_rad) & (gv.speed_mps > min_speed_mps)
         tc, cc, vc = gv.stamp_s[sel], gv.course_rad[sel], gv.speed_mps[sel]
 
-        yr = np.asarray(yaw_rel, float)
-        ok_y = np.isfinite(yr)
+        yr = np.ascontiguousarray(yaw_rel, dtype=float)
+        if not smooth:
+            clean, smooth = _yaw_scan(t, yr, False, yr[:0])
+            ok_y = np.ones(t.size, bool) if clean else np.isfinite(yr)
+        else:
+            ok_y = np.ones(t.size, bool)
         if ok_y.sum() >= 2:
-            ty, yy = t[ok_y], (yr if ok_y.all() else yr[ok_y])
-            if not np.all(np.abs(np.diff(yy)) < np.pi):  # else unwrap is the identity
-                yy = unwrap(yy)
+            if ok_y.all():
+                ty, yy = t, yr
+            else:
+                ty, yy = t[ok_y], yr[ok_y]
+                smooth = bool(np.all(np.abs(np.diff(yy)) < np.pi))
+            if not smooth:
+                yy = unwrap(yy)  # (else np.unwrap is the identity)
             okc = (np.isfinite(cc) & np.isfinite(vc) & (vc > 0.5)
                    & (tc - max_lag_s - 0.5 >= ty[0]) & (tc + max_lag_s + 0.5 <= ty[-1]))
             l_co, s_co, x_a = _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags,
