@@ -489,3 +489,27 @@ def test_same_as_before_with_a_gappy_gyro_and_a_wrapped_yaw():
     assert np.isfinite(old.from_course_s)
     _assert_same(new, old)
     _assert_same(*_both(imu, gps, yaw_rel=yaw + 3.0))
+
+
+def test_tridiagonal_solve_is_lapacks():
+    """The compiled tridiagonal Cholesky solve equals scipy's banded one; an indefinite
+    matrix is reported by a NaN pivot."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+
+    from imunav.gpsvel import _tridiag_solve
+
+    rng = np.random.default_rng(8)
+    n = 60
+    off = rng.uniform(-1.0, 1.0, n - 1)
+    diag = 2.5 + rng.uniform(0.0, 1.0, n)
+    rhs = rng.normal(size=(n, 7))
+    ab = np.zeros((2, n))
+    ab[0, 1:] = off
+    ab[1] = diag
+    fac = cholesky_banded(ab, lower=False)
+    ud, x = _tridiag_solve(diag, off, rhs)
+    np.testing.assert_allclose(ud, fac[1], rtol=1e-14)
+    np.testing.assert_allclose(x, cho_solve_banded((fac, False), rhs), rtol=1e-12, atol=1e-14)
+    diag[30] = -1.0
+    ud, _ = _tridiag_solve(diag, off, rhs)
+    assert np.isnan(ud[30:]).all() and np.isfinite(ud[:30]).all()

@@ -549,6 +549,37 @@ def _yaw_scan(t, g, integrate, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _tridiag_solve(diag, off, rhs):  # pragma: no cover - compiled
+    """Cholesky ``U^T U`` of the symmetric tridiagonal matrix (``diag``, ``off``) and the
+    solution of it for every column of ``rhs`` (n, k): (U's diagonal, solution). As
+    LAPACK's pbtrf/pbtrs with one band, without a call per column; a non-positive
+    pivot stops the factorisation (its diagonal entry is then NaN)."""
+    n, nr = rhs.shape
+    ud = np.full(n, np.nan)
+    uo = np.zeros(n)
+    x = np.empty((n, nr))
+    for k in range(n):
+        a = diag[k]
+        if k > 0:
+            uo[k] = off[k - 1] / ud[k - 1]
+            a = a - uo[k] * uo[k]
+        if not a > 0:
+            return ud, x
+        ud[k] = np.sqrt(a)
+    for i in range(nr):  # U^T z = b, then U x = z
+        x[0, i] = rhs[0, i] / ud[0]
+    for k in range(1, n):
+        for i in range(nr):
+            x[k, i] = (rhs[k, i] - uo[k] * x[k - 1, i]) / ud[k]
+    for i in range(nr):
+        x[n - 1, i] = x[n - 1, i] / ud[n - 1]
+    for k in range(n - 2, -1, -1):
+        for i in range(nr):
+            x[k, i] = (x[k, i] - uo[k + 1] * x[k + 1, i]) / ud[k]
+    return ud, x
+
+
+@njit(cache=True, nogil=True)
 def _speed_rows(t, acc, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):  # pragma: no cover
     """The speed signal of every fix and lag in one pass: ``pos`` = ``acc`` integrated
     twice (as two ``cumulative_trapezoid``: the same terms, summed in the same order),
@@ -702,27 +733,18 @@ def _solve_sums(j, w, nk: int, cnt: int, rr, uu, ru, rb, ub):
     ``ub`` = B^T u; ``j, w`` of the fixes for B^T B); the drift projected out through the
     tridiagonal normal matrix (Frisch-Waugh), as :func:`_course_solve_banded`. None when
     that matrix is (near) singular."""
-    from scipy.linalg import cho_solve_banded, cholesky_banded
-
     w0 = 1.0 - w
     diag = np.bincount(j, w0 * w0, nk) + np.bincount(j + 1, w * w, nk)
     off = np.bincount(j, w0 * w, nk)[:-1]
     empty = diag == 0.0
     diag[empty] = 1.0
-    ab = np.zeros((2, nk))
-    ab[0, 1:] = off
-    ab[1] = diag
-    try:
-        fac = cholesky_banded(ab, lower=False, check_finite=False)
-    except np.linalg.LinAlgError:
-        return None
-    piv = fac[1] ** 2
-    if not np.all(np.isfinite(piv)) or piv.min() < 1e-9 * piv.max():
-        return None
     nl = rr.size
     rhs = np.concatenate([rb, ub], axis=1)
     rhs[empty] = 0.0
-    sol = cho_solve_banded((fac, False), rhs, check_finite=False)
+    ud, sol = _tridiag_solve(diag, off, rhs)
+    piv = ud ** 2
+    if not np.all(np.isfinite(piv)) or piv.min() < 1e-9 * piv.max():
+        return None
     cr, cu = sol[:, :nl], sol[:, nl:]
     rr_p = rr - np.sum(rhs[:, :nl] * cr, axis=0)
     uu_p = uu - np.sum(rhs[:, nl:] * cu, axis=0)
