@@ -34,34 +34,85 @@ _PAD = 3
 
 
 @njit(cache=True, nogil=True)
-def _filtfilt1_kernel(x, b0, b1, a1, zi):  # pragma: no cover (compiled)
-    """``signal.filtfilt([b0], [1, a1], x, padtype="odd", padlen=3)``, the same steps in
-    the same order: the odd extension, scipy's direct form II transposed recursion
-    (``y = z + b0 x``, ``z = x b1 - y a1``, ``b1 = 0`` the zero-padded numerator) started
-    at ``zi`` times the first value, forwards then backwards. Needs ``len(x) > 3``."""
-    n = x.shape[0]
+def _filtfilt1_kernel(x1, x2, b0, b1, a1, zi):  # pragma: no cover (compiled)
+    """``signal.filtfilt([b0], [1, a1], x, padtype="odd", padlen=3)`` of ``x1`` and, if not
+    empty, of ``x2`` (same length; the two recursions interleaved, so that the second
+    runs in the first one's latency), the same steps in the same order as scipy: the
+    odd extension, the direct form II transposed recursion (``y = z + b0 x``,
+    ``z = x b1 - y a1``, ``b1 = 0`` the zero-padded numerator) started at ``zi`` times the
+    first value, forwards then backwards. Needs ``len(x1) > 3``."""
+    n = x1.shape[0]
+    two = x2.shape[0] == n
     m = n + 2 * _PAD
-    y = np.empty(m)
-    x0 = 2 * x[0]
-    xn = 2 * x[n - 1]
+    y1 = np.empty(m)
+    y2 = np.empty(m if two else 0)
     for k in range(_PAD):
-        y[k] = x0 - x[_PAD - k]
-        y[n + _PAD + k] = xn - x[n - 2 - k]
-    for i in range(n):
-        y[_PAD + i] = x[i]
-    z = zi * y[0]
+        y1[k] = 2 * x1[0] - x1[_PAD - k]
+        y1[n + _PAD + k] = 2 * x1[n - 1] - x1[n - 2 - k]
+        if two:
+            y2[k] = 2 * x2[0] - x2[_PAD - k]
+            y2[n + _PAD + k] = 2 * x2[n - 1] - x2[n - 2 - k]
+    y1[_PAD: _PAD + n] = x1
+    if two:
+        y2[_PAD: _PAD + n] = x2
+        z1 = zi * y1[0]
+        z2 = zi * y2[0]
+        for i in range(m):
+            v1 = y1[i]
+            v2 = y2[i]
+            o1 = z1 + b0 * v1
+            o2 = z2 + b0 * v2
+            z1 = v1 * b1 - o1 * a1
+            z2 = v2 * b1 - o2 * a1
+            y1[i] = o1
+            y2[i] = o2
+        z1 = zi * y1[m - 1]
+        z2 = zi * y2[m - 1]
+        for i in range(m - 1, -1, -1):
+            v1 = y1[i]
+            v2 = y2[i]
+            o1 = z1 + b0 * v1
+            o2 = z2 + b0 * v2
+            z1 = v1 * b1 - o1 * a1
+            z2 = v2 * b1 - o2 * a1
+            y1[i] = o1
+            y2[i] = o2
+        return y1[_PAD: _PAD + n], y2[_PAD: _PAD + n]
+    z1 = zi * y1[0]
     for i in range(m):
-        v = y[i]
-        out = z + b0 * v
-        z = v * b1 - out * a1
-        y[i] = out
-    z = zi * y[m - 1]
+        v1 = y1[i]
+        o1 = z1 + b0 * v1
+        z1 = v1 * b1 - o1 * a1
+        y1[i] = o1
+    z1 = zi * y1[m - 1]
     for i in range(m - 1, -1, -1):
-        v = y[i]
-        out = z + b0 * v
-        z = v * b1 - out * a1
-        y[i] = out
-    return y[_PAD: _PAD + n].copy()
+        v1 = y1[i]
+        o1 = z1 + b0 * v1
+        z1 = v1 * b1 - o1 * a1
+        y1[i] = o1
+    return y1[_PAD: _PAD + n], y2
+
+
+@njit(cache=True, nogil=True)
+def _moving_average_kernel(x, window):  # pragma: no cover (compiled)
+    """:func:`moving_average`'s running sum (numpy's sequential cumsum) and differences,
+    in one pass."""
+    n = x.shape[0]
+    c = np.empty(n + 1)
+    c[0] = 0.0
+    acc = x[0]
+    c[1] = acc
+    for i in range(1, n):
+        acc += x[i]
+        c[i + 1] = acc
+    h = window // 2
+    r = window - h
+    out = np.empty(n)
+    for i in range(n):
+        lo = max(i - h, 0)
+        hi = min(i + r, n)
+        out[i] = (c[hi] - c[lo]) / (hi - lo)
+    return out
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -129,9 +180,7 @@ def lowpass(
         b_coef, a_coef = np.array([a]), np.array([1.0, a - 1.0])
         if zero_phase and n > 6:
             # filtfilt(b, a, x, padtype="odd", padlen=3) in one compiled pass
-            zi = float(signal.lfilter_zi(b_coef, a_coef)[0])
-            return _filtfilt1_kernel(np.ascontiguousarray(x), float(b_coef[0]), 0.0,
-                                     float(a_coef[1]), zi)
+            return _filtfilt1(x, None, a)[0]
         zi = signal.lfilter_zi(b_coef, a_coef) * x[0]
         return signal.lfilter(b_coef, a_coef, x, zi=zi)[0]
     if kind == "butter":
@@ -181,8 +230,7 @@ def weighted_lowpass(
     if not ok.all():
         w = np.where(ok, w, 0.0)
         x = np.where(ok, x, 0.0)
-    num = lowpass(w * x, fs_hz, cutoff_hz, **kw)
-    den = lowpass(w, fs_hz, cutoff_hz, **kw)
+    num, den = _lowpass2(w * x, w, fs_hz, cutoff_hz, **kw)
     good = den > 1e-3 * float(np.max(den))
     if good.all():
         return num / den
@@ -197,31 +245,53 @@ def weighted_lowpass(
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     """(N,) centred moving average over ``window`` samples (shrinking at the ends).
 
-    Cumulative-sum form: O(N) for any window. ``x`` must be finite. The full windows are
-    one slice difference of the running sum; only the ``window`` samples at the ends take
-    index arrays (the same sums and divisions as for every sample, so the same bits).
+    Cumulative-sum form: O(N) for any window. ``x`` must be finite. One compiled pass
+    (the same running sum and divisions as the array form, so the same bits).
     """
     x = np.asarray(x, float)
     if window <= 1 or x.shape[0] == 0:
         return x.copy()
+    if x.ndim != 1:
+        return _moving_average_array(x, window)
+    return _moving_average_kernel(np.ascontiguousarray(x), int(window))
+
+
+def _moving_average_array(x: np.ndarray, window: int) -> np.ndarray:
+    c = np.concatenate([[0.0], np.cumsum(x)])
     n = x.shape[0]
-    c = np.empty(n + 1)
-    c[0] = 0.0
-    np.cumsum(x, out=c[1:])
-    h = window // 2
-    r = window - h
-    out = np.empty(n)
-    if n >= window:
-        # i in [h, n - r]: lo = i - h, hi = i + r, a full window
-        np.subtract(c[window:], c[: n - window + 1], out=out[h: n - r + 1])
-        out[h: n - r + 1] /= float(window)
-        ends = np.concatenate([np.arange(h), np.arange(n - r + 1, n)])
-    else:
-        ends = np.arange(n)
-    lo = np.clip(ends - h, 0, n)
-    hi = np.clip(ends + r, 0, n)
-    out[ends] = (c[hi] - c[lo]) / (hi - lo)
-    return out
+    i = np.arange(n)
+    lo = np.clip(i - window // 2, 0, n)
+    hi = np.clip(i + window - window // 2, 0, n)
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def _filtfilt1(x1: np.ndarray, x2: np.ndarray | None, a: float
+               ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The zero-phase first-order low-pass (``a`` = 1 - exp(-2 pi fc / fs)) of ``x1`` and
+    ``x2`` (or None), exactly as ``signal.filtfilt`` runs it (``len > 6``)."""
+    b_coef, a_coef = np.array([a]), np.array([1.0, a - 1.0])
+    zi = float(signal.lfilter_zi(b_coef, a_coef)[0])
+    x1 = np.ascontiguousarray(x1, dtype=float)
+    x2c = np.empty(0) if x2 is None else np.ascontiguousarray(x2, dtype=float)
+    y1, y2 = _filtfilt1_kernel(x1, x2c, float(b_coef[0]), 0.0, float(a_coef[1]), zi)
+    return y1, (None if x2 is None else y2)
+
+
+def _lowpass2(x1: np.ndarray, x2: np.ndarray, fs_hz: float, cutoff_hz: float, *,
+              kind: FilterKind = "first", order: int = 2, zero_phase: bool = False
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``(lowpass(x1), lowpass(x2))`` (same keywords), the two zero-phase first-order
+    filters in one interleaved pass."""
+    kw = dict(kind=kind, order=order, zero_phase=zero_phase)
+    x1 = np.asarray(x1, float)
+    x2 = np.asarray(x2, float)
+    n = x1.shape[0]
+    if kind == "first" and zero_phase and n > 6 and x2.shape == x1.shape and x1.ndim == 1:
+        _check(cutoff_hz, fs_hz)
+        a = 1.0 - np.exp(-2.0 * np.pi * cutoff_hz / fs_hz)
+        y1, y2 = _filtfilt1(x1, x2, a)
+        return y1, y2
+    return lowpass(x1, fs_hz, cutoff_hz, **kw), lowpass(x2, fs_hz, cutoff_hz, **kw)
 
 
 def unwrap(p: np.ndarray, axis: int = -1) -> np.ndarray:

@@ -39,7 +39,13 @@ from numba import njit
 
 from .calibration import MagCalibration, level_field, roll_pitch
 from .errors import ImunavError, InsufficientDataError
-from .filters import FilterKind, lowpass, moving_average, unwrap, weighted_lowpass
+from .filters import (
+    FilterKind,
+    _lowpass2,
+    moving_average,
+    unwrap,
+    weighted_lowpass,
+)
 from .gpsvel import (
     antenna_from_course,
     estimate_gps_latency,
@@ -152,6 +158,24 @@ def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _trapezoid_kernel(t, r, yaw0, max_gap):  # pragma: no cover (compiled)
+    """:func:`gyro_yaw`'s ``yaw0 + [0, cumsum(0.5 (r[1:] + r[:-1]) dt)]`` (``dt`` 0 across a
+    gap or backwards) in one pass: the same products and numpy's sequential running sum."""
+    n = t.shape[0]
+    out = np.empty(n)
+    out[0] = yaw0 + 0.0
+    acc = 0.0
+    for i in range(1, n):
+        dt = t[i] - t[i - 1]
+        if dt > max_gap or dt < 0:
+            dt = 0.0
+        inc = 0.5 * (r[i] + r[i - 1]) * dt
+        acc = inc if i == 1 else acc + inc
+        out[i] = yaw0 + acc
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _gradient_kernel(f, x):  # pragma: no cover (compiled)
     """``np.gradient(f, x)`` (1-D, edge_order 1), the same expressions in the same order,
     including numpy's switch to the scalar-spacing formula when every step is equal."""
@@ -184,35 +208,51 @@ def _gradient_kernel(f, x):  # pragma: no cover (compiled)
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _block_stats_kernel(x, w, nwin):  # pragma: no cover (compiled)
-    """(mean, std) (nwin, k) of consecutive ``w``-sample blocks of each column of ``x``
-    (N, k), NaN skipped (``np.nanmean`` / ``np.nanstd``: the mean, then the mean squared
-    deviation from it; NaN for an all-NaN block). Sequential sums: equal to numpy's to
-    rounding (~1e-16), which only matters against the thresholds, exactly at them."""
-    k = x.shape[1]
-    mean = np.empty((nwin, k))
-    std = np.empty((nwin, k))
-    for j in range(k):
-        for blk in range(nwin):
-            i0 = blk * w
-            s = 0.0
-            c = 0
-            for i in range(i0, i0 + w):
-                v = x[i, j]
-                if v == v:  # not NaN
-                    s += v
-                    c += 1
-            if c == 0:
-                mean[blk, j] = np.nan
-                std[blk, j] = np.nan
-                continue
-            m = s / c
-            q = 0.0
-            for i in range(i0, i0 + w):
-                v = x[i, j]
-                if v == v:
-                    q += (v - m) * (v - m)
-            mean[blk, j] = m
-            std[blk, j] = np.sqrt(q / c)
+    """(mean, std) (nwin, 3) of consecutive ``w``-sample blocks of each column of ``x``
+    (N, 3), NaN skipped (``np.nanmean`` / ``np.nanstd``: the mean, then the mean squared
+    deviation from it; NaN for an all-NaN block). The same sequential sums as numpy's
+    reduction along the block axis (equal bit for bit on the data tried; in any case to
+    rounding, which only matters exactly at the thresholds). Row by row, so that a block
+    is still in cache for its second pass."""
+    mean = np.empty((nwin, 3))
+    std = np.empty((nwin, 3))
+    for blk in range(nwin):
+        i0 = blk * w
+        s0 = s1 = s2 = 0.0
+        c0 = c1 = c2 = 0
+        for i in range(i0, i0 + w):
+            v0 = x[i, 0]
+            v1 = x[i, 1]
+            v2 = x[i, 2]
+            if v0 == v0:  # not NaN
+                s0 += v0
+                c0 += 1
+            if v1 == v1:
+                s1 += v1
+                c1 += 1
+            if v2 == v2:
+                s2 += v2
+                c2 += 1
+        m0 = s0 / c0 if c0 else np.nan
+        m1 = s1 / c1 if c1 else np.nan
+        m2 = s2 / c2 if c2 else np.nan
+        q0 = q1 = q2 = 0.0
+        for i in range(i0, i0 + w):
+            v0 = x[i, 0]
+            v1 = x[i, 1]
+            v2 = x[i, 2]
+            if v0 == v0:
+                q0 += (v0 - m0) * (v0 - m0)
+            if v1 == v1:
+                q1 += (v1 - m1) * (v1 - m1)
+            if v2 == v2:
+                q2 += (v2 - m2) * (v2 - m2)
+        mean[blk, 0] = m0
+        mean[blk, 1] = m1
+        mean[blk, 2] = m2
+        std[blk, 0] = np.sqrt(q0 / c0) if c0 else np.nan
+        std[blk, 1] = np.sqrt(q1 / c1) if c1 else np.nan
+        std[blk, 2] = np.sqrt(q2 / c2) if c2 else np.nan
     return mean, std
 
 
@@ -329,10 +369,13 @@ def gyro_yaw(
         raise InsufficientDataError("gyro yaw: no finite gyro z rate")
     if not ok.all():
         r = np.interp(t, t[ok], r[ok])
-    dt = np.diff(t)
-    dt = np.where((dt > max_gap_s) | (dt < 0), 0.0, dt)
-    inc = 0.5 * (r[1:] + r[:-1]) * dt
-    return yaw0 + np.concatenate([[0.0], np.cumsum(inc)])
+    if t.ndim != 1 or t.shape != r.shape or t.shape[0] < 2:
+        dt = np.diff(t)
+        dt = np.where((dt > max_gap_s) | (dt < 0), 0.0, dt)
+        inc = 0.5 * (r[1:] + r[:-1]) * dt
+        return yaw0 + np.concatenate([[0.0], np.cumsum(inc)])
+    return _trapezoid_kernel(np.ascontiguousarray(t), np.ascontiguousarray(r), float(yaw0),
+                             float(max_gap_s))
 
 
 def reanchor_after_gaps(
@@ -418,17 +461,18 @@ def _gyro_bias(t: np.ndarray, fs: float, gyro_b: np.ndarray, acc_b: np.ndarray |
     nwin = g.shape[0] // w
     if nwin == 0:
         return 0.0, 0.0
+    blocks = g[: nwin * w].reshape(nwin, w, 3)  # (N, 3) or a ValueError, as before
     mean, std = _block_stats_kernel(np.ascontiguousarray(g[: nwin * w]), w, nwin)
     with np.errstate(invalid="ignore"):
         quiet = np.all(std < max_std_rad_s, axis=1) & np.all(np.abs(mean) < max_mean_rad_s,
                                                               axis=1)
         if acc_b is not None:
-            a = np.ascontiguousarray(np.asarray(acc_b, float)[: nwin * w])
-            quiet &= np.all(_block_stats_kernel(a, w, nwin)[1] < max_acc_std, axis=1)
+            a = np.asarray(acc_b, float)[: nwin * w].reshape(nwin * w, 3)
+            quiet &= np.all(_block_stats_kernel(np.ascontiguousarray(a), w, nwin)[1]
+                            < max_acc_std, axis=1)
     total = float(quiet.sum() * w / fs)
     if total < min_total_s:
         return 0.0, total
-    blocks = g[: nwin * w].reshape(nwin, w, g.shape[1])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return float(np.nanmedian(blocks[quiet][:, :, 2])), total
@@ -470,8 +514,8 @@ def _complementary_e(e: np.ndarray, g: np.ndarray, fs_hz: float, cutoff_hz: floa
                      **kw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`complementary` from ``e = _mag_minus_gyro(yaw_mag, g)``."""
     m = g + e  # psi_m on the gyro's branch
-    lp_m = lowpass(_fill(m), fs_hz, cutoff_hz, **kw)
-    hp_g = g - lowpass(g, fs_hz, cutoff_hz, **kw)
+    lp_m, lp_g = _lowpass2(_fill(m), g, fs_hz, cutoff_hz, **kw)
+    hp_g = g - lp_g
     return lp_m + hp_g, lp_m, hp_g
 
 
