@@ -720,7 +720,27 @@ def analyze(circles: Recording, driving: Recording,
     no magnetometer, implausible units, no full circle in the circles run, a calibration
     that cannot be fitted). Every later stage that cannot run is recorded in
     :attr:`Analysis.stages` and the analysis goes on.
+
+    BLAS runs on one thread meanwhile (threadpoolctl): every BLAS call here is small (a
+    few hundred unknowns) or a memory-bound dot product, and OpenBLAS's thread pool spins
+    on a busy machine (1M samples: 2.2 CPU s with it, 1.9 without).
     """
+    with _one_blas_thread():
+        return _analyze(circles, driving, settings, truth=truth, progress=progress)
+
+
+def _one_blas_thread():
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - a declared dependency
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _analyze(circles: Recording, driving: Recording, settings: AnalyzeSettings | None,
+             *, truth: Truth | None, progress: Progress | None) -> Analysis:
     s = settings or AnalyzeSettings()
     t_start = time.perf_counter()
     stages: list[StageStatus] = []
