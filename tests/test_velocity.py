@@ -778,3 +778,29 @@ def test_count_of_edges_equals_searchsorted(ts, edges, sort_t):
     e = np.sort(np.array(edges + ts[:2]))  # some edges exactly on samples
     t = np.sort(np.array(ts)) if sort_t else np.array(ts)
     assert np.array_equal(_count_le(e, t), np.searchsorted(e, t, side="right"))
+
+
+def test_gps_speed_at_cache_equals_fresh_and_hands_out_copies():
+    """GPS speed at IMU stamps is cached per GPS record: the same values as a fresh
+    computation, a copy each time, and other stamps (or another max gap) not confused."""
+    from imunav import stationary as stn
+    from imunav.sim import simulate
+
+    run = simulate("driving", seed=4, duration_s=400.0)
+    imu, gps = run.recording.imu, run.recording.gps
+    t = imu.stamp_s
+    assert t.size >= 10_000
+    stn._SPEED_AT_CACHE.clear()
+    fresh = stn._gps_speed_at(t, gps, 3.5)
+    a = stn.gps_speed_at(t, gps)
+    b = stn.gps_speed_at(t, gps)  # from the cache
+    np.testing.assert_array_equal(a, fresh)
+    np.testing.assert_array_equal(b, fresh)
+    a[:] = -1.0  # the caller's copy
+    np.testing.assert_array_equal(stn.gps_speed_at(t, gps), fresh)
+    t2 = t + 0.5  # other stamps, same length
+    np.testing.assert_array_equal(stn.gps_speed_at(t2, gps), stn._gps_speed_at(t2, gps, 3.5))
+    np.testing.assert_array_equal(stn.gps_speed_at(t, gps, max_gap_s=0.5),
+                                  stn._gps_speed_at(t, gps, 0.5))
+    lagged = replace(gps, stamp_s=gps.stamp_s - 0.3)  # a new record: not served
+    np.testing.assert_array_equal(stn.gps_speed_at(t, lagged), stn._gps_speed_at(t, lagged, 3.5))

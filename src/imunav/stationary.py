@@ -189,8 +189,29 @@ def gps_speed_at(stamp_s: np.ndarray, gps: GpsData, *, max_gap_s: float = 3.5) -
     Uses the receiver's RMC/VTG speed where at least half of the fixes have it, otherwise
     the speed from :func:`imunav.gpsvel.gps_velocity` (central differences on UTM). Runs
     of three or more identical fixes (a puck's static hold while the car stands) count
-    as zero speed where the differences give none.
+    as zero speed where the differences give none. For IMU-sized stamp arrays (>= 10,000)
+    the result is cached per GPS record (a copy is returned).
     """
+    big = isinstance(stamp_s, np.ndarray) and stamp_s.ndim == 1 and stamp_s.size >= 10_000
+    if big:  # IMU stamps: asked for by the stop test, the pitch and the GPS coverage
+        key = ("speed_at", id(stamp_s), float(max_gap_s))
+        src = (stamp_s, *(getattr(gps, f) for f in _GPS_FIELDS))
+        hit = _SPEED_AT_CACHE.get(gps, key, src)
+        if hit is not RecordMemo.MISSING:
+            return hit.copy()
+    out = _gps_speed_at(stamp_s, gps, max_gap_s)
+    if big:
+        _SPEED_AT_CACHE.put(gps, key, src, out.copy())
+    return out
+
+
+_SPEED_AT_CACHE = RecordMemo()
+"""GpsData -> {(id of the stamps, max gap): (stamps and GPS arrays, speed)}: GPS speed at
+the IMU stamps, for the three places of the velocity that ask for it. The
+stamps array is among the sources, so an id cannot be reused while it is cached."""
+
+
+def _gps_speed_at(stamp_s, gps: GpsData, max_gap_s: float) -> np.ndarray:
     from .gpsvel import gps_velocity
 
     tg = np.asarray(gps.stamp_s, float)

@@ -883,7 +883,7 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepare
         if method == "gps_ls" and not s.gps_fit_scale:
             # coverage inside the GPS span (an IMU that starts earlier is not a gap)
             inside = (t >= tg[0]) & (t <= tg[-1])
-            sp_t = gps_speed_at(t[inside], gps, max_gap_s=s.gps_max_gap_s)
+            sp_t = gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s)[inside]
             cover = float(np.isfinite(sp_t).mean()) if sp_t.size else 0.0
             if cover > 0.97:
                 psource = "gps"
