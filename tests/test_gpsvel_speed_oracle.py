@@ -513,3 +513,27 @@ def test_tridiagonal_solve_is_lapacks():
     diag[30] = -1.0
     ud, _ = _tridiag_solve(diag, off, rhs)
     assert np.isnan(ud[30:]).all() and np.isfinite(ud[:30]).all()
+
+
+@pytest.mark.parametrize("decline", ["always", "subsets"])
+def test_same_as_before_when_the_banded_solve_declines(monkeypatch, decline):
+    """Where the tridiagonal normal matrix is (near) singular the reference solvers take
+    over (forced here): the same numbers."""
+    from test_gpsvel import _turning_drive
+
+    from imunav import gpsvel as g
+
+    imu, gps = _turning_drive(0.2, antenna_m=1.0, seed=7)
+    old = old_estimate_gps_latency(imu, gps)
+    real = g._solve_sums
+    calls = []
+
+    def fake(j, w, nk, cnt, *sums):
+        calls.append(cnt)
+        if decline == "always" or cnt < max(calls):
+            return None
+        return real(j, w, nk, cnt, *sums)
+
+    monkeypatch.setattr(g, "_solve_sums", fake)
+    _assert_same(estimate_gps_latency(imu, gps), old)
+    assert len(calls) >= 2
