@@ -158,6 +158,23 @@ def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _max_step_kernel(y, c):  # pragma: no cover (compiled)
+    """max |(y[i + 1] + c) - (y[i] + c)|, the steps :func:`imunav.filters.unwrap` tests on
+    ``y + c``, without forming it; NaN as soon as a step is NaN."""
+    m = 0.0
+    prev = y[0] + c
+    for i in range(1, y.shape[0]):
+        cur = y[i] + c
+        d = abs(cur - prev)
+        if not d <= m:  # larger, or NaN
+            if d != d:
+                return np.nan
+            m = d
+        prev = cur
+    return m
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _trapezoid_kernel(t, r, yaw0, max_gap):  # pragma: no cover (compiled)
     """:func:`gyro_yaw`'s ``yaw0 + [0, cumsum(0.5 (r[1:] + r[:-1]) dt)]`` (``dt`` 0 across a
     gap or backwards) in one pass: the same products and numpy's sequential running sum."""
@@ -345,7 +362,7 @@ def nominal_rate(stamp_s: np.ndarray) -> float:
     dt = dt[dt > 0]
     if dt.size == 0:
         raise InsufficientDataError("heading: fewer than two distinct IMU stamps")
-    return float(1.0 / np.median(dt))
+    return float(1.0 / np.median(dt, overwrite_input=True))  # dt is ours: no copy
 
 
 def gyro_yaw(
@@ -473,9 +490,12 @@ def _gyro_bias(t: np.ndarray, fs: float, gyro_b: np.ndarray, acc_b: np.ndarray |
     total = float(quiet.sum() * w / fs)
     if total < min_total_s:
         return 0.0, total
+    z = blocks[:, :, 2][quiet].ravel()  # the same samples as blocks[quiet][:, :, 2]
+    if not np.isnan(z).any():
+        return float(np.median(z, overwrite_input=True)), total
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return float(np.nanmedian(blocks[quiet][:, :, 2])), total
+        return float(np.nanmedian(z)), total
 
 
 def _unwrap(a: np.ndarray) -> np.ndarray:
@@ -711,23 +731,22 @@ def interp_angle(t_new: np.ndarray, t: np.ndarray, yaw: np.ndarray, *,
     return wrap_rad(out)
 
 
-def _continuous(y: np.ndarray) -> bool:
-    """True when ``unwrap(y)`` is ``y`` itself: finite, every step below pi."""
+def _max_step(y: np.ndarray, c: float = 0.0) -> float:
+    """max |step| of ``y + c`` (NaN if a sample is NaN; inf or NaN with an infinite one)."""
     if y.shape[0] < 2:
-        return False
-    d = np.diff(y)
-    np.abs(d, out=d)
-    return bool(d.max() < np.pi)  # NaN max: False
+        return float("nan")
+    return float(_max_step_kernel(np.ascontiguousarray(y, dtype=float), float(c)))
 
 
 class _AngleAt:
     """:func:`interp_angle` at the same stamps ``ts`` for many series on the same ``t``.
 
-    The search, the gap test and the neighbour indices are set up once; a continuous
-    series (the usual case: they are unwrapped already) is then interpolated on just the
-    samples next to the fixes, ``np.interp(ts, t[idx], y[idx])``: the same bracketing
-    pair and the same formula as on the whole series, so the same numbers. Anything else
-    (a NaN, a step of pi or more, unsorted stamps) goes to :func:`interp_angle`.
+    The search, the gap test and the neighbour indices are set up once; a finite series
+    is then unwrapped (not at all when every step is below pi: the usual case, they are
+    unwrapped already) and interpolated on just the samples next to the fixes,
+    ``np.interp(ts, t[idx], y[idx])``: the same bracketing pair and the same formula as
+    on the whole series, so the same numbers. Anything else (a NaN, unsorted stamps)
+    goes to :func:`interp_angle`.
     """
 
     def __init__(self, t: np.ndarray, ts: np.ndarray, max_gap_s: float = 1.0) -> None:
@@ -744,13 +763,20 @@ class _AngleAt:
             i = np.clip(np.searchsorted(self.t, self.ts), 1, n - 1)
             self.gap = (self.t[i] - self.t[i - 1]) > max_gap_s
 
-    def __call__(self, yaw: np.ndarray) -> np.ndarray:
+    def __call__(self, yaw: np.ndarray, add: float = 0.0) -> np.ndarray:
+        """``interp_angle(ts, t, yaw + add)`` (``yaw + add`` only formed when needed)."""
         y = np.asarray(yaw, float)
-        if self.fast and y.shape == self.t.shape and _continuous(y):
-            out = np.interp(self.ts, self.t_idx, y[self.idx], left=np.nan, right=np.nan)
-            out[self.gap] = np.nan
-            return wrap_rad(out)
-        return interp_angle(self.ts, self.t, y, max_gap_s=self.max_gap_s)
+        if self.fast and y.shape == self.t.shape:
+            step = _max_step(y, add)
+            if np.isfinite(step):  # every sample finite
+                if step < np.pi:  # unwrap(y + add) is y + add
+                    at = y[self.idx] + add
+                else:
+                    at = unwrap(y + add)[self.idx]
+                out = np.interp(self.ts, self.t_idx, at, left=np.nan, right=np.nan)
+                out[self.gap] = np.nan
+                return wrap_rad(out)
+        return interp_angle(self.ts, self.t, y + add, max_gap_s=self.max_gap_s)
 
 
 def gps_latency(
@@ -1223,7 +1249,7 @@ def estimate_headings(
             for fc in AUTO_CUTOFFS_HZ:
                 if fc >= fs / 2:
                     continue
-                sc = _score(at_fix(acf(fc) + decl)[train_sel], truth.course_rad[train_sel],
+                sc = _score(at_fix(acf(fc), decl)[train_sel], truth.course_rad[train_sel],
                             0.0, "")
                 if best is None or sc.rms_deg < best[1]:
                     best = (fc, sc.rms_deg)
@@ -1261,13 +1287,14 @@ def estimate_headings(
         base = "acf" if s.adaptive else "cf"
         est_best = None
         for name, y in series.items():
-            est = at_fix(best_true if name == base else y + decl)
+            est = at_fix(y, decl)
             if name == base:
                 est_best = est
             scores[name] = _score(est, course, 0.0, "whole drive, no offset")
         if latency != 0.0 and raw_truth is not None:
-            scores[f"{base}_no_latency"] = score_heading(
-                t, best_true, raw_truth, note="whole drive, no offset, GPS stamps as recorded")
+            scores[f"{base}_no_latency"] = _score(
+                _AngleAt(t, raw_truth.stamp_s)(best_true), raw_truth.course_rad, 0.0,
+                "whole drive, no offset, GPS stamps as recorded")
         test = (train[1], float(truth.stamp_s[-1]))
         test_sel = _window(truth.stamp_s, test)
         straight = _turn_rate_at(t, fs, gz_b, truth.stamp_s) < 0.05
