@@ -323,6 +323,100 @@ def old_estimate_gps_latency(
     return GpsLatency(val, std, l_sp, s_sp, l_co, s_co, x_a, tuple(notes))
 
 
+def old_latency_from_speed(
+    stamp_s: np.ndarray,
+    acc_forward_mps2: np.ndarray,
+    gps_stamp_s: np.ndarray,
+    gps_speed_mps: np.ndarray,
+    *,
+    max_lag_s: float = 1.5,
+    step_s: float = 0.02,
+) -> float:
+    """GPS latency from the forward acceleration against the GPS speed, s (NaN if not
+    observable).
+
+    A matched comparison: the IMU forward acceleration (N,) is integrated twice and put
+    through the same central differences as the GPS speed (a difference of the positions
+    at the neighbouring fixes, then the derivative of that speed at the fixes), at
+    ``gps_stamp_s - lag`` for every lag on a grid (one vectorised ``np.interp``); the mean
+    difference is removed (the accelerometer bias drops out) and the lag of least RMS,
+    refined by a parabola, is returned. Only fixes while moving are used (next to a stop,
+    repeated static-hold fixes make the GPS differences lopsided). Needs speed changes: a
+    drive at constant speed gives NaN.
+    """
+    t = np.asarray(stamp_s, float)
+    tg = np.asarray(gps_stamp_s, float)
+    sg = np.asarray(gps_speed_mps, float)
+    if t.size < 2 or tg.size < 3:
+        return float("nan")
+    ok = _speed_ok(t, tg, sg, max_lag_s)
+    if ok.sum() < 20:
+        return float("nan")
+    lags = np.arange(-max_lag_s, max_lag_s + 0.5 * step_s, step_s)
+    p = _speed_positions(t, acc_forward_mps2, tg[ok], lags)
+    return _speed_cost(tg[ok], sg[ok], p, lags)
+
+
+def old_latency_from_course(
+    stamp_s: np.ndarray,
+    yaw_rel: np.ndarray,
+    course_stamp_s: np.ndarray,
+    course_rad: np.ndarray,
+    speed_mps: np.ndarray,
+    *,
+    max_lag_s: float = 1.5,
+    step_s: float = 0.02,
+    fit_antenna: bool = True,
+    drift_knot_s: float = 120.0,
+) -> tuple[float, float]:
+    """(latency s, antenna lever arm m) from a relative IMU heading against the GPS course.
+
+    ``yaw_rel`` (N,) is any relative heading on the IMU stamps (the integrated gyro z:
+    clockwise, radians); its offset and slow drift are fitted away (a piecewise-linear
+    function of time with knots every ``drift_knot_s``). The GPS course at the fixes
+    ``course_stamp_s`` (M,), taken where the speed ``speed_mps`` is well above zero, is
+    modelled as ``yaw(t - lag) + x_a w / v + drift(t)``, ``w`` the yaw rate (1 s central
+    difference of ``yaw_rel``): an antenna ``x_a`` ahead of the rotation centre moves
+    along a course that leads the heading in turns. For every lag on the grid the
+    linear part is solved by least squares; the lag of least residual, refined by a
+    parabola, is returned with its ``x_a`` (NaN, NaN when the drive has too few turns or
+    the minimum is at the edge). ``fit_antenna=False`` drops the ``x_a`` term (biased low
+    by ``x_a / v`` for a real car).
+    """
+    nan = (float("nan"), float("nan"))
+    t = np.asarray(stamp_s, float)
+    y = np.asarray(yaw_rel, float)
+    ok_y = np.isfinite(y)
+    if ok_y.sum() < 2:
+        return nan
+    t, y = t[ok_y], unwrap(y[ok_y])
+    ts = np.asarray(course_stamp_s, float)
+    c = np.asarray(course_rad, float)
+    v = np.asarray(speed_mps, float)
+    h = 0.5
+    ok = (np.isfinite(c) & np.isfinite(v) & (v > 0.5) & (ts - max_lag_s - h >= t[0])
+          & (ts + max_lag_s + h <= t[-1]))
+    if ok.sum() < 20:
+        return nan
+    ts, c, v = ts[ok], c[ok], v[ok]
+    lags = np.arange(-max_lag_s, max_lag_s + 0.5 * step_s, step_s)
+    fit = _course_fit(t, y, ts, c, v, lags, fit_antenna, drift_knot_s)
+    if fit is None:
+        return nan  # no turns: the timing is not observable
+    cost, xa = fit
+    lag = _parabola_min(lags, cost)
+    if not np.isfinite(lag):
+        return nan
+    x_a = float(np.interp(lag, lags, xa)) if fit_antenna else float("nan")
+    return lag, x_a
+
+
+def _course_fit(t, y, ts, c, v, lags, fit_antenna: bool, drift_knot_s: float):
+    """(residual RMS per lag, x_a per lag) of the course model, or None without turns."""
+    yq, wq = _course_signals(t, y, ts, lags)
+    return _course_solve(_wrap_diff(c, yq), wq, ts, v, lags, fit_antenna, drift_knot_s)
+
+
 # --- the comparisons -----------------------------------------------------------------------
 _FIELDS = ("latency_s", "std_s", "from_speed_s", "from_speed_std_s", "from_course_s",
            "from_course_std_s", "antenna_ahead_m")
@@ -519,9 +613,8 @@ def test_tridiagonal_solve_is_lapacks():
 def test_same_as_before_when_the_banded_solve_declines(monkeypatch, decline):
     """Where the tridiagonal normal matrix is (near) singular the reference solvers take
     over (forced here): the same numbers."""
-    from test_gpsvel import _turning_drive
-
     from imunav import gpsvel as g
+    from test_gpsvel import _turning_drive
 
     imu, gps = _turning_drive(0.2, antenna_m=1.0, seed=7)
     old = old_estimate_gps_latency(imu, gps)
@@ -537,3 +630,32 @@ def test_same_as_before_when_the_banded_solve_declines(monkeypatch, decline):
     monkeypatch.setattr(g, "_solve_sums", fake)
     _assert_same(estimate_gps_latency(imu, gps), old)
     assert len(calls) >= 2
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_single_signal_functions_same_as_before(seed):
+    """latency_from_speed and latency_from_course (with and without the lever arm, other
+    knots and lag grids) run on the same compiled passes: the same numbers."""
+    from imunav.gpsvel import latency_from_course, latency_from_speed
+    from imunav.stationary import gps_speed_at
+    from test_gpsvel import _turning_drive
+
+    imu, gps = _turning_drive(0.4, antenna_m=2.0, seed=seed)
+    t = imu.stamp_s
+    sg = gps_speed_at(gps.stamp_s, gps)
+    acc = imu.acc_b[:, 0]
+    for kw in ({}, {"max_lag_s": 1.0, "step_s": 0.05}):
+        a = latency_from_speed(t, acc, gps.stamp_s, sg, **kw)
+        b = old_latency_from_speed(t, acc, gps.stamp_s, sg, **kw)
+        assert np.isfinite(b) and a == pytest.approx(b, abs=1e-10)
+    gv = gps_velocity(gps)
+    ok = gv.speed_mps > 3.0
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (imu.gyro_b[1:, 2] + imu.gyro_b[:-1, 2])
+                                           * np.diff(t))])
+    args = (t, yaw, gv.stamp_s[ok], gv.course_rad[ok], gv.speed_mps[ok])
+    for kw in ({}, {"fit_antenna": False}, {"drift_knot_s": 60.0, "step_s": 0.03},
+               {"max_lag_s": 0.8}):
+        a = latency_from_course(*args, **kw)
+        b = old_latency_from_course(*args, **kw)
+        for x, y in zip(a, b, strict=True):
+            assert (np.isnan(x) and np.isnan(y)) or x == pytest.approx(y, abs=1e-10), kw

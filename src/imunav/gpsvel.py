@@ -234,8 +234,7 @@ def latency_from_speed(
     if ok.sum() < 20:
         return float("nan")
     lags = np.arange(-max_lag_s, max_lag_s + 0.5 * step_s, step_s)
-    p = _speed_positions(t, acc_forward_mps2, tg[ok], lags)
-    return _speed_cost(tg[ok], sg[ok], p, lags)
+    return _speed_latency_jackknife(t, acc_forward_mps2, tg, sg, ok, lags, 0)[0]
 
 
 def _speed_ok(t: np.ndarray, tg: np.ndarray, sg: np.ndarray, max_lag_s: float) -> np.ndarray:
@@ -326,17 +325,12 @@ def latency_from_course(
           & (ts + max_lag_s + h <= t[-1]))
     if ok.sum() < 20:
         return nan
-    ts, c, v = ts[ok], c[ok], v[ok]
     lags = np.arange(-max_lag_s, max_lag_s + 0.5 * step_s, step_s)
-    fit = _course_fit(t, y, ts, c, v, lags, fit_antenna, drift_knot_s)
-    if fit is None:
-        return nan  # no turns: the timing is not observable
-    cost, xa = fit
-    lag = _parabola_min(lags, cost)
+    lag, _, x_a = _course_latency_jackknife(t, y, ts, c, v, ok, lags, 0, drift_knot_s,
+                                            fit_antenna)
     if not np.isfinite(lag):
-        return nan
-    x_a = float(np.interp(lag, lags, xa)) if fit_antenna else float("nan")
-    return lag, x_a
+        return nan  # no turns (or the minimum at the edge): the timing is not observable
+    return lag, (x_a if fit_antenna else float("nan"))
 
 
 def _course_fit(t, y, ts, c, v, lags, fit_antenna: bool, drift_knot_s: float):
@@ -583,8 +577,8 @@ def _tridiag_solve(diag, off, rhs):  # pragma: no cover - compiled
 def _speed_rows(t, acc, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):  # pragma: no cover
     """The speed signal of every fix and lag in one pass: ``pos`` = ``acc`` integrated
     twice (as two ``cumulative_trapezoid``: the same terms, summed in the same order),
-    ``P[m, i]`` = ``pos`` at ``tk[m] - lags[i]`` (np.interp), and per block of fixes the sums of ``D`` and ``D^2``
-    over the ``keep`` fixes, ``D`` = the GPS-style derivative of the GPS-style speed of
+    ``P[m, i]`` = ``pos`` at ``tk[m] - lags[i]`` (np.interp), and per block of fixes the
+    sums of ``D`` and ``D^2`` over the ``keep`` fixes, ``D`` = the GPS-style derivative of the GPS-style speed of
     ``P`` (as :func:`_speed_cost`: central differences, then ``np.gradient`` with the
     coefficients ``ga, gb, gc`` or, ``uniform``, ``ga[0]`` the spacing) minus ``dg``."""
     n = t.size
@@ -832,8 +826,9 @@ def _speed_d_at(p: np.ndarray, rows: np.ndarray, tq: np.ndarray, ks: np.ndarray,
 
 def _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks: int):
     """(latency from the speed, its block-jackknife std) of :func:`estimate_gps_latency`
-    (NaN, NaN when not observable)."""
+    (NaN, NaN when not observable; ``blocks=0``: no jackknife, std NaN)."""
     nan = float("nan")
+    t = np.ascontiguousarray(t, dtype=float)
     rows_g = np.flatnonzero(ok_sp)
     tk, sk = tg[rows_g], sg[rows_g]
     m = tk.size
@@ -842,12 +837,13 @@ def _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks: int):
     keep_f, dg_f = _speed_keep(tk, sk)
     if keep_f.sum() < 20 or np.std(dg_f[keep_f]) < 0.05:
         return nan, nan
-    starts = _block_ranges(rows_g, tg.size, blocks)
-    blk = np.repeat(np.arange(blocks), np.diff(starts))
+    starts = _block_ranges(rows_g, tg.size, max(blocks, 1))
+    blk = np.repeat(np.arange(max(blocks, 1)), np.diff(starts))
     uniform, ga, gb, gc = _grad_coefs(tk)
     j0 = np.searchsorted(t, tk - lags[-1] - 1e-3, side="right") - 1
-    p, s1b, s2b, _ = _speed_rows(t, np.asarray(acc, float), tk, lags, j0, uniform, ga, gb,
-                                 gc, dg_f, keep_f, blk, blocks)
+    a = np.ascontiguousarray(acc, dtype=float)
+    p, s1b, s2b, _ = _speed_rows(t, a, tk, lags, j0, uniform, ga, gb, gc, dg_f, keep_f, blk,
+                                 max(blocks, 1))
 
     def cost(s1: np.ndarray, s2: np.ndarray, n: int) -> float:
         mean = s1 / n
@@ -901,15 +897,18 @@ def _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks: int):
     return full, _jackknife_se(est)
 
 
-def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
+def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
+                              knot_s: float = _DRIFT_KNOT_S, fit_antenna: bool = True):
     """(latency from the course, its block-jackknife std, antenna lever arm) of
-    :func:`estimate_gps_latency` (NaN where not observable)."""
+    :func:`estimate_gps_latency` (NaN where not observable; ``blocks=0``: no jackknife,
+    std NaN; ``fit_antenna=False``: no lever-arm term, its value NaN)."""
     nan = float("nan")
     rows_c = np.flatnonzero(okc)
     m = rows_c.size
     if m < 20:
         return nan, nan, nan
     ts, c, v = tc[rows_c], cc[rows_c], vc[rows_c]
+    ty, yy = np.ascontiguousarray(ty, dtype=float), np.ascontiguousarray(yy, dtype=float)
     h = 0.5
     # the yaw rate at the middle lag, exactly as _course_signals has it (the turns test)
     tq = ts - lags[lags.size // 2]
@@ -918,22 +917,26 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
         return nan, nan, nan
     j0 = np.searchsorted(ty, ts - lags[-1] - h - 1e-3, side="right") - 1
     d, u = _course_rows(ty, yy, ts, c, v, lags, h, j0)
-    starts = _block_ranges(rows_c, tc.size, blocks)
-    blk = np.repeat(np.arange(blocks), np.diff(starts))
+    if not fit_antenna:
+        u[:] = 0.0  # a zero column: x_a = 0 and the fit is the drift's alone
+    nblk = max(blocks, 1)
+    starts = _block_ranges(rows_c, tc.size, nblk)
+    blk = np.repeat(np.arange(nblk), np.diff(starts))
     zero_blk = np.zeros(m, np.int64)
     nl = lags.size
 
     def direct(sel: np.ndarray):  # the reference solvers, when the banded one declines
         dd = unwrap(np.ascontiguousarray(d[sel].T), axis=1)
         uu = np.ascontiguousarray(u[sel].T)
-        out = _course_solve_banded(dd, uu, ts[sel], _DRIFT_KNOT_S)
-        return out if out is not None else _course_solve_lstsq(dd, uu, ts[sel], lags,
-                                                                _DRIFT_KNOT_S)
+        if not fit_antenna:
+            uu = None
+        out = _course_solve_banded(dd, uu, ts[sel], knot_s)
+        return out if out is not None else _course_solve_lstsq(dd, uu, ts[sel], lags, knot_s)
 
     def lag_of(cost: np.ndarray) -> float:
         return _parabola_min(lags, cost)
 
-    knots, j, w = _knots_of(ts, _DRIFT_KNOT_S)
+    knots, j, w = _knots_of(ts, knot_s)
     nk = knots.size
     # pass 1: the fit of the whole drive (a baseline); pass 2: the sums of its residuals
     # (every 8th fix is plenty for a baseline; all of them if that leaves a knot bare)
@@ -961,7 +964,7 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
                 est.append(lag_of(direct(sel)[0]))
         return l_co, _jackknife_se(est), x_a
     _, xa0, c0 = fit0
-    srr, suu, sru, br, bu = _course_stats(d, u, 0, m, 1, j, w, blk, blocks, nk, c0, xa0)
+    srr, suu, sru, br, bu = _course_stats(d, u, 0, m, 1, j, w, blk, nblk, nk, c0, xa0)
     tot = [a.sum(axis=0) for a in (srr, suu, sru, br, bu)]
     fit1 = _solve_sums(j, w, nk, m, *tot)
     if fit1 is None:  # pragma: no cover - pass 1 solved the same matrix
@@ -1009,7 +1012,7 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int):
         # first or last block left out: the span, so the knots, change; one pass over the
         # rest with the whole drive's fit (evaluated at the new knots) as the baseline
         lo, hi = (q1, m) if q0 == 0 else (0, q0)
-        kn_s, j_s, w_s = _knots_of(ts[lo:hi], _DRIFT_KNOT_S)
+        kn_s, j_s, w_s = _knots_of(ts[lo:hi], knot_s)
         nks = kn_s.size
         jk = np.clip(np.searchsorted(knots, kn_s, side="right") - 1, 0, nk - 2)
         wk = np.clip((kn_s - knots[jk]) / (knots[jk + 1] - knots[jk]), 0.0, 1.0)
