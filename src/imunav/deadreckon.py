@@ -315,9 +315,11 @@ class DeadReckoningResult:
         return "\n".join(lines)
 
 
-def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """NaN samples linearly interpolated (headings must come unwrapped)."""
-    ok = np.isfinite(x)
+def _fill(t: np.ndarray, x: np.ndarray, ok: np.ndarray | None = None) -> np.ndarray:
+    """NaN samples linearly interpolated (headings must come unwrapped); ``ok`` is
+    ``np.isfinite(x)`` if the caller has it."""
+    if ok is None:
+        ok = np.isfinite(x)
     if ok.all() or not ok.any():
         return x
     return np.interp(t, t[ok], x[ok])
@@ -519,14 +521,16 @@ def compare_with_gps(
             "pass the GPS file too"
         )
     notes: list[str] = []
+    filled = []
     for name, arr in (("heading", psi), ("velocity", v)):
-        bad = ~np.isfinite(arr)
-        if bad.any():
-            if bad.all():
+        ok = np.isfinite(arr)
+        n_ok = int(np.count_nonzero(ok))
+        if n_ok < nn:
+            if n_ok == 0:
                 raise InsufficientDataError(f"dead reckoning: the {name} is NaN everywhere")
-            notes.append(f"{int(bad.sum())} samples without {name} were interpolated")
-    psi = _fill(t, psi)
-    v = _fill(t, v)
+            notes.append(f"{nn - n_ok} samples without {name} were interpolated")
+        filled.append(_fill(t, arr, ok))
+    psi, v = filled
     if acc_forward_mps2 is not None:
         acc_forward_mps2 = _fill(t, np.asarray(acc_forward_mps2, float))
     # the track is compared in UTM metres: turn the true heading into grid heading
@@ -633,7 +637,7 @@ def _causal_bias(t, acc, still, tg, speed_g, starts_t, s: DeadReckonSettings) ->
         b[k >= 0] = means[k[k >= 0]]
         return b
     # gps_window: residual r = integral(acc) - v_gps over [t0 - W, t0]; its slope is the bias
-    big = cumulative_trapezoid(acc, t, initial=0.0)
+    big = _cumtrapz_kernel(t, np.ascontiguousarray(acc, float))
     ok = np.isfinite(speed_g) & (tg >= t[0]) & (tg <= t[-1])
     tk = tg[ok]
     rk = np.interp(tk, t, big) - speed_g[ok]
@@ -659,6 +663,21 @@ def _causal_bias(t, acc, still, tg, speed_g, starts_t, s: DeadReckonSettings) ->
     return b
 
 
+@njit(cache=True, nogil=True)
+def _cumtrapz_kernel(t, y):  # pragma: no cover - compiled
+    """``cumulative_trapezoid(y, t, initial=0)`` in one pass, bit for bit scipy's
+    ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``."""
+    n = t.shape[0]
+    out = np.empty(n)
+    c = 0.0
+    if n:
+        out[0] = 0.0
+    for i in range(1, n):
+        c += (t[i] - t[i - 1]) * (y[i] + y[i - 1]) / 2.0
+        out[i] = c
+    return out
+
+
 def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
           s: DeadReckonSettings, notes: list[str], *,
           sin_psi: np.ndarray | None = None, cos_psi: np.ndarray | None = None) -> dict:
@@ -670,7 +689,7 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
     ``tests/test_deadreckon_fair.py``.
     """
     nn = t.shape[0]
-    dt_med = float(np.median(np.diff(t)))
+    dt_med = float(np.median(np.diff(t), overwrite_input=True))
     if acc is None:
         acc = np.gradient(v, t)
         notes.append(
@@ -783,8 +802,9 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
         if np.isfinite(h):
             acc_d += h
         dist[k] = acc_d
-    buf = np.empty(nh)
+    buf = np.empty(nh)  # squared errors of the current start point
     nt = times.shape[0]
+    thr2_lo = threshold * threshold * (1.0 - 1e-9) if threshold > 0.0 else -1.0
     for i in range(si.shape[0]):
         s0 = si[i]
         b = bias[i]
@@ -808,7 +828,6 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
         v_anchor = 0.0
         exceeded = False
         t_ex = 0.0
-        valid_len = -np.inf
         lastj = -1
         jend = 0
         for j in range(jmax):
@@ -851,24 +870,33 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
                 dn += 0.5 * (vn + vn_prev) * dt
             ex = e0 + de - e_i[k]
             ey = n0 + dn - n_i[k]
-            er = math.sqrt(ex * ex + ey * ey)  # not hypot: a libm call, 40% of the time
-            buf[j] = er
-            if np.isfinite(er):
-                lastj = j
-                if tau > valid_len:
-                    valid_len = tau
-                if not exceeded and er > threshold:
-                    exceeded = True
-                    t_ex = tau
+            q = ex * ex + ey * ey  # the squared error; its sqrt only where needed
+            buf[j] = q
             a_prev = ak
             t_prev = tk
             ve_prev = ve
             vn_prev = vn
+        # the first error above the threshold: sqrt(q) > threshold, tested on q first
+        # (sqrt is correctly rounded and monotonic, so the margin only skips sure
+        # negatives); NaN never counts. In a second loop: 20% faster than in the first.
+        for j in range(jend):
+            q = buf[j]
+            if q > thr2_lo and math.sqrt(q) > threshold:
+                exceeded = True
+                t_ex = t[s0 + j] - t0
+                break
+        for j in range(jend - 1, -1, -1):
+            if np.isfinite(buf[j]):
+                lastj = j
+                break
+        # the last time with an error (the stamps are sorted: the largest such tau)
+        valid_len = t[s0 + lastj] - t0 if lastj >= 0 else -np.inf
         ttt[i] = t_ex if exceeded else valid_len
         any_ex[i] = exceeded
         if lastj >= 0:
             travelled = dist[min(s0 + lastj, nn - 1)] - dist[s0]
-            drift[i] = 100.0 * buf[lastj] / travelled if travelled >= 1.0 else np.nan
+            drift[i] = (100.0 * math.sqrt(buf[lastj]) / travelled if travelled >= 1.0
+                        else np.nan)
         else:
             drift[i] = np.nan
         # the error at the first sample at or after t0 + times[m] (np.searchsorted, left)
@@ -877,7 +905,7 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
             out = np.nan
             if x <= t0:
                 if (s0 == 0 or t[s0 - 1] < x) and jend > 0:
-                    out = buf[0]
+                    out = math.sqrt(buf[0])
             elif jend > 1 and t[s0 + jend - 1] >= x:
                 lo = s0 + 1
                 hi = s0 + jend - 1
@@ -887,5 +915,5 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
                         lo = mid + 1
                     else:
                         hi = mid
-                out = buf[lo - s0]
+                out = math.sqrt(buf[lo - s0])
             vals[i, m] = out
