@@ -29,7 +29,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.integrate import cumulative_trapezoid
 
 from ._memo import RecordMemo
 from .filters import unwrap
@@ -241,38 +240,6 @@ def _speed_ok(t: np.ndarray, tg: np.ndarray, sg: np.ndarray, max_lag_s: float) -
     """The fixes :func:`latency_from_speed` uses (elementwise: a subset of fixes keeps its
     own)."""
     return np.isfinite(sg) & (tg >= t[0] + max_lag_s + 2.5) & (tg <= t[-1] - max_lag_s - 2.5)
-
-
-def _speed_positions(t: np.ndarray, acc: np.ndarray, tk: np.ndarray,
-                     lags: np.ndarray) -> np.ndarray:
-    """(lags, fixes) doubly integrated forward acceleration at ``tk - lag`` (elementwise
-    in the fixes: the columns of a subset are the subset's columns)."""
-    a = np.asarray(acc, float)
-    pos = cumulative_trapezoid(cumulative_trapezoid(a, t, initial=0.0), t, initial=0.0)
-    return np.interp((tk[None, :] - lags[:, None]).ravel(), t, pos).reshape(lags.size, -1)
-
-
-def _speed_cost(tk: np.ndarray, sk: np.ndarray, p: np.ndarray, lags: np.ndarray) -> float:
-    """The lag of :func:`latency_from_speed` from the fixes ``tk`` (speeds ``sk``) and their
-    interpolated positions ``p`` (see :func:`_speed_positions`)."""
-    if tk.size < 20:
-        return float("nan")
-    dg = np.gradient(sk, tk)
-    keep = np.concatenate([[False], np.diff(tk) < 1.6 * np.median(np.diff(tk))])
-    keep[:-1] &= keep[1:]
-    moving = sk > 1.0
-    keep &= moving & np.concatenate([[False], moving[:-1]]) & np.concatenate([moving[1:], [False]])
-    keep[[0, -1]] = False
-    if keep.sum() < 20 or np.std(dg[keep]) < 0.05:
-        return float("nan")
-    # speed as the GPS differencing sees it, then its derivative, per lag
-    spd = np.empty_like(p)
-    spd[:, 1:-1] = (p[:, 2:] - p[:, :-2]) / (tk[2:] - tk[:-2])
-    spd[:, 0], spd[:, -1] = spd[:, 1], spd[:, -2]
-    di = np.gradient(spd, tk, axis=1)
-    d = di[:, keep] - dg[keep][None, :]
-    d -= d.mean(axis=1, keepdims=True)
-    return _parabola_min(lags, np.sqrt(np.mean(d * d, axis=1)))
 
 
 def _hat_basis(x: np.ndarray, knot_s: float) -> np.ndarray:
@@ -578,9 +545,9 @@ def _speed_rows(t, acc, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):
     """The speed signal of every fix and lag in one pass: ``pos`` = ``acc`` integrated
     twice (as two ``cumulative_trapezoid``: the same terms, summed in the same order),
     ``P[m, i]`` = ``pos`` at ``tk[m] - lags[i]`` (np.interp), and per block of fixes the
-    sums of ``D`` and ``D^2`` over the ``keep`` fixes, ``D`` = the GPS-style derivative of the GPS-style speed of
-    ``P`` (as :func:`_speed_cost`: central differences, then ``np.gradient`` with the
-    coefficients ``ga, gb, gc`` or, ``uniform``, ``ga[0]`` the spacing) minus ``dg``."""
+    sums of ``D`` and ``D^2`` over the ``keep`` fixes: ``D`` = the derivative of the speed
+    of ``P`` as the GPS differencing sees it (central differences, then np.gradient with
+    the coefficients ``ga, gb, gc`` or, ``uniform``, ``ga[0]`` the spacing) minus ``dg``."""
     n = t.size
     pos = np.empty(n)
     if n:
@@ -705,9 +672,9 @@ def _course_stats(d, u, lo, hi, step, j, w, blk, nblk, nk, coef, xa):  # pragma:
 # those sums per block; a subset's sums are the sums of its blocks plus the few terms its
 # removed block changes (the fixes next to the hole, the course's unwrap step across it);
 # only a subset whose hat-basis knots move (first or last block left out) needs one more
-# pass over its fixes. The arithmetic per element is that of the reference path
-# (_speed_cost, _course_solve), so the result is the same to rounding (tests/
-# test_gpsvel_speed_oracle.py compares with the previous implementation).
+# pass over its fixes. The arithmetic per element is that of the previous implementation
+# (which re-solved every subset; kept verbatim as the oracle in
+# tests/test_gpsvel_speed_oracle.py), so the results agree to rounding (~1e-13 s).
 
 
 def _knots_of(ts: np.ndarray, knot_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -761,8 +728,8 @@ def _unwrap_step(dd: np.ndarray) -> np.ndarray:
 
 
 def _block_ranges(idx: np.ndarray, m: int, blocks: int) -> np.ndarray:
-    """(blocks + 1,) positions in the sorted item indices ``idx`` where each of
-    :func:`_jackknife`'s ``blocks`` contiguous blocks of ``m`` items starts."""
+    """(blocks + 1,) positions in the sorted item indices ``idx`` where each of the
+    jackknife's ``blocks`` contiguous blocks of ``m`` items (``linspace`` edges) starts."""
     edges = np.linspace(0, m, blocks + 1).astype(int)
     return np.searchsorted(idx, edges, side="left")
 
@@ -778,7 +745,8 @@ def _jackknife_se(est: list[float]) -> float:
 
 
 def _speed_keep(tk: np.ndarray, sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(fixes :func:`_speed_cost` compares, GPS speed derivative at every fix)."""
+    """(the fixes the speed signal compares: moving, regular spacing, not at an end; the
+    GPS speed derivative at every fix)."""
     dg = np.gradient(sk, tk)
     keep = np.concatenate([[False], np.diff(tk) < 1.6 * np.median(np.diff(tk))])
     keep[:-1] &= keep[1:]
@@ -1024,20 +992,6 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
         fit = _solve_sums(j_s, w_s, nks, n_s, *(a[0] for a in st))
         est.append(lag_of(fit[0]) if fit is not None else lag_of(direct(sel)[0]))
     return l_co, _jackknife_se(est), x_a
-
-
-def _jackknife(fn, m: int, blocks: int) -> float:
-    """Block-jackknife standard error of ``fn(keep_mask)`` over ``blocks`` contiguous
-    blocks of ``m`` items (NaN when fewer than 3 leave-one-block-out estimates exist)."""
-    edges = np.linspace(0, m, blocks + 1).astype(int)
-    est = []
-    for b in range(blocks):
-        keep = np.ones(m, bool)
-        keep[edges[b]:edges[b + 1]] = False
-        e = fn(keep)
-        if np.isfinite(e):
-            est.append(e)
-    return _jackknife_se(est)
 
 
 def estimate_gps_latency(
