@@ -95,23 +95,33 @@ def _filtfilt1_kernel(x1, x2, b0, b1, a1, zi):  # pragma: no cover (compiled)
 
 @njit(cache=True, nogil=True)
 def _moving_average_kernel(x, window):  # pragma: no cover (compiled)
-    """:func:`moving_average`'s running sum (numpy's sequential cumsum) and differences,
-    in one pass."""
+    """:func:`moving_average` in one pass: numpy's sequential running sum ``c`` (kept in a
+    ring of the last ``window + 1`` values, not as a second N-array) and the same
+    ``(c[hi] - c[lo]) / (hi - lo)`` for every sample."""
     n = x.shape[0]
-    c = np.empty(n + 1)
-    c[0] = 0.0
-    acc = x[0]
-    c[1] = acc
-    for i in range(1, n):
-        acc += x[i]
-        c[i + 1] = acc
     h = window // 2
     r = window - h
+    size = min(window, n) + 1
+    ring = np.empty(size)  # c[k] at k modulo size
+    ring[0] = 0.0
+    acc = 0.0
+    k = 0  # c is known up to c[k], which is at ring[pos]
+    pos = 0
     out = np.empty(n)
     for i in range(n):
-        lo = max(i - h, 0)
         hi = min(i + r, n)
-        out[i] = (c[hi] - c[lo]) / (hi - lo)
+        while k < hi:
+            acc = x[0] if k == 0 else acc + x[k]
+            k += 1
+            pos += 1
+            if pos == size:
+                pos = 0
+            ring[pos] = acc
+        lo = max(i - h, 0)
+        j = pos - (hi - lo)
+        if j < 0:
+            j += size
+        out[i] = (ring[pos] - ring[j]) / (hi - lo)
     return out
 
 

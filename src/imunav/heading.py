@@ -160,18 +160,14 @@ def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled
 @njit(cache=True, nogil=True, error_model="numpy")
 def _max_step_kernel(y, c):  # pragma: no cover (compiled)
     """max |(y[i + 1] + c) - (y[i] + c)|, the steps :func:`imunav.filters.unwrap` tests on
-    ``y + c``, without forming it; NaN as soon as a step is NaN."""
+    ``y + c``, without forming it; NaN if a step is NaN."""
     m = 0.0
-    prev = y[0] + c
+    nan = False
     for i in range(1, y.shape[0]):
-        cur = y[i] + c
-        d = abs(cur - prev)
-        if not d <= m:  # larger, or NaN
-            if d != d:
-                return np.nan
-            m = d
-        prev = cur
-    return m
+        d = abs((y[i] + c) - (y[i - 1] + c))
+        nan |= d != d
+        m = d if d > m else m
+    return np.nan if nan else m
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -274,21 +270,39 @@ def _block_stats_kernel(x, w, nwin):  # pragma: no cover (compiled)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _disturbed_kernel(size, radius, rel_tol, bad_in, psi_s, t, rate_g, rate_tol,
+def _disturbed_kernel(m, total, radius, rel_tol, bad_in, psi_s, t, rate_g, rate_tol,
                       grow):  # pragma: no cover (compiled)
-    """The weights of :func:`disturbance_weights` from its pieces, in two passes: a sample
-    is bad when ``|size / radius - 1| > rel_tol``, ``bad_in`` (if given: the dip test) or
-    ``|gradient(psi_s, t) - rate_g| > rate_tol`` (NaN compares False, as in numpy); bad
-    samples are grown by ``grow`` each side (what ``np.convolve(bad, ones(2 grow + 1),
-    "same") > 0.5`` marks: the distance to the nearest bad sample is at most ``grow``);
-    the weight is 0 there and where ``size`` is not finite, else 1."""
-    n = size.shape[0]
+    """The weights of :func:`disturbance_weights` from its pieces, in two passes.
+
+    A sample is bad when ``|size / radius - 1| > rel_tol``, ``bad_in`` (if given: the dip
+    test) or ``|gradient(psi_s, t) - rate_g| > rate_tol`` (NaN compares False, as in
+    numpy). ``size`` is the horizontal (``total``: the total) magnitude of the field ``m``
+    (N, 3): ``sqrt(x^2 + y^2)`` first, which libm's ``hypot`` (the old test) can differ
+    from by an ulp or two, so wherever that could change the decision (within 1e-9 of
+    the threshold; and where squares could overflow or underflow, or a value is not
+    finite) the test is redone with ``hypot`` as before: the same decisions. Bad samples are grown by ``grow`` each side (what ``np.convolve(bad,
+    ones(2 grow + 1), "same") > 0.5`` marks: the distance to the nearest bad sample is
+    at most ``grow``); the weight is 0 there and where ``size`` is not finite, else 1.
+    """
+    n = m.shape[0]
     rate_m = _gradient_kernel(psi_s, t)
     has_in = bad_in.shape[0] == n
     bad = np.empty(n, np.bool_)
+    missing = np.zeros(n, np.bool_)
     nbad = 0
     for i in range(n):
-        b = abs(size[i] / radius - 1.0) > rel_tol
+        x = m[i, 0]
+        y = m[i, 1]
+        z = m[i, 2]
+        sz = np.sqrt(x * x + y * y + z * z) if total else np.sqrt(x * x + y * y)
+        q = abs(sz / radius - 1.0)
+        if not (1e-150 < sz < 1e150 and abs(q - rel_tol) > 1e-9 * (rel_tol + 1.0)):
+            sz = np.hypot(x, y)
+            if total:
+                sz = np.hypot(sz, z)
+            q = abs(sz / radius - 1.0)
+            missing[i] = not np.isfinite(sz)
+        b = q > rel_tol
         b = b or abs(rate_m[i] - rate_g[i]) > rate_tol
         if has_in:
             b = b or bad_in[i]
@@ -304,9 +318,7 @@ def _disturbed_kernel(size, radius, rel_tol, bad_in, psi_s, t, rate_g, rate_tol,
     for i in range(n - 1, -1, -1):
         if bad[i]:
             nxt = i
-        if nbad > 0 and nxt - i <= grow:
-            out[i] = 0.0
-        if not np.isfinite(size[i]):
+        if (nbad > 0 and nxt - i <= grow) or missing[i]:
             out[i] = 0.0
     return out
 
@@ -636,10 +648,9 @@ def _disturbance_weights(
 ) -> np.ndarray:
     """:func:`disturbance_weights` at the nominal rate ``fs`` (computed once by the caller)."""
     m = np.asarray(mag_corr_b, float)
-    h = np.hypot(m[:, 0], m[:, 1])
-    size = h if magnitude == "horizontal" else np.hypot(h, m[:, 2])
     bad_in = np.empty(0, bool)
     if dip_rad is not None and np.isfinite(dip_rad):
+        h = np.hypot(m[:, 0], m[:, 1])
         with np.errstate(invalid="ignore"):
             bad_in = np.abs(np.arctan2(m[:, 2], h) - dip_rad) > dip_tol_rad
     win = max(1, int(round(smooth_s * fs)))
@@ -647,12 +658,15 @@ def _disturbance_weights(
     psi_s = moving_average(psi, win)
     rate_g = moving_average(_fill(np.asarray(gyro_z, float)), win)
     g = int(round(grow_s * fs))
-    n = size.shape[0]
-    if n >= 3 and t.shape == size.shape and 0 <= 2 * g + 1 <= n:
-        return _disturbed_kernel(np.ascontiguousarray(size), float(radius_t),
-                                 float(radius_rel_tol), bad_in, psi_s,
+    n = m.shape[0]
+    if (n >= 3 and m.ndim == 2 and m.shape[1] == 3 and t.shape == (n,)
+            and 0 <= 2 * g + 1 <= n):
+        return _disturbed_kernel(np.ascontiguousarray(m), magnitude != "horizontal",
+                                 float(radius_t), float(radius_rel_tol), bad_in, psi_s,
                                  np.ascontiguousarray(t), rate_g, float(rate_tol_rad_s),
                                  max(g, 0))
+    h = np.hypot(m[:, 0], m[:, 1])
+    size = h if magnitude == "horizontal" else np.hypot(h, m[:, 2])
     with np.errstate(invalid="ignore"):  # tiny inputs: the plain array version
         bad = np.abs(size / radius_t - 1.0) > radius_rel_tol  # NaN compares False
         if bad_in.shape[0] == n:
