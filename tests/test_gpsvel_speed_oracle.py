@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import cumulative_trapezoid
 
 from conftest import real_path
@@ -659,3 +661,17 @@ def test_single_signal_functions_same_as_before(seed):
         b = old_latency_from_course(*args, **kw)
         for x, y in zip(a, b, strict=True):
             assert (np.isnan(x) and np.isnan(y)) or x == pytest.approx(y, abs=1e-10), kw
+
+
+@settings(max_examples=8, deadline=None)
+@given(blocks=st.integers(3, 12), max_lag=st.sampled_from([0.7, 1.0, 1.5, 2.0]),
+       min_speed=st.floats(1.0, 6.0), drop=st.floats(0.0, 0.3), seed=st.integers(0, 99))
+def test_same_as_before_for_any_settings_and_lost_fixes(blocks, max_lag, min_speed, drop,
+                                                         seed):
+    from test_gpsvel import _turning_drive
+
+    imu, gps = _turning_drive(0.3, antenna_m=1.0, seed=seed)
+    keep = np.random.default_rng(seed).uniform(size=len(gps)) >= drop
+    g2 = _drop(gps, keep)
+    new, old = _both(imu, g2, blocks=blocks, max_lag_s=max_lag, min_speed_mps=min_speed)
+    _assert_same(new, old)
