@@ -343,7 +343,8 @@ def test_dead_reckon_equals_scipy_cumulative_trapezoid(with_lateral):
     got = dead_reckon(t, v, psi, start_e_n=(E0, N0), lateral_mps=lat)
     ref = _dead_reckon_reference(t, v, psi, (E0, N0), lat)
     for a, b in zip(got, ref, strict=True):
-        np.testing.assert_array_equal(a, b)
+        # bit for bit where numba's libm sin/cos equal numpy's (here); 1 ulp otherwise
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-9)
     # a scalar lateral speed broadcasts, as before
     e, _ = dead_reckon(t, np.zeros(t.size), np.zeros(t.size), lateral_mps=2.0)
     assert e[-1] == pytest.approx(2.0 * (t[-1] - t[0]))

@@ -76,36 +76,45 @@ def dead_reckon(
         )
     if t.size == 0:
         return np.zeros(0), np.zeros(0)
-    return _track(t, v, np.sin(psi), np.cos(psi), lateral_mps, start_e_n)
+    e, n, _, _ = _track(t, v, psi, lateral_mps, start_e_n)
+    return e, n
 
 
-def _track(t, v, sin_psi, cos_psi, lateral, start_e_n=(0.0, 0.0)):
-    """:func:`dead_reckon` from the sine and cosine of the (grid) heading."""
+def _track(t, v, psi, lateral, start_e_n=(0.0, 0.0)):
+    """(e, n, sin psi, cos psi): :func:`dead_reckon` of the (grid) heading ``psi``."""
     lat = (np.zeros(0) if lateral is None
            else np.ascontiguousarray(np.broadcast_to(np.asarray(lateral, float), t.shape)))
-    return _track_kernel(t, np.ascontiguousarray(v, float), sin_psi, cos_psi, lat,
-                         float(start_e_n[0]), float(start_e_n[1]))
+    return _track_kernel(np.ascontiguousarray(t, float), np.ascontiguousarray(v, float),
+                         np.ascontiguousarray(psi, float), lat, float(start_e_n[0]),
+                         float(start_e_n[1]))
 
 
 @njit(cache=True, nogil=True)
-def _track_kernel(t, v, sin_psi, cos_psi, lateral, e0, n0):  # pragma: no cover - compiled
-    """(e, n): ``e0 + cumulative_trapezoid(v sin psi + lat cos psi, t, initial=0)`` and
-    the north one (``v cos psi - lat sin psi``), in one pass, bit for bit scipy's
-    ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``. ``lateral`` of size 0: none."""
+def _track_kernel(t, v, psi, lateral, e0, n0):  # pragma: no cover - compiled
+    """(e, n, sin psi, cos psi): ``e0 + cumulative_trapezoid(v sin psi + lat cos psi, t,
+    initial=0)`` and the north one (``v cos psi - lat sin psi``) in one pass, bit for bit
+    scipy's ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``; the sine and cosine are kept for the
+    fair comparison (libm's, as numpy's here). ``lateral`` of size 0: none."""
     n = t.shape[0]
     has_lat = lateral.shape[0] == n
     e = np.empty(n)
     nn = np.empty(n)
+    sin_psi = np.empty(n)
+    cos_psi = np.empty(n)
     ce = 0.0
     cn = 0.0
     ve_prev = 0.0
     vn_prev = 0.0
     for i in range(n):
-        ve = v[i] * sin_psi[i]
-        vn = v[i] * cos_psi[i]
+        sp = math.sin(psi[i])
+        cp = math.cos(psi[i])
+        sin_psi[i] = sp
+        cos_psi[i] = cp
+        ve = v[i] * sp
+        vn = v[i] * cp
         if has_lat:
-            ve = ve + lateral[i] * cos_psi[i]
-            vn = vn - lateral[i] * sin_psi[i]
+            ve = ve + lateral[i] * cp
+            vn = vn - lateral[i] * sp
         if i > 0:
             d = t[i] - t[i - 1]
             ce += d * (ve + ve_prev) / 2.0
@@ -114,7 +123,7 @@ def _track_kernel(t, v, sin_psi, cos_psi, lateral, e0, n0):  # pragma: no cover 
         nn[i] = n0 + cn
         ve_prev = ve
         vn_prev = vn
-    return e, nn
+    return e, nn, sin_psi, cos_psi
 
 
 def grid_convergence_rad(gps: GpsData) -> float:
@@ -471,11 +480,17 @@ def _lab_kernel(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i,
         e_a[j] = ea
         n_a[j] = na
         err[j] = r
-        if t_out != t_out and r > threshold and t[j] >= t_move:
+    for j in range(n):  # separate short loops: faster than branches in the one above
+        if err[j] > threshold and t[j] >= t_move:
             t_out = t[j]
-        if np.isfinite(e_i[j]) and not np.isnan(q):
-            sum_sq += q
-            cnt += 1
+            break
+    for j in range(n):
+        if np.isfinite(e_i[j]):
+            r = err[j]
+            q = r * r
+            if not np.isnan(q):
+                sum_sq += q
+                cnt += 1
     return e_a, n_a, err, (t_move, t_out, sum_sq, cnt)
 
 
@@ -560,8 +575,7 @@ def compare_with_gps(
     # ---------------- (a) the lab's comparison
     i0 = int(np.argmax(have))  # the first and the last sample with GPS
     last = nn - 1 - int(np.argmax(have[::-1]))
-    sin_psi, cos_psi = np.sin(psi), np.cos(psi)  # for (a) and (b)
-    e_dr, n_dr = _track(t, v, sin_psi, cos_psi, lateral)
+    e_dr, n_dr, sin_psi, cos_psi = _track(t, v, psi, lateral)  # sin/cos for (b) too
     # the track relative to its first GPS sample, e_dr - e_dr[i0], is formed where used
     e_r0, n_r0 = e_dr[i0], n_dr[i0]
     rot = 0.0
