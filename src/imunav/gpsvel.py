@@ -21,6 +21,15 @@ course of an antenna ``x_a`` ahead of the rotation centre leads the heading by
 fitted the course gives 0.62 +/- 0.03 s and the antenna 1.1 m ahead of the rotation
 centre; combined 0.62 +/- 0.03 s). So the lever-arm term
 is always fitted with the course.
+
+Speed: the search over ~150 lags and the 8 leave-one-block-out jackknife estimates of both
+signals come from one compiled pass over (fixes x lags) per signal: it interpolates the
+IMU at every lagged fix time (numpy's interpolation, bit for bit, walking the index) and
+accumulates the sums the estimates need per block; each subset's estimate is then its
+blocks' sums plus the few terms its hole changes (see ``_speed_latency_jackknife``,
+``_course_latency_jackknife``). 25,000 fixes over 1,000,000 IMU samples: ~0.1 s (was
+~2.7 s when each subset was solved again; the same numbers to ~1e-13 s, see
+tests/test_gpsvel_speed_oracle.py and benchmarks/bench_gps.py).
 """
 
 from __future__ import annotations
