@@ -794,7 +794,8 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
     start's offset (``off_c``/``off_s`` its cosine/sine, so that sin/cos of the heading are
     taken once for the drive); plus ``lateral`` to the right if given (size N, else 0);
     the trapezoid to position from the GPS start; the distance to GPS. The error is
-    masked beyond ``horizon_lim`` s (the loop stops there: stamps are non-decreasing)
+    masked beyond ``horizon_lim`` s (the loop stops there, found by bisection: stamps are
+    non-decreasing)
     and beyond ``nh`` samples. Out, per start: ``vals[i, k]`` the error at the first
     sample at or after ``t0 + times[k]`` (``np.searchsorted``), ``ttt[i]`` the time until
     it first exceeds ``threshold`` (else the last time with an error), ``any_ex[i]``
@@ -844,13 +845,19 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
         t_ex = 0.0
         lastj = -1
         jend = 0
-        for j in range(jmax):
+        # the last sample within the horizon: tau <= horizon_lim (sorted stamps)
+        lo = 0
+        hi = jmax
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if t[s0 + mid] - t0 > horizon_lim:
+                hi = mid
+            else:
+                lo = mid + 1
+        jend = lo
+        for j in range(jend):
             k = s0 + j
             tk = t[k]
-            tau = tk - t0
-            if tau > horizon_lim:
-                break
-            jend = j + 1
             ak = acc[k] - b
             dt = tk - t_prev
             if j > 0:
