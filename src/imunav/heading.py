@@ -1244,7 +1244,12 @@ def estimate_headings(
 
     filt = dict(kind=s.filter_kind, order=s.filter_order, zero_phase=s.zero_phase)
     # psi_m - psi_g about its circular mean, once with every sample (the complementary
-    # filter) and once with the trusted ones (the adaptive one): one pass for both sums
+    # filter) and once with the trusted ones (the adaptive one), as complementary() and
+    # adaptive_complementary() compute it from (yaw_m_unw, yaw_g): one pass for both sums.
+    # (Reusing the sums of the first difference, d1 = yaw_m - yaw_g, which this one
+    # equals mod 2 pi up to an ulp of yaw_g, would save this pass's sines and cosines,
+    # but moves the mean by a few ulps, and a Butterworth filter at 0.002 Hz amplifies
+    # that to ~1e-10 rad: kept exact.)
     d, sums = _wrapped_difference(yaw_m_unw, yaw_g, w_used)
     ref_cf, ref_acf = _circ_ref(sums, False), _circ_ref(sums, True)
     e_cf = _wrap_about(d, ref_cf)
