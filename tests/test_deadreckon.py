@@ -106,6 +106,11 @@ def test_gyro_heading_integrates_the_rate_and_removes_the_bias():
     imu = ImuData(t, np.zeros((n, 3)), gyro, np.full((n, 3), np.nan))
     psi = gyro_heading(imu, 0.5, stationary=still)
     assert psi[-1] == pytest.approx(0.5 + 0.1 * (t[-1] - t[400]), abs=1e-2)
+    # without roll/pitch or gaps: the pipeline's integrator, with the bias at the stops
+    from imunav.heading import gyro_yaw
+
+    ref = gyro_yaw(t, gyro[:, 2], 0.5, bias_rad_s=float(gyro[still, 2].mean()))
+    np.testing.assert_allclose(psi, ref, rtol=0, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- vs GPS

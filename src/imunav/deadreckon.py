@@ -155,6 +155,12 @@ def gyro_heading(
     The Euler yaw rate ``(q sin(roll) + r cos(roll)) / cos(pitch)`` is used when the unit's
     roll/pitch are recorded, else gyro z. The gyro bias is the mean rate at the samples
     marked ``stationary`` (none removed without them).
+
+    Not the pipeline's integrator: that is :func:`imunav.heading.gyro_yaw` (body z rate
+    only, a scalar bias, NaN rates interpolated, nothing integrated across gaps). Without
+    roll/pitch and gaps the two are the same integral (tested); with the unit's attitude
+    this one follows the Euler yaw rate (0.02 deg apart after 10 min of the simulated
+    drive, more on a tilted mount).
     """
     t = np.asarray(imu.stamp_s, float)
     g = np.asarray(imu.gyro_b, float)
