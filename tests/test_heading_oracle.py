@@ -1017,3 +1017,154 @@ def test_pieces_equal_old_on_random_data():
         _same(new_filters.weighted_lowpass(x, w, 100.0, 0.01, **kw),
               weighted_lowpass(x, w, 100.0, 0.01, **kw), str(kw))
         _same(new_filters.lowpass(x, 100.0, 0.01, **kw), lowpass(x, 100.0, 0.01, **kw), str(kw))
+
+
+# --- the compiled passes at their edges -------------------------------------------------------
+def _bits(a, b, what=""):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape, what
+    np.testing.assert_array_equal(a.view(np.int64), b.view(np.int64), err_msg=what)
+
+
+def test_unwrap_wrap_and_moving_average_bit_for_bit_at_the_edges():
+    rng = np.random.default_rng(11)
+    pi = np.pi
+    cases = [
+        np.array([0.0, pi, 0.0, -pi, 2 * pi, -0.0, 3 * pi, -3 * pi]),
+        np.array([-0.0, -0.0]),
+        np.array([1.0, np.nan, 5.0, 9.0, -3.0]),
+        np.array([0.0, np.inf, 1.0]),
+        np.nextafter(pi, [0.0, 4.0, -4.0]).cumsum(),
+        rng.uniform(-50, 50, 5000),
+        np.cumsum(rng.normal(0, 1.5, 5000)),
+    ]
+    for a in cases:
+        _bits(new_filters.unwrap(a), np.unwrap(a), str(a[:4]))
+        _bits(new._wrap_about(a, 0.0) - 0.0, wrap_rad(a - 0.0) + 0.0)
+        _bits(new._wrap_about(a, 1.3), wrap_rad(a - 1.3) + 1.3)
+        d, sums = new._wrapped_difference(a, a[::-1])
+        _bits(d, wrap_rad(a - a[::-1]))
+        ok = np.isfinite(d)
+        assert sums[2] == ok.sum()
+        if ok.any():
+            assert sums[0] == pytest.approx(np.sum(np.sin(d[ok])), rel=1e-12, abs=1e-12)
+            assert sums[1] == pytest.approx(np.sum(np.cos(d[ok])), rel=1e-12, abs=1e-12)
+    two_d = rng.uniform(-9, 9, (4, 300))
+    for axis in (0, 1, -1):
+        _bits(new_filters.unwrap(two_d, axis=axis), np.unwrap(two_d, axis=axis))
+    x = rng.normal(size=997).cumsum()
+    for w in (2, 3, 4, 100, 996, 997, 998, 5000):
+        _bits(new_filters.moving_average(x, w), moving_average(x, w), f"window {w}")
+    for n in (1, 2, 3):
+        _bits(new_filters.moving_average(x[:n], 5), moving_average(x[:n], 5), f"n {n}")
+
+
+def test_first_order_filters_bit_for_bit_with_scipy():
+    rng = np.random.default_rng(12)
+    for n in (7, 8, 50, 20_000):
+        x = rng.normal(size=n).cumsum()
+        x2 = rng.normal(size=n)
+        for fs, fc in ((200.0, 0.002), (40.0, 0.01), (40.0, 19.0)):
+            a = 1.0 - np.exp(-2.0 * np.pi * fc / fs)
+            ref = signal.filtfilt([a], [1.0, a - 1.0], x, padtype="odd", padlen=3)
+            _bits(new_filters.lowpass(x, fs, fc, zero_phase=True), ref, f"{n} {fc}")
+            y1, y2 = new_filters._lowpass2(x, x2, fs, fc, zero_phase=True)
+            _bits(y1, ref)
+            _bits(y2, lowpass(x2, fs, fc, zero_phase=True))
+            for kw in ({}, {"kind": "butter"}, {"kind": "butter", "zero_phase": True}):
+                y1, y2 = new_filters._lowpass2(x, x2, fs, fc, **kw)
+                _bits(y1, lowpass(x, fs, fc, **kw))
+                _bits(y2, lowpass(x2, fs, fc, **kw))
+
+
+def test_gradient_trapezoid_and_block_stats_bit_for_bit():
+    rng = np.random.default_rng(13)
+    n = 3000
+    t_uniform = np.arange(n) * 0.25
+    t = 1.7e9 + np.cumsum(rng.uniform(0.004, 0.006, n))
+    t_dup = t.copy()
+    t_dup[100] = t_dup[99]
+    t_back = t.copy()
+    t_back[200] = t_back[198]
+    f = rng.normal(size=n).cumsum()
+    with np.errstate(all="ignore"):
+        for tt in (t_uniform, t, t_dup, t_back, t[:3]):
+            _bits(new._gradient(f[: tt.shape[0]], tt), np.gradient(f[: tt.shape[0]], tt))
+    gz = rng.normal(0, 0.1, n)
+    gz[[0, 50, 51, n - 1]] = np.nan
+    t_gap = t.copy()
+    t_gap[1000:] += 5.0
+    for tt in (t, t_gap, t_back, t_dup):
+        for kw in ({}, {"bias_rad_s": 0.01, "max_gap_s": 0.0051}):
+            _bits(new.gyro_yaw(tt, gz, 0.3, **kw), gyro_yaw(tt, gz, 0.3, **kw))
+    x = rng.normal(0, 0.01, (n, 3))
+    x[5, 1] = np.nan
+    x[400:500, 2] = np.nan  # a whole block
+    mean, std = new._block_stats_kernel(np.ascontiguousarray(x[:3000]), 100, 30)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        blocks = x[:3000].reshape(30, 100, 3)
+        np.testing.assert_array_equal(mean, np.nanmean(blocks, axis=1))
+        np.testing.assert_array_equal(std, np.nanstd(blocks, axis=1))
+
+
+def test_disturbance_gate_at_the_threshold_and_extremes():
+    """The compiled gate takes sqrt(x^2 + y^2) and re-does libm's hypot near the threshold:
+    fields placed exactly at the gate (and one ulp either side) decide as before."""
+    rng = np.random.default_rng(14)
+    n = 4000
+    t = 1.7e9 + np.arange(n) / 100.0
+    yaw = np.cumsum(rng.normal(0, 0.002, n))
+    r0, tol = 2e-5, 0.2
+    size = np.full(n, r0)
+    size[::7] = r0 * (1 + tol)
+    size[1::7] = np.nextafter(r0 * (1 + tol), 1.0)
+    size[2::7] = np.nextafter(r0 * (1 + tol), 0.0)
+    size[3::7] = r0 * (1 - tol)
+    size[4::7] = np.nextafter(r0 * (1 - tol), 0.0)
+    size[5::97] = np.nan
+    mag = np.column_stack([size * np.cos(yaw), -size * np.sin(yaw), np.full(n, 4e-5)])
+    gz = np.gradient(yaw, t) + rng.normal(0, 0.01, n)
+    wrapped = wrap_rad(yaw)
+    for m in (mag, mag * 1e150, mag * 1e-150, mag * 1e200):
+        for magnitude, dip in (("horizontal", None), ("total", 1.1)):
+            for grow in (0.0, 0.05, 1.0):
+                a = new.disturbance_weights(t, m, wrapped, gz, radius_t=r0 * m[0, 2] / 4e-5,
+                                            radius_rel_tol=tol, magnitude=magnitude,
+                                            dip_rad=dip, grow_s=grow)
+                b = disturbance_weights(t, m, wrapped, gz, radius_t=r0 * m[0, 2] / 4e-5,
+                                        radius_rel_tol=tol, magnitude=magnitude,
+                                        dip_rad=dip, grow_s=grow)
+                np.testing.assert_array_equal(a, b)
+    # tiny inputs take the array path (and a growth wider than the input fails as before)
+    for k in (3, 5, 150):
+        args = (t[:k], mag[:k], wrapped[:k], gz[:k])
+        np.testing.assert_array_equal(
+            new.disturbance_weights(*args, radius_t=r0, grow_s=0.01),
+            disturbance_weights(*args, radius_t=r0, grow_s=0.01))
+        with pytest.raises(ValueError):
+            disturbance_weights(*args, radius_t=r0, radius_rel_tol=1e-9)
+        with pytest.raises(ValueError):
+            new.disturbance_weights(*args, radius_t=r0, radius_rel_tol=1e-9)
+
+
+def test_shared_interpolation_equals_interp_angle():
+    rng = np.random.default_rng(15)
+    n = 5000
+    t = 1.7e9 + np.cumsum(rng.uniform(0.004, 0.006, n))
+    t[3000:] += 2.0  # a gap longer than max_gap_s
+    t[4000] = t[3999]  # a repeated stamp
+    ts = np.concatenate([[t[0] - 1.0, t[0], t[-1], t[-1] + 1.0, t[10], t[3999]],
+                         np.sort(rng.uniform(t[0], t[-1], 700))])
+    smooth = np.cumsum(rng.normal(0, 0.01, n))
+    jumpy = smooth.copy()
+    jumpy[2000:2300] += 2 * np.pi
+    holes = smooth.copy()
+    holes[[7, 8, 2500]] = np.nan
+    at = new._AngleAt(t, ts)
+    for y in (smooth, jumpy, wrap_rad(smooth), holes, smooth * 1e3):
+        for add in (0.0, -0.24):
+            _bits(at(y, add), interp_angle(ts, t, y + add))
+    shuffled = t.copy()
+    shuffled[[10, 11]] = shuffled[[11, 10]]
+    _bits(new._AngleAt(shuffled, ts)(smooth), interp_angle(ts, shuffled, smooth))
