@@ -362,6 +362,23 @@ def test_cumulative_trapezoid_kernel_equals_scipy():
     assert deadreckon._cumtrapz_kernel(t[:0], y[:0]).size == 0
 
 
+@pytest.mark.parametrize("n", [100, 20000, 1_000_000, 1_000_001])
+def test_median_equals_numpy(n):
+    rng = np.random.default_rng(n)
+    cases = [
+        np.diff(np.cumsum(rng.uniform(0.02, 0.03, n + 1))),  # a jittered rate
+        np.round(rng.normal(0.005, 1e-4, n), 6),  # many ties
+        np.concatenate([np.full(n // 2, 0.01), rng.uniform(0, 1, n - n // 2)]),  # a step
+        np.sort(rng.exponential(1.0, n)),  # sorted: a strided sample still brackets
+        np.where(rng.uniform(size=n) < 0.5, 0.0, 1.0),  # two values: the bracket misses
+    ]
+    for x in cases:
+        assert deadreckon._median(x) == np.median(x)
+    x = cases[0].copy()
+    x[5] = np.nan
+    assert np.isnan(deadreckon._median(x))
+
+
 def test_unsorted_stamps_are_refused():
     t, v, psi, acc, still, rate, gps = _sim(1, duration=120.0)
     t = t.copy()

@@ -555,7 +555,8 @@ def compare_with_gps(
     if acc_forward_mps2 is not None:
         acc_forward_mps2 = _fill(t, np.asarray(acc_forward_mps2, float))
     # the track is compared in UTM metres: turn the true heading into grid heading
-    psi = psi - grid_convergence_rad(gps)
+    conv = grid_convergence_rad(gps)
+    psi = psi - conv
     if gps_lag_s:
         gps = replace(gps, stamp_s=np.asarray(gps.stamp_s, float) - gps_lag_s)
     tg = np.asarray(gps.stamp_s, float)
@@ -564,7 +565,7 @@ def compare_with_gps(
     course = np.asarray(gps.course_rad, float)
     if np.isfinite(course).mean() < 0.5:
         course = gv.course_rad
-    course = course - grid_convergence_rad(gps)  # true -> grid, like the heading
+    course = course - conv  # true -> grid, like the heading
     speed_g = gps_speed_at(tg, gps, max_gap_s=s.max_gap_s)
     e_i = _interp_gap(t, tg, ge, s.max_gap_s)
     n_i = _interp_gap(t, tg, gn, s.max_gap_s)
@@ -698,6 +699,28 @@ def _cumtrapz_kernel(t, y):  # pragma: no cover - compiled
     return out
 
 
+def _median(x: np.ndarray) -> float:
+    """``np.median(x)`` of a 1-D array, exactly, in a few passes instead of a partition of
+    all of it: a strided sample brackets the middle; counting below the bracket and
+    partitioning only what lies in it gives the same order statistics (np.median's own
+    mean of the two middle ones when the size is even). Falls back to np.median when the
+    bracket misses or there is NaN."""
+    n = x.size
+    if n < 20000:
+        return float(np.median(x))
+    smp = np.sort(x[:: n // 10000])
+    lo, hi = smp[int(0.47 * smp.size)], smp[int(0.53 * smp.size)]
+    k2 = n // 2
+    k1 = k2 if n % 2 else k2 - 1
+    below = int(np.count_nonzero(x < lo))
+    inside = x[(x >= lo) & (x <= hi)]
+    above = int(np.count_nonzero(x > hi))
+    if below + inside.size + above == n and below <= k1 and k2 < below + inside.size:
+        part = np.partition(inside, [k1 - below, k2 - below])
+        return float(np.mean(part[k1 - below : k2 - below + 1]))
+    return float(np.median(x))
+
+
 def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
           s: DeadReckonSettings, notes: list[str], *,
           sin_psi: np.ndarray | None = None, cos_psi: np.ndarray | None = None) -> dict:
@@ -709,7 +732,7 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
     ``tests/test_deadreckon_fair.py``.
     """
     nn = t.shape[0]
-    dt_med = float(np.median(np.diff(t), overwrite_input=True))
+    dt_med = _median(np.diff(t))
     if acc is None:
         acc = np.gradient(v, t)
         notes.append(
