@@ -1,31 +1,44 @@
-"""A machine-stall probe for the stamp-latency measurements, and the attribution of late
-lines to the stalls it measured.
+"""Probes of machine and kernel stalls for the stamp-latency measurements, and the
+attribution of every late line to what they measured.
 
 Why: on this VM (KVM guest, 2 vCPUs, kernel preemption mode "none") even a C program
-under SCHED_FIFO that only sleeps now and then wakes > 5 ms late (max ~50 ms, see
-/tmp/jit2.c in the lead's notes): the CPU is not available to *any* user-space thread for
-a while, so no stamping code can keep every line within 5 ms. To tell such a stall from a
-fault of ours (the emulator, the pty path, the stamping process), :class:`StallProbe` runs
-one tiny process per CPU, pinned to it (``os.sched_setaffinity``), SCHED_FIFO at a
-priority above every thread of ours (emulators 20/30, stamper 10), that sleeps
-``period_s`` (0.5 ms) in a loop and logs every wakeup that came more than ``threshold_s``
-(2 ms) late: the interval [when it was due, when it ran], CLOCK_REALTIME ns (the clock of
-``time.time_ns()``, which stamps and emission logs use). Such a wakeup means the highest
-priority runnable thread of that CPU did not run: the vCPU was descheduled by the host
-(steal), or the kernel was busy (a non-preemptible kernel path of another task,
-interrupts). For each stall it also notes how much of it the probe spent *waiting on its
-run queue* (``/proc/thread-self/schedstat`` run_delay: the CPU ran something else, the
-kernel did not preempt it) and how much steal time the CPU accumulated (``/proc/stat``,
-10 ms ticks), so a report can say which of the two it was.
+under SCHED_FIFO that only sleeps wakes > 5 ms late now and then (max ~50-120 ms): the CPU
+is not available to *any* user-space thread for a while, so no stamping code can keep
+every line within 5 ms. To tell such a stall from a fault of ours (the emulator, the
+stamping process), three kinds of probe run beside the measurement:
 
-Cost: one wakeup per 0.5 ms per CPU, a few microseconds each (about 1 % of a CPU); it
-never spins, so it cannot itself make the measured lines late by more than that.
+* :class:`StallProbe` (default): one tiny process per CPU, pinned to it
+  (``os.sched_setaffinity``), SCHED_FIFO 80 (above every thread of ours: emulators 20/30,
+  stamper 10), memory locked, that sleeps ``period_s`` (1 ms) in a loop and logs every
+  wakeup more than ``threshold_s`` (2 ms) late: the interval [when it was due, when it
+  ran], CLOCK_REALTIME ns (the clock of ``time.time_ns()``, which stamps and emission
+  logs use). Such a wakeup means the highest-priority runnable thread of that CPU did
+  not run: the vCPU was descheduled by the host, or the kernel was busy (a
+  non-preemptible kernel path of another task, interrupts). Per stall it also notes how
+  much the probe spent *waiting on its run queue* (``/proc/thread-self/schedstat``
+  run_delay: the CPU ran something else) and the steal ticks of the CPU (``/proc/stat``).
+* ``StallProbe(priority=0)``: the same at normal priority (SCHED_OTHER): when a
+  normal-priority thread could not run.
+* ``StallProbe(pty=True)``: one real-time process that times its own byte through a pty
+  of its own every 2 ms. A pty (like a USB serial driver) does not wake the reader
+  itself: the writer's bytes go into the tty flip buffer and a kernel worker of the
+  unbound workqueue, a normal-priority thread, moves them to the line discipline
+  (``tty_flip_buffer_push`` -> ``queue_work(system_unbound_wq, ...)``, drivers/tty/
+  tty_buffer.c), which then wakes the reader. A slow transit here means the kernel's
+  pty path itself was slow, whoever the reader.
 
-:func:`attribute` then checks every line: late (stamp - emission >= bound) lines are
-*excused* when [emission, stamp] overlaps a measured stall on some CPU, and it also
-reports the lateness left once the stalled time is taken out (``uncovered_ms``): a line
-that is late for a reason of ours (no stall at all, or far longer than the stall) stays
-*unexplained*, and :func:`assert_every_line` fails on it.
+Cost (``process_time``; a wakeup costs 20-50 us of CPU on this VM): the real-time probe
+about 5 % of each CPU at 1 ms (10 % at 0.5 ms), the normal one about 1.5 %, the pty probe
+about 4 % of one CPU. They never spin; the real-time probe preempts our threads for a few
+microseconds per wakeup only.
+
+:func:`attribute` then checks every line: a late line (stamp - emission >= bound) is
+*excused* when, once the time inside [emission, stamp] that the machine was stalled is
+taken out, it is within the bound (a 2 ms stall cannot excuse a 40 ms delay); failing
+that, it is excused by a *kernel-path stall* when the same holds with the normal-priority
+and pty probes' stalls added; else it is *unexplained*, and :func:`assert_every_line`
+fails on it. A reader delayed on purpose leaves the CPUs idle and the pty path quick, so
+it is unexplained (test_stallprobe.py).
 """
 
 from __future__ import annotations
@@ -149,15 +162,73 @@ out = dict(cpu=cpu, stalls=stalls, wakeups=n, late1=late1, steal=steal() - st0,
 sys.stdout.write(json.dumps(out) + "\n"); sys.stdout.flush()
 """
 
+# The pty probe: one real-time process that writes a byte into a pty of its own every
+# `period` and times how long the kernel takes to make it readable at the other end
+# (the same flip buffer -> kernel worker -> line discipline path as the device's bytes).
+_PTY_PROBE_CODE = r"""
+import json, os, select, sys, time, tty
+cpu, prio, period_ns, thr_ns = (int(a) for a in sys.argv[1:5])
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+except (AttributeError, OSError):
+    pass
+try:
+    import ctypes
+    ctypes.CDLL(None, use_errno=True).mlockall(3)
+except Exception:
+    pass
+m, s = os.openpty()
+tty.setraw(s)
+mono, real = time.monotonic_ns, time.time_ns
+stalls, n, late1 = [], 0, 0
+period = period_ns / 1e9
+c0 = time.process_time_ns()
+m0 = mono()
+sys.stdout.write("ready\n"); sys.stdout.flush()
+stop = False
+while not stop:
+    r, _, _ = select.select([0], [], [], period)
+    if r:
+        break
+    t0, w0 = mono(), real()
+    os.write(m, b"x")
+    got = 0
+    while not got:
+        r, _, _ = select.select([s, 0], [], [], 1.0)
+        if 0 in r:
+            stop = True
+        if s in r:
+            got = len(os.read(s, 4096))
+        elif stop:
+            break
+        else:
+            break  # over 1 s: logged as such, the byte is read later
+    dt = mono() - t0
+    n += 1
+    if dt > 1_000_000:
+        late1 += 1
+        if dt > thr_ns:
+            stalls.append((w0, w0 + dt, 0, 0))
+out = dict(cpu=cpu, stalls=stalls, wakeups=n, late1=late1, steal=0,
+           busy_ns=time.process_time_ns() - c0, dur_ns=mono() - m0)
+sys.stdout.write(json.dumps(out) + "\n"); sys.stdout.flush()
+"""
+
 
 class StallProbe:
     """One probe process per CPU (see the module docstring); use as a context manager or
     :meth:`start` / :meth:`stop`."""
 
-    def __init__(self, *, period_s: float = 0.0005, threshold_s: float = 0.002,
-                 priority: int = 80, cpus: list[int] | None = None) -> None:
+    def __init__(self, *, period_s: float = 0.001, threshold_s: float = 0.002,
+                 priority: int = 80, cpus: list[int] | None = None,
+                 pty: bool = False) -> None:
         """``priority`` 0: an ordinary (SCHED_OTHER) probe instead, which measures how
-        late a normal-priority thread (e.g. the tty's kernel worker) may run."""
+        late a normal-priority thread may run. ``pty``: instead one process (on no
+        particular CPU, as the tty layer's kernel worker) that times its own byte through
+        a pty every ``period_s``: a 'stall' is a transit longer than ``threshold_s``."""
+        self.code = _PTY_PROBE_CODE if pty else _PROBE_CODE
+        if pty:
+            cpus = [-1]
         self.period_ns = int(period_s * 1e9)
         self.threshold_ns = int(threshold_s * 1e9)
         self.priority = priority
@@ -168,7 +239,7 @@ class StallProbe:
     def start(self) -> StallProbe:
         for cpu in self.cpus:
             p = subprocess.Popen(
-                [sys.executable, "-I", "-S", "-c", _PROBE_CODE, str(cpu), str(self.priority),
+                [sys.executable, "-I", "-S", "-c", self.code, str(cpu), str(self.priority),
                  str(self.period_ns), str(self.threshold_ns)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             self._procs.append(p)
@@ -221,41 +292,46 @@ class StallProbe:
 
 @dataclass(frozen=True)
 class Attribution:
-    """Every line's latency, and which late lines a measured stall explains."""
+    """Every line's latency, and which late lines the measured stalls explain."""
 
     latency_ms: np.ndarray
     """stamp - emission per line (N,), ms."""
     late: np.ndarray
     """latency >= bound (N,) bool."""
-    excused: np.ndarray
-    """late and [emission, stamp] overlaps a measured stall (N,) bool."""
     uncovered_ms: np.ndarray
-    """latency minus the stalled time inside [emission, stamp] (N,), ms: what is left to
-    explain once the machine's stalls are taken out."""
+    """latency minus the machine-stalled time inside [emission, stamp] (N,), ms: what is
+    left to explain once the machine's stalls are taken out."""
+    excused: np.ndarray
+    """late, but within the bound once the machine-stalled time is taken out (N,) bool:
+    the line would have been on time had the machine not stalled."""
+    uncovered_normal_ms: np.ndarray
+    """latency minus the time inside [emission, stamp] when the machine stalled *or* a
+    normal-priority thread could not run (N,), ms."""
+    excused_normal: np.ndarray
+    """late, not excused, but within the bound once the time a normal-priority thread
+    could not run is also taken out (N,) bool (the tty layer hands bytes over in a
+    normal-priority kernel worker: see the module docstring)."""
+    overlaps: np.ndarray
+    """[emission, stamp] overlaps a machine stall at all (N,) bool (a weaker criterion)."""
     bound_ms: float
     worst_stall_ms: float
     n_stalls: int
 
     @property
     def unexplained(self) -> np.ndarray:
-        """Late lines with no measured stall in their interval (N,) bool."""
-        return self.late & ~self.excused
-
-    @property
-    def beyond_stall(self) -> np.ndarray:
-        """Late lines still late once the overlapping stalls' time is taken out (N,)."""
-        return self.late & (self.uncovered_ms >= self.bound_ms)
+        """Late lines that no measured stall explains (N,) bool."""
+        return self.late & ~self.excused & ~self.excused_normal
 
     def summary(self) -> str:
         n = len(self.latency_ms)
-        lat = self.latency_ms
-        worst_un = lat[self.unexplained].max() if self.unexplained.any() else 0.0
-        return (f"{n} lines: {self.late.sum()} late (>= {self.bound_ms:g} ms), "
-                f"{self.excused.sum()} excused by a measured stall, "
-                f"{self.unexplained.sum()} unexplained (worst {worst_un:.2f} ms), "
-                f"{self.beyond_stall.sum()} still late once stalled time is removed "
-                f"(max uncovered {self.uncovered_ms.max(initial=0.0):.2f} ms); "
-                f"{self.n_stalls} stalls, worst {self.worst_stall_ms:.1f} ms")
+        un = self.unexplained
+        worst_un = self.latency_ms[un].max() if un.any() else 0.0
+        return (f"{n} lines: {self.late.sum()} late (>= {self.bound_ms:g} ms): "
+                f"{self.excused.sum()} excused by a machine stall, "
+                f"{self.excused_normal.sum()} by a kernel-path stall, "
+                f"{un.sum()} unexplained (worst {worst_un:.2f} ms); "
+                f"{(self.late & self.overlaps).sum()} late lines overlap a machine stall; "
+                f"{self.n_stalls} machine stalls, worst {self.worst_stall_ms:.1f} ms")
 
 
 def _merge(starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -271,35 +347,54 @@ def _merge(starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return s[idx], e[last]
 
 
-def attribute(emit_ns, stamp_ns, stalls, *, bound_ms: float = 5.0) -> Attribution:
-    """Latency of each line (emission ``emit_ns`` -> stamp ``stamp_ns``, int ns arrays)
-    and its attribution to ``stalls`` (:class:`Stall` s, or (start_ns, end_ns) pairs)."""
-    e = np.asarray(emit_ns, dtype=np.int64)
-    s = np.asarray(stamp_ns, dtype=np.int64)
-    iv = np.array([(x.start_ns, x.end_ns) if isinstance(x, Stall) else tuple(x)
-                   for x in stalls], dtype=np.int64).reshape(-1, 2)
-    lat = (s - e) / 1e6
-    late = lat >= bound_ms
+def _intervals(stalls) -> np.ndarray:
+    """(K, 2) int64 [start, end] ns of :class:`Stall` s or (start_ns, end_ns) pairs."""
+    return np.array([(x.start_ns, x.end_ns) if isinstance(x, Stall) else tuple(x)
+                     for x in stalls], dtype=np.int64).reshape(-1, 2)
+
+
+def _covered_ms(e: np.ndarray, s: np.ndarray, iv: np.ndarray) -> np.ndarray:
+    """Time inside each [e, s] covered by the union of the intervals ``iv``, ms."""
     a, b = _merge(iv[:, 0], iv[:, 1])
     # overlap of [e, s] with every merged interval (lines x stalls; both are small)
     ov = np.clip(np.minimum(s[:, None], b[None, :]) - np.maximum(e[:, None], a[None, :]),
                  0, None)
-    covered = ov.sum(axis=1) / 1e6
-    touches = ((e[:, None] <= b[None, :]) & (a[None, :] <= s[:, None])).any(axis=1)
+    return ov.sum(axis=1) / 1e6
+
+
+def attribute(emit_ns, stamp_ns, stalls, normal_stalls=(), *,
+              bound_ms: float = 5.0) -> Attribution:
+    """Latency of each line (emission ``emit_ns`` -> stamp ``stamp_ns``, int ns arrays)
+    and its attribution to the machine ``stalls`` (the real-time probe's) and, second,
+    to ``normal_stalls`` (the kernel path: the normal-priority probe's and the pty
+    probe's); :class:`Stall` s or (start_ns, end_ns) pairs. A late line is excused only if taking the stalled time out of its
+    interval brings it within ``bound_ms``: a short stall cannot excuse a long delay."""
+    e = np.asarray(emit_ns, dtype=np.int64)
+    s = np.asarray(stamp_ns, dtype=np.int64)
+    iv = _intervals(stalls)
+    ivn = np.concatenate([iv, _intervals(normal_stalls)])
+    lat = (s - e) / 1e6
+    late = lat >= bound_ms
+    unc = lat - _covered_ms(e, s, iv)
+    unc_n = lat - _covered_ms(e, s, ivn)
+    excused = late & (unc < bound_ms)
+    overlaps = ((e[:, None] <= iv[None, :, 1]) & (iv[None, :, 0] <= s[:, None])).any(axis=1)
     worst = float((iv[:, 1] - iv[:, 0]).max() / 1e6) if len(iv) else 0.0
-    return Attribution(latency_ms=lat, late=late, excused=late & touches,
-                       uncovered_ms=lat - covered, bound_ms=bound_ms,
-                       worst_stall_ms=worst, n_stalls=len(iv))
+    return Attribution(latency_ms=lat, late=late, uncovered_ms=unc, excused=excused,
+                       uncovered_normal_ms=unc_n,
+                       excused_normal=late & ~excused & (unc_n < bound_ms),
+                       overlaps=overlaps, bound_ms=bound_ms, worst_stall_ms=worst,
+                       n_stalls=len(iv))
 
 
 def assert_every_line(att: Attribution, what: str = "") -> None:
-    """Every line within the bound, or late while the machine stalled (a measured stall
-    overlaps [emission, stamp]); otherwise AssertionError naming the worst lines."""
+    """Every line within the bound, or late only by time a measured stall explains;
+    otherwise AssertionError naming the worst lines."""
     bad = np.flatnonzero(att.unexplained)
     if len(bad):
         worst = bad[np.argsort(att.latency_ms[bad])[::-1][:5]]
         raise AssertionError(
-            f"{what}{len(bad)} line(s) late with no machine stall measured in their "
-            f"interval: lines {worst.tolist()} at "
-            f"{', '.join(f'{att.latency_ms[i]:.2f}' for i in worst)} ms; {att.summary()}")
-
+            f"{what}{len(bad)} line(s) late with no measured stall to explain it: lines "
+            f"{worst.tolist()} at {', '.join(f'{att.latency_ms[i]:.2f}' for i in worst)} "
+            f"ms (unexplained part {', '.join(f'{att.uncovered_normal_ms[i]:.2f}' for i in worst)} ms); "
+            f"{att.summary()}")

@@ -1,6 +1,7 @@
 """End to end over pseudo-terminals: emulated VN-100 (40 Hz) and GPS (1 Hz) recorded by
-``imunav record`` in a subprocess. Four scenarios run at the same time (one 30 s clean
-run, and shorter ones with corruption, unplugs and SIGKILL); the emulators' emission logs
+``imunav record`` in a subprocess: a 30 s clean run on its own (its stamp latency checked
+line by line against a machine-stall probe, see _stallprobe.py), then three shorter
+scenarios at the same time (corruption, unplugs, SIGKILL); the emulators' emission logs
 are the oracle: which lines were written, when."""
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _stallprobe import ProbeResult, StallProbe, assert_every_line, attribute
 
 from imunav.drivers.emulator import Faults, GpsEmulator, Vn100Emulator
 from imunav.drivers.serialport import normal_priority, try_realtime
@@ -67,6 +69,15 @@ class Run:
     unplugs: int = 0
     load: float = 0.0
     """1-minute load average per CPU just before the run."""
+    probe: ProbeResult | None = None
+    """The machine-stall probe's findings during the run (clean run only)."""
+    normal_probe: ProbeResult | None = None
+    """The same at normal priority (SCHED_OTHER): when a normal thread could not run."""
+    pty_probe: ProbeResult | None = None
+    """Slow transits through a pty of the probe's own (the kernel's tty path)."""
+    policies: dict = field(default_factory=dict)
+    """Scheduling policy of the latency-critical threads: the recorder's stamping
+    processes and the emulators' writer threads (clean run only)."""
 
 
 NO_FAULTS = Faults()
@@ -116,6 +127,43 @@ def _record(tmp: Path, spec: dict) -> Run:
     return Run(name, out, proc, spec["emu_s"], spec.get("kill_after_s"), errfile=errfile)
 
 
+def _policies(recorder_pid: int) -> dict[str, int]:
+    """Scheduling policy of the recorder's child processes (its stamping processes)."""
+    import os
+
+    out = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == recorder_pid:
+                out[f"stamper {d.name}"] = os.sched_getscheduler(int(d.name))
+    return out
+
+
+def _drive(rs: list[Run]) -> None:
+    """From now on, kill or stop each run's recorder when its scenario says; returns when
+    all have ended."""
+    t0 = time.monotonic()
+    pending = list(rs)
+    while pending:
+        el = time.monotonic() - t0
+        for r in list(pending):
+            if r.kill_after_s is not None and el >= r.kill_after_s:
+                r.t_kill_ns = time.time_ns()
+                r.proc.kill()
+                r.returncode = r.proc.wait(10)
+                pending.remove(r)
+            elif r.kill_after_s is None and el >= r.emu_s + 1.0:
+                # a clean stop: Ctrl-C, or SIGTERM (as systemd / docker stop send it)
+                r.proc.send_signal(signal.SIGTERM if r.name == "unplug" else signal.SIGINT)
+                r.returncode = r.proc.wait(30)
+                pending.remove(r)
+        time.sleep(0.02)
+
+
 def _stderr(run: Run) -> str:
     return run.errfile.read_text()
 
@@ -159,37 +207,44 @@ def runs(tmp_path_factory):
     host = ctx.Process(target=_host, args=(tmp, data, others, child, start), daemon=True)
     host.start()
     assert parent.poll(60) and parent.recv() == "ready"
+    # 1. the clean run on its own: its stamp latency is measured as a recorder runs in
+    # the field, without the other scenarios' recorders starting, converting and exiting
+    # around it (measured: their start-up and shutdown made lines 15-50 ms late that
+    # neither probe explained; the mechanism is in the kernel, not in the recorder
+    # under test)
     imu, gps = _emulators(tmp, data, clean)
-    rs = [_record(tmp, s) for s in [clean, *others]]
-    for r in rs:
-        _wait_ready(r)
+    rc = _record(tmp, clean)
+    _wait_ready(rc)
+    # one sleeping real-time probe per CPU, above all our threads: it logs every moment
+    # no user-space thread could run (see _stallprobe); late lines are checked against
+    # it, and against the kernel path: a normal-priority probe (the tty layer's kernel
+    # worker is such a thread) and a probe timing its own bytes through a pty
+    probe = StallProbe().start()
+    normal_probe = StallProbe(priority=0).start()
+    pty_probe = StallProbe(period_s=0.002, pty=True).start()
+    rc.policies = _policies(rc.proc.pid)
     rt = try_realtime(30)  # the emulators' clock must not wait behind other programs
-    start.set()
-    rs[0].t_emulate_ns = time.time_ns()
+    rc.t_emulate_ns = time.time_ns()
     imu.start(clean["emu_s"])
     gps.start(clean["emu_s"])
-    t0 = time.monotonic()
-    pending = list(rs)
-    while pending:
-        el = time.monotonic() - t0
-        for r in list(pending):
-            if r.kill_after_s is not None and el >= r.kill_after_s:
-                r.t_kill_ns = time.time_ns()
-                r.proc.kill()
-                r.returncode = r.proc.wait(10)
-                pending.remove(r)
-            elif r.kill_after_s is None and el >= r.emu_s + 1.0:
-                # a clean stop: Ctrl-C, or SIGTERM (as systemd / docker stop send it)
-                r.proc.send_signal(signal.SIGTERM if r.name == "unplug" else signal.SIGINT)
-                r.returncode = r.proc.wait(30)
-                pending.remove(r)
-        time.sleep(0.02)
+    rc.policies.update({d.kind: os.sched_getscheduler(d._thread.native_id)
+                        for d in (imu, gps)})
+    _drive([rc])
     if rt:
         normal_priority()
+    rc.probe = probe.stop()
+    rc.normal_probe = normal_probe.stop()
+    rc.pty_probe = pty_probe.stop()
     imu.stop()
     gps.stop()
-    rs[0].imu_emitted, rs[0].gps_emitted, rs[0].unplugs = imu.emitted, gps.emitted, imu.unplugs
-    rs[0].load = load
+    rc.imu_emitted, rc.gps_emitted, rc.unplugs = imu.emitted, gps.emitted, imu.unplugs
+    rc.load = load
+    # 2. the fault scenarios, together
+    rs = [rc, *(_record(tmp, s) for s in others)]
+    for r in rs[1:]:
+        _wait_ready(r)
+    start.set()
+    _drive(rs[1:])
     assert parent.poll(30)
     res = parent.recv()
     host.join(10)
@@ -202,6 +257,19 @@ def runs(tmp_path_factory):
 
 def _sent(emitted, status=("sent",)) -> list:
     return [e for e in emitted if e.status in status]
+
+
+def _dump(att, probe: ProbeResult, emit_ns, stamp_ns, kernel=()) -> None:
+    """With IMUNAV_LATENCY_DUMP=path: every line and stall as JSON, for a closer look."""
+    import os
+
+    path = os.environ.get("IMUNAV_LATENCY_DUMP")
+    if path:
+        Path(path).write_text(json.dumps(dict(
+            emit_ns=np.asarray(emit_ns).tolist(), stamp_ns=np.asarray(stamp_ns).tolist(),
+            stalls=[(x.cpu, x.start_ns, x.end_ns, x.run_delay_ns, x.steal_ticks)
+                    for x in probe.stalls],
+            kernel=[(x.cpu, x.start_ns, x.end_ns) for x in kernel])))
 
 
 def test_clean_30s_all_messages_once_and_stamped_within_5ms(runs):
@@ -217,34 +285,49 @@ def test_clean_30s_all_messages_once_and_stamped_within_5ms(runs):
     assert len({e.line for e in sent}) == len(sent)  # every line differs: a unique key
     emitted_at = {e.line: e.t_ns for e in sent}
     emitted_after = {e.line: e.t_after_ns for e in sent}
-    dt_ms = np.array([(t - emitted_at[line]) / 1e6 for t, line in raw])
+    emit_ns = np.array([emitted_at[line] for _, line in raw], dtype=np.int64)
+    stamp_ns = np.array([t for t, _ in raw], dtype=np.int64)
+    dt_ms = (stamp_ns - emit_ns) / 1e6
     assert dt_ms.min() >= 0.0  # stamped after the write, never before
-    # within 5 ms of emission; a shared 2-core VM (load 5-9 while we test) preempts either
-    # side now and then, and a bare pty reader shows the same tail
-    # (benchmarks/bench_parse.py --latency): the bound is on most lines and the median,
-    # the worst case is reported
-    p50, p90, p95 = np.percentile(dt_ms, [50, 90, 95])
+    p50, p90, p95, p99 = np.percentile(dt_ms, [50, 90, 95, 99])
     within = float(np.mean(dt_ms < 5.0))
-    # the emulator's own write can be preempted (t_ns .. t_after_ns is wide): then when the
-    # bytes left is unknown, and such a line says nothing about the recorder
-    known = np.array([emitted_after[line] - emitted_at[line] < 1_000_000 for _, line in raw])
-    late = dt_ms[known] >= 5.0
-    msg = (f"latency ms: median {p50:.2f}, p90 {p90:.2f}, p95 {p95:.2f}, "
-           f"max {dt_ms.max():.2f}, {within * 100:.1f} % within 5 ms; "
-           f"{late.sum()} of {known.sum()} promptly emitted lines late; "
-           f"load {r.load:.2f} per CPU before the run")
-    assert p50 < 1.0 and within >= 0.9, msg
-    if r.load < 0.25:
-        # a quiet machine: the issue's requirement, every line within 5 ms of emission
-        assert not late.any(), msg
+    # the emulator's own write preempted (t_ns .. t_after_ns wide): for the report
+    slow_write = np.array([emitted_after[line] - emitted_at[line] >= 1_000_000
+                           for _, line in raw])
+    # the GPS sentences too (GGA and RMC, each stamped on its own)
+    gsent = {e.line: e.t_ns for e in _sent(r.gps_emitted)}
+    graw = [(t, msg.data) for t, msg in m["/gps/raw"] if msg.data in gsent]
+    assert len(graw) == len(gsent) == 60
+    g_emit = np.array([gsent[line] for _, line in graw], dtype=np.int64)
+    g_stamp = np.array([t for t, _ in graw], dtype=np.int64)
+    # every line within 5 ms of emission, or late only by time the machine stalled: the
+    # real-time probe measured (> 2 ms) that no user-space thread, even at the highest
+    # priority, could run (this VM: vCPU descheduled by the host, or a non-preemptible
+    # kernel path; see _stallprobe); second, time the kernel's tty path was slow (the
+    # pty probe's byte took > 2 ms) or a normal-priority thread could not run (the pty's
+    # bytes pass through a normal-priority kernel worker). That excuse
+    # holds only because every user-space step of the path is real-time:
+    import os
+
+    assert sum(k.startswith("stamper") for k in r.policies) == 2, r.policies
+    assert all(p == os.SCHED_FIFO for p in r.policies.values()), r.policies
+    att = attribute(np.r_[emit_ns, g_emit], np.r_[stamp_ns, g_stamp], r.probe.stalls,
+                    r.normal_probe.stalls + r.pty_probe.stalls)
+    msg = (f"latency ms: median {p50:.2f}, p90 {p90:.2f}, p95 {p95:.2f}, p99 {p99:.2f}, "
+           f"max {dt_ms.max():.2f}, {within * 100:.1f} % within 5 ms "
+           f"({slow_write.sum()} slow emulator writes); load {r.load:.2f} per CPU before "
+           f"the run\n{att.summary()}\nreal-time {r.probe.summary()}\n"
+           f"normal {r.normal_probe.summary()}\npty {r.pty_probe.summary()}")
     print(msg)
+    _dump(att, r.probe, np.r_[emit_ns, g_emit], np.r_[stamp_ns, g_stamp],
+          r.normal_probe.stalls + r.pty_probe.stalls)
+    assert p50 < 1.0 and within >= 0.9, msg
+    assert_every_line(att, "IMU + GPS: ")
     # header stamps of /imu are the same receive stamps
     hdr = sorted(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                  for _, msg in m["/imu"])
     assert hdr == sorted(t for t, _ in raw)
-    gga = [e for e in _sent(r.gps_emitted) if "GGA" in e.line]
-    graw = {msg.data: t for t, msg in m["/gps/raw"]}
-    gdt = np.array([(graw[e.line] - e.t_ns) / 1e6 for e in gga])
+    gdt = (g_stamp - g_emit) / 1e6
     assert gdt.min() >= 0.0 and np.median(gdt) < 1.0, gdt
     summary = json.loads((r.out / "imunav_record.json").read_text())
     assert summary["bad"] == {"imu": {}, "gps": {}} and summary["gaps"] == []

@@ -29,26 +29,40 @@ def test_a_late_line_without_a_stall_fails_the_check():
         assert_every_line(att)
 
 
-@pytest.mark.parametrize(("stall", "excused"), [
-    ((101 * MS, 107 * MS), True),    # inside [emission, stamp]
-    ((95 * MS, 101 * MS), True),     # began before the emission, still on after it
-    ((107 * MS, 120 * MS), True),    # began before the stamp
-    ((90 * MS, 99 * MS), False),     # over before the line was written
-    ((109 * MS, 130 * MS), False),   # began after the line was stamped
+@pytest.mark.parametrize(("stall", "excused", "overlaps"), [
+    ((101 * MS, 107 * MS), True, True),    # 6 of the 8 ms inside [emission, stamp]
+    ((95 * MS, 104 * MS), True, True),     # began before the emission: 4 ms inside
+    ((104 * MS, 120 * MS), True, True),    # went on after the stamp: 4 ms inside
+    ((95 * MS, 101 * MS), False, True),    # only 1 ms inside: 7 ms left to explain
+    ((90 * MS, 99 * MS), False, False),    # over before the line was written
+    ((109 * MS, 130 * MS), False, False),  # began after the line was stamped
 ])
-def test_a_late_line_is_excused_only_by_a_stall_in_its_interval(stall, excused):
+def test_a_late_line_is_excused_only_by_enough_stalled_time_in_its_interval(
+        stall, excused, overlaps):
     att = attribute([100 * MS], [108 * MS], [stall])
     assert att.excused.tolist() == [excused] and att.unexplained.tolist() == [not excused]
+    assert att.overlaps.tolist() == [overlaps]
+
+
+def test_a_normal_priority_stall_is_the_second_excuse():
+    machine = [(101 * MS, 102 * MS)]
+    normal = [(102 * MS, 106 * MS)]
+    att = attribute([100 * MS, 200 * MS], [108 * MS, 209 * MS], machine, normal)
+    assert att.excused.tolist() == [False, False]
+    assert att.excused_normal.tolist() == [True, False]  # 8 - 5 ms < 5 ms; 9 ms: none
+    assert att.unexplained.tolist() == [False, True]
+    assert att.uncovered_normal_ms.tolist() == pytest.approx([3.0, 9.0])
 
 
 def test_stalled_time_is_counted_once_across_cpus():
     stalls = [Stall(0, 1 * MS, 6 * MS, 0, 0), Stall(1, 4 * MS, 8 * MS, 0, 0)]
     att = attribute([0], [10 * MS], stalls)
     assert att.uncovered_ms[0] == pytest.approx(10 - 7)  # the union 1..8 ms
-    assert att.excused[0] and not att.beyond_stall[0]
-    # a short stall cannot explain a long delay: excused by overlap, yet still late
+    assert att.excused[0]
+    # a short stall cannot explain a long delay: it overlaps, yet excuses nothing
     att = attribute([0], [30 * MS], stalls)
-    assert att.excused[0] and att.beyond_stall[0] and att.uncovered_ms[0] == pytest.approx(23)
+    assert att.overlaps[0] and not att.excused[0] and att.unexplained[0]
+    assert att.uncovered_ms[0] == pytest.approx(23)
     assert att.worst_stall_ms == pytest.approx(5.0) and att.n_stalls == 2
 
 
@@ -68,7 +82,8 @@ def test_overlap_and_union_against_a_plain_loop(stalls, lines):
         covered = grid[a : a + d].sum()
         assert att.uncovered_ms[i] == pytest.approx(d - covered)
         touches = any(a <= x + dx and x <= a + d for x, dx in stalls)
-        assert att.excused[i] == (d >= 5 and touches)
+        assert att.overlaps[i] == touches
+        assert att.excused[i] == (d >= 5 and d - covered < 5)
     ms, me = _merge(np.array([a for a, _ in iv], dtype=np.int64),
                     np.array([b for _, b in iv], dtype=np.int64))
     assert (np.diff(ms) > 0).all() and (ms[1:] > me[:-1]).all()
@@ -78,7 +93,8 @@ def test_overlap_and_union_against_a_plain_loop(stalls, lines):
 @pytest.mark.slow
 def test_a_reader_delayed_on_purpose_is_unexplained():
     """Deliberate corruption: a reader that sleeps 8 ms before stamping every third line
-    leaves the CPU free, so the probe measures no stall for it and the check fails."""
+    leaves the CPUs free and the pty path quick, so no probe measures a stall for it and
+    the check fails."""
     r, w = os.pipe()
     n, delayed = 30, set(range(0, 30, 3))
     emitted = np.zeros(n, np.int64)
@@ -91,7 +107,8 @@ def test_a_reader_delayed_on_purpose_is_unexplained():
                 time.sleep(0.008)
             stamped[k] = time.time_ns()
 
-    with StallProbe() as probe:
+    with (StallProbe() as probe, StallProbe(priority=0) as normal,
+          StallProbe(period_s=0.002, pty=True) as pty):
         th = threading.Thread(target=reader)
         th.start()
         for k in range(n):
@@ -101,11 +118,13 @@ def test_a_reader_delayed_on_purpose_is_unexplained():
         th.join(10)
     os.close(r)
     os.close(w)
-    att = attribute(emitted, stamped, probe.result.stalls)
+    att = attribute(emitted, stamped, probe.result.stalls,
+                    normal.result.stalls + pty.result.stalls)
     d = sorted(delayed)
     assert att.late[d].all()
     # a machine stall may coincide with one of them now and then, hardly with most
     assert att.unexplained[d].sum() >= len(d) // 2, att.summary()
-    with pytest.raises(AssertionError, match="late with no machine stall"):
+    with pytest.raises(AssertionError, match="late with no measured stall"):
         assert_every_line(att)
-    assert probe.result.wakeups[0] > 1000 and len(probe.result.wakeups) == len(probe.cpus)
+    assert probe.result.wakeups[0] > 500 and len(probe.result.wakeups) == len(probe.cpus)
+    assert pty.result.wakeups[0] > 200
