@@ -101,24 +101,43 @@ def _moving_average_kernel(x, window):  # pragma: no cover (compiled)
     n = x.shape[0]
     h = window // 2
     r = window - h
-    size = min(window, n) + 1
-    ring = np.empty(size)  # c[k] at k modulo size
-    ring[0] = 0.0
-    acc = 0.0
-    k = 0  # c is known up to c[k], which is at ring[pos]
-    pos = 0
     out = np.empty(n)
+    if n < window + 2:  # short input: the whole running sum
+        c = np.empty(n + 1)
+        c[0] = 0.0
+        acc = x[0]
+        c[1] = acc
+        for i in range(1, n):
+            acc += x[i]
+            c[i + 1] = acc
+        for i in range(n):
+            lo = max(i - h, 0)
+            hi = min(i + r, n)
+            out[i] = (c[hi] - c[lo]) / (hi - lo)
+        return out
+    size = window + 1
+    ring = np.empty(size)  # c[k] at ring[k % size]
+    ring[0] = 0.0
+    acc = x[0]
+    ring[1] = acc
+    for k in range(2, r + 1):
+        acc += x[k - 1]
+        ring[k] = acc
+    pos = r  # where c[hi] is, hi = min(i + r, n)
     for i in range(n):
-        hi = min(i + r, n)
-        while k < hi:
-            acc = x[0] if k == 0 else acc + x[k]
-            k += 1
+        hi = i + r
+        if i > 0 and hi <= n:
+            acc += x[hi - 1]
             pos += 1
             if pos == size:
                 pos = 0
             ring[pos] = acc
-        lo = max(i - h, 0)
-        j = pos - (hi - lo)
+        if hi > n:
+            hi = n
+        lo = i - h
+        if lo < 0:
+            lo = 0
+        j = pos - (hi - lo)  # c[lo]: still in the ring, hi - lo <= window
         if j < 0:
             j += size
         out[i] = (ring[pos] - ring[j]) / (hi - lo)

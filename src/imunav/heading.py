@@ -160,14 +160,31 @@ def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled
 @njit(cache=True, nogil=True, error_model="numpy")
 def _max_step_kernel(y, c):  # pragma: no cover (compiled)
     """max |(y[i + 1] + c) - (y[i] + c)|, the steps :func:`imunav.filters.unwrap` tests on
-    ``y + c``, without forming it; NaN if a step is NaN."""
-    m = 0.0
-    nan = False
-    for i in range(1, y.shape[0]):
-        d = abs((y[i] + c) - (y[i - 1] + c))
-        nan |= d != d
-        m = d if d > m else m
-    return np.nan if nan else m
+    ``y + c``, without forming it; NaN if a step is NaN or infinite. Four running maxima
+    (independent chains); ``d - d`` is 0 unless ``d`` is NaN or inf, which poisons ``bad``."""
+    n = y.shape[0]
+    m0 = m1 = m2 = m3 = 0.0
+    bad = 0.0
+    i = 1
+    while i + 3 < n:
+        d0 = abs((y[i] + c) - (y[i - 1] + c))
+        d1 = abs((y[i + 1] + c) - (y[i] + c))
+        d2 = abs((y[i + 2] + c) - (y[i + 1] + c))
+        d3 = abs((y[i + 3] + c) - (y[i + 2] + c))
+        bad += (d0 - d0) + (d1 - d1) + (d2 - d2) + (d3 - d3)
+        m0 = d0 if d0 > m0 else m0
+        m1 = d1 if d1 > m1 else m1
+        m2 = d2 if d2 > m2 else m2
+        m3 = d3 if d3 > m3 else m3
+        i += 4
+    while i < n:
+        d0 = abs((y[i] + c) - (y[i - 1] + c))
+        bad += d0 - d0
+        m0 = d0 if d0 > m0 else m0
+        i += 1
+    if bad != 0.0:
+        return np.nan
+    return max(max(m0, m1), max(m2, m3))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -746,10 +763,16 @@ def interp_angle(t_new: np.ndarray, t: np.ndarray, yaw: np.ndarray, *,
 
 
 def _max_step(y: np.ndarray, c: float = 0.0) -> float:
-    """max |step| of ``y + c`` (NaN if a sample is NaN; inf or NaN with an infinite one)."""
+    """max |step| of ``y + c`` (NaN if a sample is not finite)."""
     if y.shape[0] < 2:
         return float("nan")
     return float(_max_step_kernel(np.ascontiguousarray(y, dtype=float), float(c)))
+
+
+def _sorted_finite(t: np.ndarray) -> bool:
+    """Finite and non-decreasing (what the shared interpolation needs)."""
+    return bool(np.isfinite(t[0]) and np.isfinite(t[-1]) and np.all(t[1:] >= t[:-1])) \
+        if t.shape[0] else False
 
 
 class _AngleAt:
@@ -763,13 +786,15 @@ class _AngleAt:
     goes to :func:`interp_angle`.
     """
 
-    def __init__(self, t: np.ndarray, ts: np.ndarray, max_gap_s: float = 1.0) -> None:
+    def __init__(self, t: np.ndarray, ts: np.ndarray, max_gap_s: float = 1.0,
+                 t_sorted: bool | None = None) -> None:
         self.t = np.asarray(t, float)
         self.ts = np.asarray(ts, float)
         self.max_gap_s = max_gap_s
         n = self.t.shape[0]
-        self.fast = bool(n >= 2 and np.all(np.isfinite(self.t))
-                         and np.all(self.t[1:] >= self.t[:-1]))
+        if t_sorted is None:
+            t_sorted = _sorted_finite(self.t)
+        self.fast = bool(n >= 2 and t_sorted)
         if self.fast:
             j = np.searchsorted(self.t, self.ts, side="right") - 1
             self.idx = np.unique(np.clip(np.concatenate([j, j + 1]), 0, n - 1))
@@ -1186,7 +1211,11 @@ def estimate_headings(
     # start value: circular mean of (mag yaw - relative gyro yaw) over the first seconds,
     # trusted samples only where possible (exact even if the car turns meanwhile)
     yaw_rel = gyro_yaw(t, gz, 0.0, bias_rad_s=bias, max_gap_s=s.max_gap_s)
-    first = np.flatnonzero(t <= t[0] + s.initial_yaw_s)
+    t_sorted = _sorted_finite(t)
+    if t_sorted:  # the first seconds are a prefix
+        first = np.arange(int(np.searchsorted(t, t[0] + s.initial_yaw_s, side="right")))
+    else:
+        first = np.flatnonzero(t <= t[0] + s.initial_yaw_s)
     d_first = wrap_rad(yaw_m[first] - yaw_rel[first])
     pick = w_used[first] > 0
     yaw0 = _circ_mean(d_first[pick] if pick.any() else d_first)
@@ -1239,7 +1268,7 @@ def estimate_headings(
             ts = truth.stamp_s
             split = ts[0] + s.train_fraction * (ts[-1] - ts[0])
             train = (float(ts[0]), float(split))
-    at_fix = _AngleAt(t, truth.stamp_s) if truth is not None else None
+    at_fix = _AngleAt(t, truth.stamp_s, t_sorted=t_sorted) if truth is not None else None
     train_sel = _window(truth.stamp_s, train) if truth is not None else None
 
     filt = dict(kind=s.filter_kind, order=s.filter_order, zero_phase=s.zero_phase)
@@ -1312,7 +1341,8 @@ def estimate_headings(
             scores[name] = _score(est, course, 0.0, "whole drive, no offset")
         if latency != 0.0 and raw_truth is not None:
             scores[f"{base}_no_latency"] = _score(
-                _AngleAt(t, raw_truth.stamp_s)(best_true), raw_truth.course_rad, 0.0,
+                _AngleAt(t, raw_truth.stamp_s, t_sorted=t_sorted)(best_true),
+                raw_truth.course_rad, 0.0,
                 "whole drive, no offset, GPS stamps as recorded")
         test = (train[1], float(truth.stamp_s[-1]))
         test_sel = _window(truth.stamp_s, test)
