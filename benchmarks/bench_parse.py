@@ -2,6 +2,11 @@
 optionally the stamp latency of the serial reader over a pseudo-terminal.
 
     .venv/bin/python benchmarks/bench_parse.py [--quick] [--latency]
+    .venv/bin/python benchmarks/bench_parse.py --latency-only [--seconds 20] [--no-probe]
+
+With ``--latency`` the stall probes of tests/drivers/_stallprobe.py run alongside and
+every late line (>= 5 ms) is attributed: excused by a machine stall, by a kernel-path
+(tty) stall, or unexplained.
 """
 
 from __future__ import annotations
@@ -104,11 +109,13 @@ def _stallprobe():
 
 
 def bench_latency(seconds: float, stamp_process: bool = True, probe: bool = True,
-                  period_s: float = 0.0005) -> None:
+                  period_s: float = 0.001) -> None:
     """Writer here, SerialLineSource (the recorder's reader: a stamping child process, or
     with ``--thread`` the former reader thread) in a subprocess on a pty; with ``probe``
-    the machine-stall probe runs alongside and every late line is attributed (excused
-    when the machine stalled in its interval, else unexplained)."""
+    the stall probes of tests/drivers/_stallprobe.py run alongside (machine: real-time,
+    one per CPU, sleeping ``period_s``; kernel path: normal priority, and a pty of their
+    own) and every late line is attributed: excused by a machine stall, by a
+    kernel-path stall, or unexplained (the e2e test fails on those)."""
     import tty
 
     from imunav.drivers.serialport import normal_priority, try_realtime
@@ -130,9 +137,12 @@ print(" ".join(f"{{int(sl.line[1:].split(b',')[0])}}:{{sl.stamp_ns}}" for sl in 
 """
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
-    sp = _stallprobe().StallProbe(period_s=period_s).start() if probe else None
-    cfs = (_stallprobe().StallProbe(period_s=0.001, priority=0).start()
-           if os.environ.get("CFSPROBE") else None)
+    probes = []
+    if probe:
+        sp_mod = _stallprobe()
+        probes = [sp_mod.StallProbe(period_s=period_s).start(),
+                  sp_mod.StallProbe(priority=0).start(),
+                  sp_mod.StallProbe(period_s=0.002, pty=True).start()]
     rt = try_realtime(20)  # as the emulators write: on time even on a busy machine
     n = int(seconds * 40)
     sent = np.zeros(n, dtype=np.int64)
@@ -149,7 +159,7 @@ print(" ".join(f"{{int(sl.line[1:].split(b',')[0])}}:{{sl.stamp_ns}}" for sl in 
     if rt:
         normal_priority()
     got = [x.split(":") for x in p.communicate(timeout=seconds + 30)[0].split()]
-    pr = sp.stop() if sp is not None else None
+    results = [x.stop() for x in probes]
     os.close(m)
     k_got = np.array([int(k) for k, _ in got], dtype=np.int64)
     stamps = np.array([int(t) for _, t in got], dtype=np.int64)
@@ -160,18 +170,17 @@ print(" ".join(f"{{int(sl.line[1:].split(b',')[0])}}:{{sl.stamp_ns}}" for sl in 
           f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     print("median {:.3f} ms, p90 {:.3f}, p95 {:.3f}, p99 {:.3f}, max {:.3f} ms".format(*pct))
     print(f"within 5 ms: {np.mean(d < 5) * 100:.1f} %")
-    if pr is not None:
-        sp_mod = _stallprobe()
-        print(pr.summary())
-        att = sp_mod.attribute(sent[k_got], stamps, pr.stalls)
+    if results:
+        machine, normal, pty = results
+        for name, r in zip(("real-time", "normal", "pty"), results, strict=True):
+            print(f"{name} {r.summary()}")
+        att = sp_mod.attribute(sent[k_got], stamps, machine.stalls,
+                               normal.stalls + pty.stalls)
         print(att.summary())
-        if cfs is not None:
-            cr = cfs.stop()
-            print("SCHED_OTHER", cr.summary())
-            un = att.unexplained
-            a2 = sp_mod.attribute(sent[k_got][un], stamps[un], cr.stalls)
-            print("unexplained lines vs SCHED_OTHER stalls:", a2.summary())
-            print(np.round(att.latency_ms[un], 2))
+        un = np.flatnonzero(att.unexplained)
+        if len(un):
+            print("unexplained lines (index: latency ms):",
+                  ", ".join(f"{i}: {att.latency_ms[i]:.2f}" for i in un))
 
 
 def main() -> None:
@@ -181,10 +190,11 @@ def main() -> None:
     ap.add_argument("--thread", action="store_true",
                     help="--latency with the reader thread instead of the stamping process")
     ap.add_argument("--no-probe", action="store_true",
-                    help="--latency without the machine-stall probe alongside")
+                    help="--latency without the stall probes alongside")
     ap.add_argument("--latency-only", action="store_true", help="skip the parsing benchmark")
     ap.add_argument("--seconds", type=float, default=None, help="--latency duration, s")
-    ap.add_argument("--probe-period", type=float, default=0.5, help="probe sleep, ms")
+    ap.add_argument("--probe-period", type=float, default=1.0,
+                    help="sleep of the real-time stall probe, ms")
     a = ap.parse_args()
     if not a.latency_only:
         bench_parsing(100_000 if a.quick else 1_000_000)
