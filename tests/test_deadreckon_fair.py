@@ -350,16 +350,16 @@ def test_dead_reckon_equals_scipy_cumulative_trapezoid(with_lateral):
     assert e[-1] == pytest.approx(2.0 * (t[-1] - t[0]))
 
 
-def test_cumulative_trapezoid_kernel_equals_scipy():
+def test_cumulative_trapezoid_equals_scipy():
     from scipy.integrate import cumulative_trapezoid
 
     rng = np.random.default_rng(5)
     t = T0 + np.cumsum(rng.uniform(0.0, 0.05, 20000))  # repeated stamps too
     y = rng.normal(0, 1, t.size)
     y[[7, 900]] = np.nan
-    np.testing.assert_array_equal(deadreckon._cumtrapz_kernel(t, y),
+    np.testing.assert_array_equal(deadreckon._cumtrapz(t, y),
                                   cumulative_trapezoid(y, t, initial=0.0))
-    assert deadreckon._cumtrapz_kernel(t[:0], y[:0]).size == 0
+    assert deadreckon._cumtrapz(t[:0], y[:0]).size == 0
 
 
 @pytest.mark.parametrize("n", [100, 20000, 1_000_000, 1_000_001])

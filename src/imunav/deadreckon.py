@@ -38,6 +38,10 @@ from .model import GpsData, ImuData
 from .stationary import gps_speed_at
 from .units import wrap_rad
 
+# The compiled kernels write into arrays allocated by numpy: numpy backs large arrays with
+# huge pages (madvise), numba's own allocations are not, and their first touch cost 3-4x
+# the kernel's work (8 ms instead of 2 for the track of 1M samples).
+
 __all__ = [
     "grid_convergence_rad",
     "DeadReckonSettings",
@@ -84,32 +88,32 @@ def _track(t, v, psi, lateral, start_e_n=(0.0, 0.0)):
     """(e, n, sin psi, cos psi): :func:`dead_reckon` of the (grid) heading ``psi``."""
     lat = (np.zeros(0) if lateral is None
            else np.ascontiguousarray(np.broadcast_to(np.asarray(lateral, float), t.shape)))
-    return _track_kernel(np.ascontiguousarray(t, float), np.ascontiguousarray(v, float),
-                         np.ascontiguousarray(psi, float), lat, float(start_e_n[0]),
-                         float(start_e_n[1]))
+    out = np.empty((4, t.shape[0]))  # numpy's memory (see the top)
+    _track_kernel(np.ascontiguousarray(t, float), np.ascontiguousarray(v, float),
+                  np.ascontiguousarray(psi, float), lat, float(start_e_n[0]),
+                  float(start_e_n[1]), out[0], out[1], out[2], out[3])
+    return out[0], out[1], out[2], out[3]
 
 
 @njit(cache=True, nogil=True)
-def _track_kernel(t, v, psi, lateral, e0, n0):  # pragma: no cover - compiled
-    """(e, n, sin psi, cos psi): ``e0 + cumulative_trapezoid(v sin psi + lat cos psi, t,
-    initial=0)`` and the north one (``v cos psi - lat sin psi``) in one pass, bit for bit
+def _track_kernel(t, v, psi, lateral, e0, n0, e, nn, sin_psi,
+                  cos_psi):  # pragma: no cover - compiled
+    """Into (e, nn, sin_psi, cos_psi): ``e0 + cumulative_trapezoid(v sin psi + lat cos
+    psi, t, initial=0)`` and the north one (``v cos psi - lat sin psi``), bit for bit
     scipy's ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``; the sine and cosine are kept for the
     fair comparison (libm's, as numpy's here). ``lateral`` of size 0: none."""
     n = t.shape[0]
     has_lat = lateral.shape[0] == n
-    e = np.empty(n)
-    nn = np.empty(n)
-    sin_psi = np.empty(n)
-    cos_psi = np.empty(n)
     ce = 0.0
     cn = 0.0
     ve_prev = 0.0
     vn_prev = 0.0
+    for i in range(n):  # in a loop of its own: 2x faster than inside the one below
+        sin_psi[i] = math.sin(psi[i])
+        cos_psi[i] = math.cos(psi[i])
     for i in range(n):
-        sp = math.sin(psi[i])
-        cp = math.cos(psi[i])
-        sin_psi[i] = sp
-        cos_psi[i] = cp
+        sp = sin_psi[i]
+        cp = cos_psi[i]
         ve = v[i] * sp
         vn = v[i] * cp
         if has_lat:
@@ -123,7 +127,6 @@ def _track_kernel(t, v, psi, lateral, e0, n0):  # pragma: no cover - compiled
         nn[i] = n0 + cn
         ve_prev = ve
         vn_prev = vn
-    return e, nn, sin_psi, cos_psi
 
 
 def grid_convergence_rad(gps: GpsData) -> float:
@@ -347,11 +350,13 @@ def _interp_gap(t: np.ndarray, tk: np.ndarray, xk: np.ndarray, max_gap: float) -
     tk, xk = tk[ok], xk[ok]
     if tk.size < 2:
         return np.full(t.shape, np.nan)
-    return _interp_gap_kernel(np.ascontiguousarray(t, float), tk, xk, float(max_gap))
+    out = np.empty(t.shape[0])  # numpy's memory (see the top)
+    _interp_gap_kernel(np.ascontiguousarray(t, float), tk, xk, float(max_gap), out)
+    return out
 
 
 @njit(cache=True, nogil=True)
-def _interp_gap_kernel(t, tk, xk, max_gap):  # pragma: no cover - compiled
+def _interp_gap_kernel(t, tk, xk, max_gap, out):  # pragma: no cover - compiled
     """:func:`_interp_gap` in one walk over the sorted ``t``, interval by interval of ``tk``.
 
     Bit for bit ``np.interp(t, tk, xk, left=nan, right=nan)`` (its bracket
@@ -361,7 +366,6 @@ def _interp_gap_kernel(t, tk, xk, max_gap):  # pragma: no cover - compiled
     """
     n = t.shape[0]
     m = tk.shape[0]
-    out = np.empty(n)
     i = 0
     while i < n and t[i] < tk[0]:
         out[i] = np.nan
@@ -407,7 +411,6 @@ def _interp_gap_kernel(t, tk, xk, max_gap):  # pragma: no cover - compiled
     while i < n:
         out[i] = np.nan
         i += 1
-    return out
 
 
 def _first_straight(tg, course, speed, s: DeadReckonSettings):
@@ -447,18 +450,16 @@ def _path_length(e: np.ndarray, n: np.ndarray) -> float:
 
 @njit(cache=True, nogil=True)
 def _lab_kernel(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i, sp_i, i0,
-                threshold):  # pragma: no cover - compiled
+                threshold, e_a, n_a, err):  # pragma: no cover - compiled
     """(a) in one pass: the track relative to sample ``i0`` rotated by (``cr``, ``sr``),
     optionally scaled, moved to the GPS at ``i0``; its distance to GPS; and
+    into (``e_a``, ``n_a``, ``err``; ``e_a``/``n_a`` may be ``e_dr``/``n_dr``); returns
     (t_move, t_out, sum, count): the first time GPS speed exceeds 0.5 m/s (else
     ``t[i0]``), the first time at or after it the distance exceeds ``threshold`` (NaN if
     never), the sum of squared distances where GPS is (NaN ones left out, as
     ``np.nanmean``) and their count. Element for element the array expressions it
     replaced (distance: sqrt(x^2 + y^2), ~1 ulp from hypot; the sum: sequential)."""
     n = t.shape[0]
-    e_a = np.empty(n)
-    n_a = np.empty(n)
-    err = np.empty(n)
     t_move = t[i0]
     for j in range(n):
         if sp_i[j] > 0.5:
@@ -497,7 +498,7 @@ def _lab_kernel(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i,
             if not np.isnan(q):
                 sum_sq += q
                 cnt += 1
-    return e_a, n_a, err, (t_move, t_out, sum_sq, cnt)
+    return t_move, t_out, sum_sq, cnt
 
 
 def compare_with_gps(
@@ -614,11 +615,13 @@ def compare_with_gps(
                           np.interp(ts, t[nb], -e_nb * sr + n_nb * cr))
     scale = len_gps / len_dr if len_dr > 0 else float("nan")
     sp_i = _interp_gap(t, tg, speed_g, s.max_gap_s)
-    e_a, n_a, err, lab = _lab_kernel(
+    # the aligned track overwrites the raw one (read before written, element by element)
+    e_a, n_a, err = e_dr, n_dr, np.empty(nn)
+    t_move, t_out, sum_sq, cnt = _lab_kernel(
         t, e_dr, n_dr, e_r0, n_r0, cr, sr, float(scale),
         bool(s.lab_apply_scale and np.isfinite(scale)), e_i, n_i, sp_i, i0, float(s.threshold_m),
+        e_a, n_a, err,
     )
-    t_move, t_out, sum_sq, cnt = lab
     if t_out != t_out:  # never left the threshold
         t_out = t[last]
     time_within = float(t_out - t_move)
@@ -658,7 +661,7 @@ def _causal_bias(t, acc, still, tg, speed_g, starts_t, s: DeadReckonSettings) ->
         b[k >= 0] = means[k[k >= 0]]
         return b
     # gps_window: residual r = integral(acc) - v_gps over [t0 - W, t0]; its slope is the bias
-    big = _cumtrapz_kernel(t, np.ascontiguousarray(acc, float))
+    big = _cumtrapz(t, acc)
     ok = np.isfinite(speed_g) & (tg >= t[0]) & (tg <= t[-1])
     tk = tg[ok]
     rk = np.interp(tk, t, big) - speed_g[ok]
@@ -684,19 +687,24 @@ def _causal_bias(t, acc, still, tg, speed_g, starts_t, s: DeadReckonSettings) ->
     return b
 
 
+def _cumtrapz(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``scipy.integrate.cumulative_trapezoid(y, t, initial=0)``, bit for bit."""
+    out = np.empty(t.shape[0])  # numpy's memory (see the top)
+    _cumtrapz_kernel(np.ascontiguousarray(t, float), np.ascontiguousarray(y, float), out)
+    return out
+
+
 @njit(cache=True, nogil=True)
-def _cumtrapz_kernel(t, y):  # pragma: no cover - compiled
-    """``cumulative_trapezoid(y, t, initial=0)`` in one pass, bit for bit scipy's
-    ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``."""
+def _cumtrapz_kernel(t, y, out):  # pragma: no cover - compiled
+    """Into ``out``: ``cumulative_trapezoid(y, t, initial=0)`` in one pass, bit for bit
+    scipy's ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``."""
     n = t.shape[0]
-    out = np.empty(n)
     c = 0.0
     if n:
         out[0] = 0.0
     for i in range(1, n):
         c += (t[i] - t[i - 1]) * (y[i] + y[i - 1]) / 2.0
         out[i] = c
-    return out
 
 
 def _median(x: np.ndarray) -> float:
@@ -789,7 +797,7 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
         np.zeros(0) if lateral is None else np.ascontiguousarray(lateral, float),
         e_i, n_i, si.astype(np.int64), bias, v0_all, np.cos(offs), np.sin(offs), nh,
         s.horizon_s + 1.5 * dt_med, s.zupt_max_speed_mps, s.clamp_nonnegative,
-        s.threshold_m, times, vals, ttt, any_ex, drift,
+        s.threshold_m, times, vals, ttt, any_ex, drift, np.empty(t.shape[0]),
     )
     err_at = vals[:, : report.size]
     curve = vals[:, report.size :]
@@ -813,7 +821,7 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
 @njit(cache=True, nogil=True)
 def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0, off_c,
                  off_s, nh, horizon_lim, zupt_max, clamp, threshold, times, vals, ttt,
-                 any_ex, drift):  # pragma: no cover - compiled
+                 any_ex, drift, dist_buf):  # pragma: no cover - compiled
     """(b) for every start point ``si[i]``, one pass over the samples up to the horizon.
 
     The IMU alone from the GPS state at the start: the trapezoid integral of the forward
@@ -836,7 +844,7 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
     nn = t.shape[0]
     has_lat = lateral.shape[0] == nn
     # GPS distance travelled, cumulative, for the drift per distance
-    dist = np.empty(nn)
+    dist = dist_buf
     dist[0] = 0.0
     acc_d = 0.0
     for k in range(1, nn):
