@@ -1168,3 +1168,14 @@ def test_shared_interpolation_equals_interp_angle():
     shuffled = t.copy()
     shuffled[[10, 11]] = shuffled[[11, 10]]
     _bits(new._AngleAt(shuffled, ts)(smooth), interp_angle(ts, shuffled, smooth))
+
+
+def test_median_equals_numpy():
+    rng = np.random.default_rng(16)
+    cases = [rng.normal(size=100_001), rng.normal(size=100_000),
+             np.round(rng.normal(size=300_000), 2), np.full(50_000, 0.005),
+             np.r_[np.zeros(60_000), np.ones(40_000)], rng.exponential(size=400_000),
+             np.sort(rng.normal(size=200_000)), np.sort(rng.normal(size=200_000))[::-1],
+             0.005 + rng.normal(0, 1e-4, 123_457), rng.normal(size=999)]
+    for x in cases:
+        assert new._median(x.copy()) == np.median(x)

@@ -391,7 +391,29 @@ def nominal_rate(stamp_s: np.ndarray) -> float:
     dt = dt[dt > 0]
     if dt.size == 0:
         raise InsufficientDataError("heading: fewer than two distinct IMU stamps")
-    return float(1.0 / np.median(dt, overwrite_input=True))  # dt is ours: no copy
+    return float(1.0 / _median(dt))
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median(x)`` of a 1-D float array without NaN, the same value, faster on large
+    arrays: the middle ranks are selected among the values between two quantiles of a
+    sorted sample (checked by counting: when the bracket misses, plain ``np.median``)."""
+    n = x.shape[0]
+    if n < 20_000:
+        return float(np.median(x))
+    k_lo, k_hi = (n - 1) // 2, n // 2  # the middle rank(s)
+    sample = np.sort(x[:: n // 2000])
+    m = sample.shape[0]
+    for width in (0.02, 0.1):
+        lo = sample[max(int(m * (0.5 - width)), 0)]
+        hi = sample[min(int(m * (0.5 + width)), m - 1)]
+        below = int(np.count_nonzero(x < lo))
+        inside = x[(x >= lo) & (x <= hi)]
+        if below <= k_lo and below + inside.shape[0] > k_hi:
+            part = np.partition(inside, [k_lo - below, k_hi - below])
+            # np.median's own last step: the mean of the middle element(s)
+            return float(np.mean(part[k_lo - below: k_hi - below + 1]))
+    return float(np.median(x))
 
 
 def gyro_yaw(
@@ -521,7 +543,7 @@ def _gyro_bias(t: np.ndarray, fs: float, gyro_b: np.ndarray, acc_b: np.ndarray |
         return 0.0, total
     z = blocks[:, :, 2][quiet].ravel()  # the same samples as blocks[quiet][:, :, 2]
     if not np.isnan(z).any():
-        return float(np.median(z, overwrite_input=True)), total
+        return _median(z), total
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return float(np.nanmedian(z)), total
@@ -797,7 +819,10 @@ class _AngleAt:
         self.fast = bool(n >= 2 and t_sorted)
         if self.fast:
             j = np.searchsorted(self.t, self.ts, side="right") - 1
-            self.idx = np.unique(np.clip(np.concatenate([j, j + 1]), 0, n - 1))
+            near = np.zeros(n, bool)  # the samples either side of each fix (sorted, unique)
+            near[np.clip(j, 0, n - 1)] = True
+            near[np.clip(j + 1, 0, n - 1)] = True
+            self.idx = np.flatnonzero(near)
             self.t_idx = self.t[self.idx]
             i = np.clip(np.searchsorted(self.t, self.ts), 1, n - 1)
             self.gap = (self.t[i] - self.t[i - 1]) > max_gap_s
