@@ -469,3 +469,25 @@ def test_lab_comparison_equals_the_array_version(case, irregular, nan_rate):
     assert np.isnan(ref["err_m"]).any()  # the GPS gap
     late = (t > T0 + 380) & (t < T0 + 400)
     assert np.isfinite(ref["err_m"][late]).all() != nan_rate  # NaN rate: NaN from there on
+
+
+@pytest.mark.realdata
+def test_compiled_fair_equals_the_array_version_on_the_real_drive(monkeypatch):
+    from conftest import real_path
+    from imunav.io import load
+    from imunav.stationary import detect_stationary
+    from imunav.velocity import forward_acceleration, forward_velocity_with_lever_arm
+
+    rec = load([real_path("ruggles-2024-ros1", "driving", "town_imu.csv"),
+                real_path("ruggles-2024-ros1", "driving", "town_gps.csv")])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        vel, dyn = forward_velocity_with_lever_arm(rec.imu, rec.gps)
+    acc = forward_acceleration(rec.imu, rec.imu.ypr[:, 1], lever_arm_m=dyn.x_c_m)
+    for s in (DeadReckonSettings(), DeadReckonSettings(bias_source="stop")):
+        new, ref = _both(monkeypatch, rec.imu.stamp_s, vel.v_mps, np.unwrap(rec.imu.ypr[:, 0]),
+                         rec.gps, acc_forward_mps2=acc, stationary=detect_stationary(rec.imu),
+                         yaw_rate_rps=rec.imu.gyro_b[:, 2], lever_arm_m=dyn.x_c_m,
+                         gps_lag_s=vel.gps_lag_s, settings=s)
+        _assert_same(new, ref)
+        assert new.start_stamp_s.size > 30
