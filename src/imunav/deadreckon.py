@@ -18,7 +18,9 @@ Two comparisons with GPS (:func:`compare_with_gps`):
     2 m (median and worst), the drift as a percentage of distance travelled, and an
     error-growth curve.
 
-All start points are evaluated at once on (starts x horizon) arrays, in chunks.
+Each start point is one compiled pass over the samples up to its horizon (no
+(starts x horizon) arrays); (a) and the GPS interpolation are compiled passes too, with
+the array versions they replaced kept as oracles in ``tests/test_deadreckon_fair.py``.
 """
 
 from __future__ import annotations
@@ -223,7 +225,8 @@ class DeadReckonSettings:
     max_gap_s: float = 3.5
     """GPS gaps longer than this are not interpolated over, s."""
     chunk: int = 256
-    """(b) Start points evaluated together (memory: chunk x horizon samples)."""
+    """(b) Unused since (b) is one compiled pass per start point (it was the number of
+    start points evaluated together on arrays); kept so that settings files still load."""
 
 
 @dataclass(frozen=True, eq=False)
