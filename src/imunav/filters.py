@@ -52,9 +52,11 @@ def _filtfilt1_kernel(x1, x2, b0, b1, a1, zi):  # pragma: no cover (compiled)
         if two:
             y2[k] = 2 * x2[0] - x2[_PAD - k]
             y2[n + _PAD + k] = 2 * x2[n - 1] - x2[n - 2 - k]
-    y1[_PAD: _PAD + n] = x1
+    for i in range(n):
+        y1[_PAD + i] = x1[i]
     if two:
-        y2[_PAD: _PAD + n] = x2
+        for i in range(n):
+            y2[_PAD + i] = x2[i]
         z1 = zi * y1[0]
         z2 = zi * y2[0]
         for i in range(m):
