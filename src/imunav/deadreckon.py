@@ -529,7 +529,7 @@ def compare_with_gps(
     the GPS stamps (use :attr:`imunav.velocity.VelocityResult.gps_lag_s`).
     """
     s = settings or DeadReckonSettings()
-    t = np.asarray(stamp_s, float)
+    t = np.ascontiguousarray(stamp_s, float)  # the kernels take contiguous arrays
     v = np.asarray(v_forward_mps, float)
     psi = np.asarray(heading_rad, float)
     nn = t.shape[0]
@@ -750,8 +750,8 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
             "(b) no forward acceleration given: it was taken from the derivative of the "
             "adjusted velocity, which may have been fitted to GPS after the start points"
         )
-    acc = np.asarray(acc, float)
-    still_b = np.zeros(nn, bool) if still is None else np.asarray(still, bool)
+    acc = np.ascontiguousarray(acc, float)
+    still_b = np.zeros(nn, bool) if still is None else np.ascontiguousarray(still, bool)
     # start points: every start_every_s while moving, with GPS at the start
     cand = np.arange(t[0], t[-1] - s.horizon_s * 0.25, s.start_every_s)
     ci = np.clip(np.searchsorted(t, cand), 0, nn - 1)
