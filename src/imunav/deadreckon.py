@@ -90,11 +90,12 @@ def _track(t, v, psi, lateral, start_e_n=(0.0, 0.0)):
     """(e, n, sin psi, cos psi): :func:`dead_reckon` of the (grid) heading ``psi``."""
     lat = (np.zeros(0) if lateral is None
            else np.ascontiguousarray(np.broadcast_to(np.asarray(lateral, float), t.shape)))
-    out = np.empty((4, t.shape[0]))  # numpy's memory (see the top)
+    # numpy's memory (see the top); four arrays, so that a kept track holds no sin/cos
+    out = [np.empty(t.shape[0]) for _ in range(4)]
     _track_kernel(np.ascontiguousarray(t, float), np.ascontiguousarray(v, float),
                   np.ascontiguousarray(psi, float), lat, float(start_e_n[0]),
-                  float(start_e_n[1]), out[0], out[1], out[2], out[3])
-    return out[0], out[1], out[2], out[3]
+                  float(start_e_n[1]), *out)
+    return tuple(out)
 
 
 @njit(cache=True, nogil=True)
