@@ -1179,3 +1179,28 @@ def test_median_equals_numpy():
              0.005 + rng.normal(0, 1e-4, 123_457), rng.normal(size=999)]
     for x in cases:
         assert new._median(x.copy()) == np.median(x)
+
+
+def test_wrap_bit_for_bit_on_large_and_adversarial_values():
+    """The compiled wrap replaces numpy's fmod by an exact split-constant reduction for
+    |x| < 4e8: near the multiples of 2 pi and of pi, at every scale, it must agree."""
+    rng = np.random.default_rng(17)
+    two_pi = 2 * np.pi
+    kb = np.arange(-60_000, 60_000, 7, dtype=float) * two_pi
+    big = rng.integers(-2**26, 2**26, 200_000)
+    x = np.concatenate([
+        rng.normal(0, 10, 200_000), rng.normal(0, 1e3, 200_000),
+        rng.normal(0, 1e6, 200_000), rng.uniform(-4e8, 4e8, 200_000),
+        kb, np.nextafter(kb, np.inf), np.nextafter(kb, -np.inf), kb + np.pi, kb - np.pi,
+        np.nextafter(kb + np.pi, np.inf), np.nextafter(kb - np.pi, -np.inf),
+        big * two_pi * (1 + rng.normal(0, 1e-15, big.shape)), (big + 0.5) * two_pi,
+        [0.0, -0.0, np.nan, np.inf, -np.inf, 1e300, -1e300, 5e-324, 3.99e8, -3.99e8,
+         4e8, 1e9, 4e8 + np.pi, 4e8 - np.pi]])
+    with np.errstate(invalid="ignore"):
+        for ref in (0.0, 1.3, -2.9):
+            want = wrap_rad(x - ref) + ref if ref else wrap_rad(x)
+            got = new._wrap_about(x, ref) if ref else new._wrapped_difference(
+                x, np.zeros_like(x))[0]
+            fin = np.isfinite(want)
+            _bits(got[fin], want[fin], str(ref))
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want))

@@ -82,6 +82,9 @@ AUTO_CUTOFFS_HZ: tuple[float, ...] = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1
 
 _PI = np.pi
 _TWO_PI = 2.0 * np.pi
+_TWO_PI_HI = 134217729.0 * _TWO_PI - (134217729.0 * _TWO_PI - _TWO_PI)  # Veltkamp split:
+_TWO_PI_LO = _TWO_PI - _TWO_PI_HI  # 26 + 26 bits, _TWO_PI_HI + _TWO_PI_LO == _TWO_PI exactly
+_INV_TWO_PI = 1.0 / _TWO_PI
 
 
 # --- compiled passes (numba) ----------------------------------------------------------------
@@ -99,6 +102,28 @@ def _neumaier(total, comp, v):  # pragma: no cover (compiled)
     return t, comp
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _mod_two_pi(y):  # pragma: no cover (compiled)
+    """``np.mod(y, 2 pi)`` bit for bit for |y| < 4e8 (the caller checks), without fmod.
+
+    numpy takes ``fmod`` (the exact remainder ``|y| - k 2pi``, sign of ``y``), then adds
+    2 pi to a negative one. Here ``k`` comes from a multiplication (at most one off, then
+    corrected) and ``|y| - k 2pi`` is formed exactly: ``k`` < 2^26 times either 26-bit
+    half of 2 pi is exact, ``|y| - k hi`` is exact (Sterbenz: ``k hi`` is within a factor
+    two of ``|y|``), and the last subtraction is rounded once, to the representable exact
+    remainder. Then numpy's sign fix, the same rounded addition, and +0 for a zero.
+    """
+    r = abs(y)
+    k = float(np.int64(r * _INV_TWO_PI))
+    m = (r - k * _TWO_PI_HI) - k * _TWO_PI_LO
+    if m < 0.0 or m >= _TWO_PI:
+        k = k - 1.0 if m < 0.0 else k + 1.0
+        m = (r - k * _TWO_PI_HI) - k * _TWO_PI_LO
+    m = -m if y < 0.0 else m
+    m = m + _TWO_PI if m < 0.0 else m
+    return m + 0.0
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled)
     """``first``: d = wrap_rad(a - b) and ``sums`` = [sum sin d, sum cos d, count] over the
@@ -107,9 +132,10 @@ def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled
 
     ``wrap_rad(x) = pi - mod(pi - x, 2 pi)`` as numpy computes it, bit for bit: the fast
     branches are the cases where ``pi - x`` is within one period of [0, 2 pi) (numpy's
-    fmod returns it unchanged, the sign fix adds 2 pi to a negative one); every other
-    sample (and NaN) takes the remainder in a second loop, so that the compiler cannot
-    speculate the slow fmod into the main loop. The sums are Neumaier-compensated (as
+    fmod returns it unchanged, the sign fix adds 2 pi to a negative one); the other
+    samples take :func:`_mod_two_pi` in a second loop, and NaN, inf and huge ones the
+    fmod in a third (apart, so that the compiler cannot speculate the slow fmod into
+    the other loops). The sums are Neumaier-compensated (as
     accurate as numpy's pairwise sums or better; equal to rounding).
     """
     n = a.shape[0]
@@ -125,7 +151,16 @@ def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled
         else:
             slow[ns] = i
             ns += 1
+    nf = 0  # the rest: NaN, inf, beyond 4e8: numpy's fmod
     for k in range(ns):
+        i = slow[k]
+        y = _PI - (a[i] - b[i] if first else a[i] - ref)
+        if abs(y) < 4.0e8:
+            out[i] = _PI - _mod_two_pi(y)
+        else:
+            slow[nf] = i
+            nf += 1
+    for k in range(nf):
         i = slow[k]
         out[i] = _PI - (_PI - (a[i] - b[i] if first else a[i] - ref)) % _TWO_PI
     sums = np.zeros(6)
