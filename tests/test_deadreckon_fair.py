@@ -379,6 +379,22 @@ def test_median_equals_numpy(n):
     assert np.isnan(deadreckon._median(x))
 
 
+@pytest.mark.parametrize("rows", [1, 2, 3, 326, 599, 600, 1621])  # numpy's <600 path too
+def test_column_median_and_90th_percentile_equal_numpy(rows):
+    rng = np.random.default_rng(rows)
+    for trial in range(6):
+        x = rng.uniform(0, 50, (rows, 61))
+        x[rng.uniform(size=x.shape) < rng.uniform(0, 0.5)] = np.nan
+        x[:, 0] = np.nan
+        if trial % 2:
+            x = np.round(x, 1)  # ties
+        med, p90 = deadreckon._nan_median_p90(x)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            np.testing.assert_array_equal(med, np.nanmedian(x, axis=0))
+            np.testing.assert_array_equal(p90, np.nanpercentile(x, 90, axis=0))
+
+
 def test_unsorted_stamps_are_refused():
     t, v, psi, acc, still, rate, gps = _sim(1, duration=120.0)
     t = t.copy()
