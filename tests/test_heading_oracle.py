@@ -1204,3 +1204,21 @@ def test_wrap_bit_for_bit_on_large_and_adversarial_values():
             fin = np.isfinite(want)
             _bits(got[fin], want[fin], str(ref))
             np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+
+
+@pytest.mark.parametrize("settings", [HeadingSettings(),
+                                      HeadingSettings(cutoff_hz="auto", zero_phase=False),
+                                      HeadingSettings(tilt_compensate=True)],
+                         ids=["defaults", "auto_causal", "tilt"])
+def test_estimate_headings_equals_old_on_the_real_ruggles_drive(settings):
+    from conftest import real_path
+    from imunav.io import load
+
+    circles = real_path("ruggles-2024-ros1", "circles", "circle_imu.bag")
+    drive = real_path("ruggles-2024-ros1", "driving", "town_imu.csv")
+    gps = real_path("ruggles-2024-ros1", "driving", "town_gps.bag")
+    cal = fit_calibration(load(circles).require_imu())
+    rec = load([drive, gps])
+    imu, fixes = rec.require_imu(), rec.require_gps()
+    _same_result(new.estimate_headings(imu, fixes, cal, settings),
+                 estimate_headings(imu, fixes, cal, settings))
