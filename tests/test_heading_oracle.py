@@ -1100,7 +1100,13 @@ def test_gradient_trapezoid_and_block_stats_bit_for_bit():
     x = rng.normal(0, 0.01, (n, 3))
     x[5, 1] = np.nan
     x[400:500, 2] = np.nan  # a whole block
-    mean, std = new._block_stats_kernel(np.ascontiguousarray(x[:3000]), 100, 30)
+    mean, std = new._block_stats_kernel(np.ascontiguousarray(x[:3000]), 100, 30,
+                                        np.empty(0, bool))
+    some = np.arange(30) % 3 == 0
+    m_some, s_some = new._block_stats_kernel(np.ascontiguousarray(x[:3000]), 100, 30, some)
+    np.testing.assert_array_equal(m_some[some], mean[some])
+    np.testing.assert_array_equal(s_some[some], std[some])
+    assert np.isnan(s_some[~some]).all()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         blocks = x[:3000].reshape(30, 100, 3)

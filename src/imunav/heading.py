@@ -272,16 +272,23 @@ def _gradient_kernel(f, x):  # pragma: no cover (compiled)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _block_stats_kernel(x, w, nwin):  # pragma: no cover (compiled)
+def _block_stats_kernel(x, w, nwin, only):  # pragma: no cover (compiled)
     """(mean, std) (nwin, 3) of consecutive ``w``-sample blocks of each column of ``x``
     (N, 3), NaN skipped (``np.nanmean`` / ``np.nanstd``: the mean, then the mean squared
     deviation from it; NaN for an all-NaN block). The same sequential sums as numpy's
     reduction along the block axis (equal bit for bit on the data tried; in any case to
     rounding, which only matters exactly at the thresholds). Row by row, so that a block
-    is still in cache for its second pass."""
+    is still in cache for its second pass. With ``only`` (bool (nwin,), not empty) the
+    other blocks are skipped (NaN)."""
     mean = np.empty((nwin, 3))
     std = np.empty((nwin, 3))
+    has_only = only.shape[0] == nwin
     for blk in range(nwin):
+        if has_only and not only[blk]:
+            for j in range(3):
+                mean[blk, j] = np.nan
+                std[blk, j] = np.nan
+            continue
         i0 = blk * w
         s0 = s1 = s2 = 0.0
         c0 = c1 = c2 = 0
@@ -565,13 +572,14 @@ def _gyro_bias(t: np.ndarray, fs: float, gyro_b: np.ndarray, acc_b: np.ndarray |
     if nwin == 0:
         return 0.0, 0.0
     blocks = g[: nwin * w].reshape(nwin, w, 3)  # (N, 3) or a ValueError, as before
-    mean, std = _block_stats_kernel(np.ascontiguousarray(g[: nwin * w]), w, nwin)
+    mean, std = _block_stats_kernel(np.ascontiguousarray(g[: nwin * w]), w, nwin,
+                                    np.empty(0, bool))
     with np.errstate(invalid="ignore"):
         quiet = np.all(std < max_std_rad_s, axis=1) & np.all(np.abs(mean) < max_mean_rad_s,
                                                               axis=1)
-        if acc_b is not None:
+        if acc_b is not None:  # only where the gyro is quiet (NaN, not quiet, elsewhere)
             a = np.asarray(acc_b, float)[: nwin * w].reshape(nwin * w, 3)
-            quiet &= np.all(_block_stats_kernel(np.ascontiguousarray(a), w, nwin)[1]
+            quiet &= np.all(_block_stats_kernel(np.ascontiguousarray(a), w, nwin, quiet)[1]
                             < max_acc_std, axis=1)
     total = float(quiet.sum() * w / fs)
     if total < min_total_s:
