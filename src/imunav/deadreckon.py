@@ -905,8 +905,6 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
         dn = 0.0
         prev_st = False
         run_ok = False
-        anchored = False
-        v_anchor = 0.0
         exceeded = False
         t_ex = 0.0
         lastj = -1
@@ -921,25 +919,43 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
             else:
                 lo = mid + 1
         jend = lo
-        for j in range(jend):
+        if jend > 0:  # the start sample: speed v0, no stop, nothing integrated yet
+            a_prev = acc[s0] - b
+            vel = 0.0 + v0i
+            if clamp and vel < 0.0:
+                vel = 0.0
+            sp = sin_psi[s0]
+            cp = cos_psi[s0]
+            sh = sp * co + cp * so
+            ch = cp * co - sp * so
+            ve_prev = vel * sh
+            vn_prev = vel * ch
+            if has_lat:
+                la = lateral[s0]
+                ve_prev = ve_prev + la * ch
+                vn_prev = vn_prev - la * sh
+            ex = e0 + de - e_i[s0]
+            ey = n0 + dn - n_i[s0]
+            buf[0] = ex * ex + ey * ey
+        base = -v0i  # vraw - base: from v0 (vraw + v0 exactly), after a stop from it
+        for j in range(1, jend):
             k = s0 + j
             tk = t[k]
             ak = acc[k] - b
             dt = tk - t_prev
-            if j > 0:
-                vraw += 0.5 * (ak + a_prev) * dt
-            stk = still[k] and j > 0
-            if stk and not prev_st:  # a run of stop samples begins
-                run_ok = abs(vraw + v0i) < zupt_max
-            prev_st = stk
-            if stk and run_ok:  # zero-velocity update: restart from zero after it
-                anchored = True
-                v_anchor = vraw
-                vel = 0.0
-            elif anchored:
-                vel = vraw - v_anchor
+            vraw += 0.5 * (ak + a_prev) * dt
+            stk = still[k]
+            if stk:
+                if not prev_st:  # a run of stop samples begins
+                    run_ok = abs(vraw + v0i) < zupt_max
+                if run_ok:  # zero-velocity update: restart from zero after it
+                    base = vraw
+                    vel = 0.0
+                else:
+                    vel = vraw - base
             else:
-                vel = vraw + v0i
+                vel = vraw - base
+            prev_st = stk
             if clamp and vel < 0.0:
                 vel = 0.0
             sp = sin_psi[k]
@@ -952,13 +968,11 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
                 la = lateral[k]
                 ve = ve + la * ch
                 vn = vn - la * sh
-            if j > 0:
-                de += 0.5 * (ve + ve_prev) * dt
-                dn += 0.5 * (vn + vn_prev) * dt
+            de += 0.5 * (ve + ve_prev) * dt
+            dn += 0.5 * (vn + vn_prev) * dt
             ex = e0 + de - e_i[k]
             ey = n0 + dn - n_i[k]
-            q = ex * ex + ey * ey  # the squared error; its sqrt only where needed
-            buf[j] = q
+            buf[j] = ex * ex + ey * ey
             a_prev = ak
             t_prev = tk
             ve_prev = ve
