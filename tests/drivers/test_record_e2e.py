@@ -222,19 +222,22 @@ def runs(tmp_path_factory):
     probe = StallProbe().start()
     normal_probe = StallProbe(priority=0).start()
     pty_probe = StallProbe(period_s=0.002, pty=True).start()
-    rc.policies = _policies(rc.proc.pid)
-    rt = try_realtime(30)  # the emulators' clock must not wait behind other programs
-    rc.t_emulate_ns = time.time_ns()
-    imu.start(clean["emu_s"])
-    gps.start(clean["emu_s"])
-    rc.policies.update({d.kind: os.sched_getscheduler(d._thread.native_id)
-                        for d in (imu, gps)})
-    _drive([rc])
-    if rt:
-        normal_priority()
-    rc.probe = probe.stop()
-    rc.normal_probe = normal_probe.stop()
-    rc.pty_probe = pty_probe.stop()
+    rt = False
+    try:
+        rc.policies = _policies(rc.proc.pid)
+        rt = try_realtime(30)  # the emulators' clock must not wait behind other programs
+        rc.t_emulate_ns = time.time_ns()
+        imu.start(clean["emu_s"])
+        gps.start(clean["emu_s"])
+        rc.policies.update({d.kind: os.sched_getscheduler(d._thread.native_id)
+                            for d in (imu, gps)})
+        _drive([rc])
+    finally:
+        if rt:
+            normal_priority()
+        rc.probe = probe.stop()
+        rc.normal_probe = normal_probe.stop()
+        rc.pty_probe = pty_probe.stop()
     imu.stop()
     gps.stop()
     rc.imu_emitted, rc.gps_emitted, rc.unplugs = imu.emitted, gps.emitted, imu.unplugs
