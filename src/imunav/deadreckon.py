@@ -455,14 +455,16 @@ def _path_length(e: np.ndarray, n: np.ndarray) -> float:
 @njit(cache=True, nogil=True)
 def _lab_kernel(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i, sp_i, i0,
                 threshold, e_a, n_a, err):  # pragma: no cover - compiled
-    """(a) in one pass: the track relative to sample ``i0`` rotated by (``cr``, ``sr``),
-    optionally scaled, moved to the GPS at ``i0``; its distance to GPS; and
-    into (``e_a``, ``n_a``, ``err``; ``e_a``/``n_a`` may be ``e_dr``/``n_dr``); returns
-    (t_move, t_out, sum, count): the first time GPS speed exceeds 0.5 m/s (else
-    ``t[i0]``), the first time at or after it the distance exceeds ``threshold`` (NaN if
-    never), the sum of squared distances where GPS is (NaN ones left out, as
-    ``np.nanmean``) and their count. Element for element the array expressions it
-    replaced (distance: sqrt(x^2 + y^2), ~1 ulp from hypot; the sum: sequential)."""
+    """(a) after the track, in one pass.
+
+    Into ``e_a``/``n_a`` (may be ``e_dr``/``n_dr`` themselves): the track relative to
+    sample ``i0``, rotated by (``cr``, ``sr``), times ``scale`` if ``apply_scale``, moved
+    to the GPS position at ``i0``; into ``err``: its distance to GPS. Returns (t_move,
+    t_out, sum, count): the first time GPS speed exceeds 0.5 m/s (else ``t[i0]``), the
+    first time at or after it the distance exceeds ``threshold`` (NaN if never), the sum
+    of squared distances where GPS is (NaN ones left out, as ``np.nanmean``) and their
+    count. Element for element the array expressions it replaced (distance:
+    sqrt(x^2 + y^2), ~1 ulp from hypot; the sum sequential, not pairwise)."""
     n = t.shape[0]
     t_move = t[i0]
     for j in range(n):
