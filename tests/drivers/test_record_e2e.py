@@ -209,9 +209,9 @@ def runs(tmp_path_factory):
     assert parent.poll(60) and parent.recv() == "ready"
     # 1. the clean run on its own: its stamp latency is measured as a recorder runs in
     # the field, without the other scenarios' recorders starting, converting and exiting
-    # around it (measured: their start-up and shutdown made lines 15-50 ms late that
-    # neither probe explained; the mechanism is in the kernel, not in the recorder
-    # under test)
+    # around it (measured: alongside them 42 lines of 1260 were late, 11-13 of them by
+    # the kernel's tty path, which the pty probe saw slow down for every pty; on its own
+    # 9-54, 0-11 of them by the tty path)
     imu, gps = _emulators(tmp, data, clean)
     rc = _record(tmp, clean)
     _wait_ready(rc)
