@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 from scipy.integrate import cumulative_trapezoid
 
+from ._stats import median as _median
 from .errors import InsufficientDataError
 from .filters import unwrap
 from .gpsvel import gps_velocity
@@ -737,28 +738,6 @@ def _nan_median_p90(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     res[upper] = (b - diff * (1 - gamma))[upper]
     p90[ok] = res
     return med, p90
-
-
-def _median(x: np.ndarray) -> float:
-    """``np.median(x)`` of a 1-D array, exactly, in a few passes instead of a partition of
-    all of it: a strided sample brackets the middle; counting below the bracket and
-    partitioning only what lies in it gives the same order statistics (np.median's own
-    mean of the two middle ones when the size is even). Falls back to np.median when the
-    bracket misses or there is NaN."""
-    n = x.size
-    if n < 20000:
-        return float(np.median(x))
-    smp = np.sort(x[:: n // 10000])
-    lo, hi = smp[int(0.47 * smp.size)], smp[int(0.53 * smp.size)]
-    k2 = n // 2
-    k1 = k2 if n % 2 else k2 - 1
-    below = int(np.count_nonzero(x < lo))
-    inside = x[(x >= lo) & (x <= hi)]
-    above = int(np.count_nonzero(x > hi))
-    if below + inside.size + above == n and below <= k1 and k2 < below + inside.size:
-        part = np.partition(inside, [k1 - below, k2 - below])
-        return float(np.mean(part[k1 - below : k2 - below + 1]))
-    return float(np.median(x))
 
 
 def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,

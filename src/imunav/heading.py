@@ -37,6 +37,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
+from ._stats import median as _median
 from .calibration import MagCalibration, level_field, roll_pitch
 from .errors import ImunavError, InsufficientDataError
 from .filters import (
@@ -434,28 +435,6 @@ def nominal_rate(stamp_s: np.ndarray) -> float:
     if dt.size == 0:
         raise InsufficientDataError("heading: fewer than two distinct IMU stamps")
     return float(1.0 / _median(dt))
-
-
-def _median(x: np.ndarray) -> float:
-    """``np.median(x)`` of a 1-D float array without NaN, the same value, faster on large
-    arrays: the middle ranks are selected among the values between two quantiles of a
-    sorted sample (checked by counting: when the bracket misses, plain ``np.median``)."""
-    n = x.shape[0]
-    if n < 20_000:
-        return float(np.median(x))
-    k_lo, k_hi = (n - 1) // 2, n // 2  # the middle rank(s)
-    sample = np.sort(x[:: n // 2000])
-    m = sample.shape[0]
-    for width in (0.02, 0.1):
-        lo = sample[max(int(m * (0.5 - width)), 0)]
-        hi = sample[min(int(m * (0.5 + width)), m - 1)]
-        below = int(np.count_nonzero(x < lo))
-        inside = x[(x >= lo) & (x <= hi)]
-        if below <= k_lo and below + inside.shape[0] > k_hi:
-            part = np.partition(inside, [k_lo - below, k_hi - below])
-            # np.median's own last step: the mean of the middle element(s)
-            return float(np.mean(part[k_lo - below: k_hi - below + 1]))
-    return float(np.median(x))
 
 
 def gyro_yaw(

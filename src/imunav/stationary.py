@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from ._memo import RecordMemo
+from ._stats import median as _median
 from .errors import InsufficientDataError
 from .model import GpsData, ImuData
 
@@ -257,7 +258,8 @@ def _imu_still(imu: ImuData, s: StationarySettings) -> np.ndarray:
         return hit
     t = np.asarray(imu.stamp_s, float)
     dt = np.diff(t)
-    dt_med = float(np.median(dt[dt > 0])) if np.any(dt > 0) else 1.0
+    pos = dt[dt > 0]
+    dt_med = _median(pos) if pos.size else 1.0
     window = max(int(round(s.window_s / dt_med)), 3)
     acc_sd = moving_std(imu.acc_b, window)
     gyr_sd = moving_std(imu.gyro_b, window)

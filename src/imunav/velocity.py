@@ -47,6 +47,7 @@ from scipy.integrate import cumulative_trapezoid
 from scipy.signal import butter, sosfiltfilt
 
 from ._memo import RecordMemo
+from ._stats import median as _median
 from .errors import InsufficientDataError
 from .gpsvel import estimate_gps_latency, latency_from_speed
 from .model import GpsData, ImuData
@@ -209,7 +210,7 @@ class VelocityResult:
 def _median_dt(t: np.ndarray) -> float:
     dt = np.diff(t)
     dt = dt[dt > 0]
-    return float(np.median(dt)) if dt.size else 1.0
+    return _median(dt) if dt.size else 1.0
 
 
 def _lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
