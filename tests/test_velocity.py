@@ -804,3 +804,23 @@ def test_gps_speed_at_cache_equals_fresh_and_hands_out_copies():
                                   stn._gps_speed_at(t, gps, 0.5))
     lagged = replace(gps, stamp_s=gps.stamp_s - 0.3)  # a new record: not served
     np.testing.assert_array_equal(stn.gps_speed_at(t, lagged), stn._gps_speed_at(t, lagged, 3.5))
+
+
+def test_cached_centripetal_term_equals_fresh(sim_run):
+    """forward_acceleration with a lever arm: the cached w^2 gives what a fresh
+    computation gives, and another gyro record is not served from the cache."""
+    from imunav import velocity as vel
+
+    imu = sim_run.recording.imu
+    vel._W2_CACHE.clear()
+    fresh = vel.forward_acceleration(imu, np.zeros(len(imu)), lever_arm_m=1.2)
+    again = vel.forward_acceleration(imu, np.zeros(len(imu)), lever_arm_m=1.2)
+    np.testing.assert_array_equal(fresh, again)
+    gyro = imu.gyro_b.copy()
+    gyro[:, 2] *= 2.0
+    other = replace(imu, gyro_b=gyro)
+    got = vel.forward_acceleration(other, np.zeros(len(imu)), lever_arm_m=1.2)
+    vel._W2_CACHE.clear()
+    np.testing.assert_array_equal(got, vel.forward_acceleration(other, np.zeros(len(imu)),
+                                                                lever_arm_m=1.2))
+    assert not np.array_equal(got, fresh)

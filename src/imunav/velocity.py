@@ -419,9 +419,21 @@ def forward_acceleration(
 
 
 def _yaw_rate_squared(imu: ImuData, t: np.ndarray, dt: float) -> np.ndarray:
-    """(N,) w^2 of the centripetal term, w = gyro z low-passed at 2 Hz, (rad/s)^2."""
+    """(N,) w^2 of the centripetal term, w = gyro z low-passed at 2 Hz, (rad/s)^2
+    (read-only, cached per recording: the velocity and the dead reckoning both ask)."""
+    src = (imu.stamp_s, imu.gyro_b)
+    hit = _W2_CACHE.get(imu, float(dt), src)
+    if hit is not RecordMemo.MISSING:
+        return hit
     w = _lowpass(_fill_nan(t, np.asarray(imu.gyro_b[:, 2], float))[0], 2.0, dt)
-    return w * w
+    w2 = w * w
+    w2.flags.writeable = False
+    _W2_CACHE.put(imu, float(dt), src, w2)
+    return w2
+
+
+_W2_CACHE = RecordMemo()
+"""ImuData -> {dt: (source arrays, w^2)} for :func:`_yaw_rate_squared`."""
 
 
 def score_vs_gps(
