@@ -387,11 +387,11 @@ def attribute(emit_ns, stamp_ns, stalls, normal_stalls=(), *,
                        n_stalls=len(iv))
 
 
-def assert_every_line(att: Attribution, what: str = "") -> None:
-    """Every line within the bound, or late only by time a measured stall explains;
-    otherwise AssertionError naming the worst lines."""
+def assert_every_line(att: Attribution, what: str = "", *, max_unexplained: int = 0) -> None:
+    """Every line within the bound, or late only by time a measured stall explains (at
+    most ``max_unexplained`` lines not); otherwise AssertionError naming the worst lines."""
     bad = np.flatnonzero(att.unexplained)
-    if len(bad):
+    if len(bad) > max_unexplained:
         worst = bad[np.argsort(att.latency_ms[bad])[::-1][:5]]
         raise AssertionError(
             f"{what}{len(bad)} line(s) late with no measured stall to explain it: lines "

@@ -128,3 +128,14 @@ def test_a_reader_delayed_on_purpose_is_unexplained():
         assert_every_line(att)
     assert probe.result.wakeups[0] > 500 and len(probe.result.wakeups) == len(probe.cpus)
     assert pty.result.wakeups[0] > 200
+
+
+def test_the_tolerance_counts_unexplained_lines():
+    """max_unexplained lets through that many unexplained lines, and not one more."""
+    emit = np.array([0, 10, 20, 30], dtype=np.int64) * 1_000_000_000
+    stamp = emit + np.array([1, 9, 9, 1]) * 1_000_000  # two lines 9 ms late, no stall
+    att = attribute(emit, stamp, [], [])
+    assert att.unexplained.sum() == 2
+    assert_every_line(att, max_unexplained=2)
+    with pytest.raises(AssertionError, match="2 line"):
+        assert_every_line(att, max_unexplained=1)
