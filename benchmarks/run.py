@@ -535,7 +535,7 @@ def bench_allan(data: dict[str, np.ndarray], repeat: int) -> list[Row]:
 # ----------------------------------------------------------------------------- analyze
 
 
-def bench_analyze(n: int) -> list[Row]:
+def bench_analyze(n: int, repeat: int = 3) -> list[Row]:
     """imunav.analyze.analyze on a simulated circles run and an N-sample simulated drive,
     at 200 Hz (N/200 s, a fix a second) and at the lab's 40 Hz (N/40 s: 5x the GPS fixes)."""
     try:
@@ -547,12 +547,12 @@ def bench_analyze(n: int) -> list[Row]:
     rows: list[Row] = []
     for rate in (200.0, 40.0):
         drive = simulate(get_scenario("driving", duration_s=n / rate), seed=1, rate_hz=rate)
-        rows += _bench_analyze_one(analyze, circles.recording, drive.recording, rate)
+        rows += _bench_analyze_one(analyze, circles.recording, drive.recording, rate, repeat)
         del drive
     return rows
 
 
-def _bench_analyze_one(analyze, circles, drive, rate: float) -> list[Row]:
+def _bench_analyze_one(analyze, circles, drive, rate: float, repeat: int) -> list[Row]:
     imu = drive.imu
     nd = len(imu)
     in_bytes = sum(
@@ -561,8 +561,10 @@ def _bench_analyze_one(analyze, circles, drive, rate: float) -> list[Row]:
     task = f"analyze: whole analysis, {rate:.0f} Hz"
     analyze(circles, drive)  # warm-up: imports, numba caches
     box = []
-    total = timed(lambda: box.append(analyze(circles, drive)))
-    res = box[0]
+    runs = [timed(lambda: box.append(analyze(circles, drive))) for _ in range(max(repeat, 1))]
+    best = int(np.argmin(runs))  # the best of `repeat` runs (and its stages)
+    total = runs[best]
+    res = box[best]
     box.clear()
     # memory of one more (warm) run: everything the analysis allocates, at its peak, and
     # what its result keeps (start-up allocations such as compiling are not counted)
@@ -580,7 +582,7 @@ def _bench_analyze_one(analyze, circles, drive, rate: float) -> list[Row]:
             total,
             nd,
             note=f"simulated drive, {nd / rate / 3600:.1f} h, {len(drive.gps):,} GPS fixes, "
-            "+ circles run; after start-up",
+            f"+ circles run; after start-up, best of {len(runs)}",
             cpu_seconds=total.cpu,
         ),
         Row(
@@ -677,7 +679,7 @@ def run_all(
         ("import", lambda: bench_import(n, quick)),
         ("parse", lambda: bench_parse(data, quick, repeat)),
         ("allan", lambda: bench_allan(data, repeat)),
-        ("analyze", lambda: bench_analyze(n)),
+        ("analyze", lambda: bench_analyze(n, repeat)),
         ("memory", lambda: bench_memory(n)),
     ]
     for key, fn in steps:
