@@ -462,14 +462,14 @@ def test_same_as_before_when_the_course_unwraps_across_a_removed_block(monkeypat
     from test_gpsvel import _turning_drive
 
     steps = []
-    real = g._unwrap_step
+    real = g.unwrap_correction
 
     def spy(dd):
         out = real(dd)
         steps.append(bool(np.any(out != 0.0)))
         return out
 
-    monkeypatch.setattr(g, "_unwrap_step", spy)
+    monkeypatch.setattr(g, "unwrap_correction", spy)
     imu, gps = _turning_drive(0.3, antenna_m=1.0, seed=4)
     new, old = _both(_with_gyro_bias(imu, 0.05), gps)
     assert any(steps)

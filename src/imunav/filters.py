@@ -23,7 +23,7 @@ from scipy import signal
 from .errors import ImunavError
 
 __all__ = ["FilterKind", "lowpass", "highpass", "weighted_lowpass", "moving_average",
-           "unwrap"]
+           "unwrap", "unwrap_correction"]
 
 FilterKind = Literal["first", "butter"]
 
@@ -347,13 +347,20 @@ def unwrap(p: np.ndarray, axis: int = -1) -> np.ndarray:
         up = a.copy()
         up[sl] += 0.0
         return up
-    jump = ~(ad < np.pi)
-    ph = np.zeros_like(dd)
+    ph = unwrap_correction(dd, ad)
+    up = a.copy()
+    up[sl] = a[sl] + ph.cumsum(axis)
+    return up
+
+
+def unwrap_correction(dd: np.ndarray, ad: np.ndarray | None = None) -> np.ndarray:
+    """np.unwrap's correction of the steps ``dd`` (period 2 pi; 0 where ``|dd| < pi``),
+    bit for bit; ``ad`` = ``abs(dd)`` when the caller has it."""
+    jump = ~((np.abs(dd) if ad is None else ad) < np.pi)
+    out = np.zeros_like(dd)
     if jump.any():
         dj = dd[jump]
         m = np.mod(dj - (-np.pi), 2 * np.pi) + (-np.pi)
         np.copyto(m, np.pi, where=(m == -np.pi) & (dj > 0))
-        ph[jump] = m - dj
-    up = a.copy()
-    up[sl] = a[sl] + ph.cumsum(axis)
-    return up
+        out[jump] = m - dj
+    return out

@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit
 
 from ._memo import RecordMemo
-from .filters import unwrap
+from .filters import unwrap, unwrap_correction
 from .geo import meridian_convergence_rad
 from .model import GpsData, ImuData
 
@@ -724,18 +724,6 @@ def _solve_sums(j, w, nk: int, cnt: int, rr, uu, ru, rb, ub):
     return np.sqrt(cost_sq), xa, cr - xa[None, :] * cu
 
 
-def _unwrap_step(dd: np.ndarray) -> np.ndarray:
-    """np.unwrap's correction of the steps ``dd`` (0 where ``|dd| < pi``)."""
-    jump = ~(np.abs(dd) < np.pi)
-    out = np.zeros_like(dd)
-    if jump.any():
-        dj = dd[jump]
-        m = np.mod(dj - (-np.pi), 2 * np.pi) + (-np.pi)
-        np.copyto(m, np.pi, where=(m == -np.pi) & (dj > 0))
-        out[jump] = m - dj
-    return out
-
-
 def _block_ranges(idx: np.ndarray, m: int, blocks: int) -> np.ndarray:
     """(blocks + 1,) positions in the sorted item indices ``idx`` where each of the
     jackknife's ``blocks`` contiguous blocks of ``m`` items (``linspace`` edges) starts."""
@@ -973,7 +961,7 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
             s_rb = tot[3] - br[b]
             s_ub = tot[4] - bu[b]
             # unwrapped without the block, the fixes after the hole move by 2 pi k
-            delta = _unwrap_step(d[q1] - d[q0 - 1])
+            delta = unwrap_correction(d[q1] - d[q0 - 1])
             if np.any(delta != 0.0):
                 n_post = m - q1
                 sr_post = br[b + 1:].sum(axis=(0, 1))
