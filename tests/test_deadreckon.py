@@ -75,6 +75,24 @@ def test_lateral_velocity_points_right():
     assert e[-1] == pytest.approx(t[-1]) and abs(n[-1]) < 1e-12
 
 
+def test_one_track_kernel_specialization_with_or_without_lateral():
+    """With a lateral velocity (array, read-only array or scalar) or without, the track
+    kernel gets the same argument types: no second specialization compiled at run time
+    (a read-only array is another numba type; np.broadcast_to gives one)."""
+    from imunav.deadreckon import _track_kernel
+
+    t = np.arange(0, 2, 1 / RATE)
+    z = np.zeros(t.size)
+    ro = np.full(t.size, 0.5)
+    ro.flags.writeable = False
+    outs = [dead_reckon(t, np.ones(t.size), z, lateral_mps=lat)
+            for lat in (None, np.full(t.size, 0.5), ro, 0.5)]
+    assert len(_track_kernel.signatures) == 1
+    np.testing.assert_array_equal(outs[2][0], outs[1][0])
+    np.testing.assert_array_equal(outs[3][0], outs[1][0])
+    assert outs[1][0][-1] == pytest.approx(0.5 * t[-1])
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.floats(-np.pi, np.pi), st.integers(0, 2**31 - 1))
 def test_turning_the_heading_turns_the_track(delta, seed):

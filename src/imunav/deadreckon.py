@@ -89,8 +89,14 @@ def dead_reckon(
 
 def _track(t, v, psi, lateral, start_e_n=(0.0, 0.0)):
     """(e, n, sin psi, cos psi): :func:`dead_reckon` of the (grid) heading ``psi``."""
-    lat = (np.zeros(0) if lateral is None
-           else np.ascontiguousarray(np.broadcast_to(np.asarray(lateral, float), t.shape)))
+    # writable and contiguous either way (np.broadcast_to gives a read-only view, and a
+    # read-only array is another numba type: a second specialization compiled at run time)
+    lat = np.zeros(0)
+    if lateral is not None:
+        lat = np.asarray(lateral, float)
+        if lat.shape != t.shape:
+            lat = np.broadcast_to(lat, t.shape)
+        lat = np.require(lat, float, ("C", "W"))
     # numpy's memory (see the top); four arrays, so that a kept track holds no sin/cos
     out = [np.empty(t.shape[0]) for _ in range(4)]
     _track_kernel(np.ascontiguousarray(t, float), np.ascontiguousarray(v, float),
