@@ -553,3 +553,16 @@ def test_cli_no_gps_wording_and_heading_named(tmp_path, short_sim_drive, capsys)
     assert "GPS latency" in text
     traj = np.loadtxt(tcsv, delimiter=",", skiprows=1)
     assert np.all((traj[:, 8] > -180.0) & (traj[:, 8] <= 180.0))  # wrapped as written
+
+
+def test_gps_going_on_after_a_short_imu_recording():
+    """The IMU stops while the car still stands; its GPS goes on and finds its straight
+    moving segment after the IMU's end (this raised IndexError): no heading alignment,
+    a result for the samples there are."""
+    t, v, psi, acc, gps = _drive(duration=100.0, turns=False, stop=(-10.0, 20.0))
+    imu = t - T0 < 10.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = compare_with_gps(t[imu], v[imu], psi[imu], gps, acc_forward_mps2=acc[imu])
+    assert res.e_m.shape == (int(imu.sum()),)
+    assert np.nanmax(res.err_m) < 0.5

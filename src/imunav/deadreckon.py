@@ -606,7 +606,7 @@ def compare_with_gps(
     else:
         ta, tb = tg[seg[0]], tg[seg[1]]
         ia, ib = np.searchsorted(t, [ta, tb])
-        ib = min(ib, nn - 1)
+        ia, ib = min(ia, nn - 1), min(ib, nn - 1)  # a GPS that goes on after the IMU
         d_gps = np.arctan2(gv.vel_e[seg[0] : seg[1] + 1], gv.vel_n[seg[0] : seg[1] + 1])
         c_gps = np.arctan2(np.nanmean(np.sin(d_gps)), np.nanmean(np.cos(d_gps)))
         de_ab = (e_dr[ib] - e_r0) - (e_dr[ia] - e_r0)
