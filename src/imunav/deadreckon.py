@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 from scipy.integrate import cumulative_trapezoid
 
+from ._arrays import kernel_array
 from ._stats import median as _median
 from .errors import InsufficientDataError
 from .filters import unwrap
@@ -99,8 +100,8 @@ def _track(t, v, psi, lateral, start_e_n=(0.0, 0.0)):
         lat = np.require(lat, float, ("C", "W"))
     # numpy's memory (see the top); four arrays, so that a kept track holds no sin/cos
     out = [np.empty(t.shape[0]) for _ in range(4)]
-    _track_kernel(np.ascontiguousarray(t, float), np.ascontiguousarray(v, float),
-                  np.ascontiguousarray(psi, float), lat, float(start_e_n[0]),
+    _track_kernel(kernel_array(t, float), kernel_array(v, float),
+                  kernel_array(psi, float), lat, float(start_e_n[0]),
                   float(start_e_n[1]), *out)
     return tuple(out)
 
@@ -362,7 +363,7 @@ def _interp_gap(t: np.ndarray, tk: np.ndarray, xk: np.ndarray, max_gap: float) -
     if tk.size < 2:
         return np.full(t.shape, np.nan)
     out = np.empty(t.shape[0])  # numpy's memory (see the top)
-    _interp_gap_kernel(np.ascontiguousarray(t, float), tk, xk, float(max_gap), out)
+    _interp_gap_kernel(kernel_array(t, float), tk, xk, float(max_gap), out)
     return out
 
 
@@ -539,7 +540,7 @@ def compare_with_gps(
     the GPS stamps (use :attr:`imunav.velocity.VelocityResult.gps_lag_s`).
     """
     s = settings or DeadReckonSettings()
-    t = np.ascontiguousarray(stamp_s, float)  # the kernels take contiguous arrays
+    t = kernel_array(stamp_s, float)  # the kernels take contiguous arrays
     v = np.asarray(v_forward_mps, float)
     psi = np.asarray(heading_rad, float)
     nn = t.shape[0]
@@ -703,7 +704,7 @@ def _causal_bias(t, acc, still, tg, speed_g, starts_t, s: DeadReckonSettings) ->
 def _cumtrapz(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``scipy.integrate.cumulative_trapezoid(y, t, initial=0)``, bit for bit."""
     out = np.empty(t.shape[0])  # numpy's memory (see the top)
-    _cumtrapz_kernel(np.ascontiguousarray(t, float), np.ascontiguousarray(y, float), out)
+    _cumtrapz_kernel(kernel_array(t, float), kernel_array(y, float), out)
     return out
 
 
@@ -764,8 +765,8 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
             "(b) no forward acceleration given: it was taken from the derivative of the "
             "adjusted velocity, which may have been fitted to GPS after the start points"
         )
-    acc = np.ascontiguousarray(acc, float)
-    still_b = np.zeros(nn, bool) if still is None else np.ascontiguousarray(still, bool)
+    acc = kernel_array(acc, float)
+    still_b = np.zeros(nn, bool) if still is None else kernel_array(still, bool)
     # start points: every start_every_s while moving, with GPS at the start
     cand = np.arange(t[0], t[-1] - s.horizon_s * 0.25, s.start_every_s)
     ci = np.clip(np.searchsorted(t, cand), 0, nn - 1)
@@ -809,9 +810,9 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
     any_ex = np.empty(si.size, np.bool_)
     drift = np.empty(si.size)
     _fair_kernel(
-        t, acc, still_b, np.ascontiguousarray(sin_psi, float),
-        np.ascontiguousarray(cos_psi, float),
-        np.zeros(0) if lateral is None else np.ascontiguousarray(lateral, float),
+        t, acc, still_b, kernel_array(sin_psi, float),
+        kernel_array(cos_psi, float),
+        np.zeros(0) if lateral is None else kernel_array(lateral, float),
         e_i, n_i, si.astype(np.int64), bias, v0_all, np.cos(offs), np.sin(offs), nh,
         s.horizon_s + 1.5 * dt_med, s.zupt_max_speed_mps, s.clamp_nonnegative,
         s.threshold_m, times, vals, ttt, any_ex, drift, np.empty(t.shape[0]),

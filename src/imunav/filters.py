@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 from scipy import signal
 
+from ._arrays import kernel_array
 from .errors import ImunavError
 
 __all__ = ["FilterKind", "lowpass", "highpass", "weighted_lowpass", "moving_average",
@@ -284,7 +285,7 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
         return x.copy()
     if x.ndim != 1:
         return _moving_average_array(x, window)
-    return _moving_average_kernel(np.ascontiguousarray(x), int(window))
+    return _moving_average_kernel(kernel_array(x), int(window))
 
 
 def _moving_average_array(x: np.ndarray, window: int) -> np.ndarray:
@@ -302,8 +303,8 @@ def _filtfilt1(x1: np.ndarray, x2: np.ndarray | None, a: float
     ``x2`` (or None), exactly as ``signal.filtfilt`` runs it (``len > 6``)."""
     b_coef, a_coef = np.array([a]), np.array([1.0, a - 1.0])
     zi = float(signal.lfilter_zi(b_coef, a_coef)[0])
-    x1 = np.ascontiguousarray(x1, dtype=float)
-    x2c = np.empty(0) if x2 is None else np.ascontiguousarray(x2, dtype=float)
+    x1 = kernel_array(x1, dtype=float)
+    x2c = np.empty(0) if x2 is None else kernel_array(x2, dtype=float)
     y1, y2 = _filtfilt1_kernel(x1, x2c, float(b_coef[0]), 0.0, float(a_coef[1]), zi)
     return y1, (None if x2 is None else y2)
 
@@ -337,7 +338,7 @@ def unwrap(p: np.ndarray, axis: int = -1) -> np.ndarray:
     if a.dtype != np.float64 or a.ndim == 0 or a.shape[axis] < 2:
         return np.unwrap(a, axis=axis)
     if a.ndim == 1:
-        return _unwrap_kernel(np.ascontiguousarray(a))
+        return _unwrap_kernel(kernel_array(a))
     dd = np.diff(a, axis=axis)
     ad = np.abs(dd)
     sl = [slice(None)] * a.ndim

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ._arrays import kernel_array
 from ._memo import RecordMemo
 from .filters import unwrap, unwrap_correction
 from .geo import meridian_convergence_rad
@@ -793,7 +794,7 @@ def _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks: int):
     """(latency from the speed, its block-jackknife std) of :func:`estimate_gps_latency`
     (NaN, NaN when not observable; ``blocks=0``: no jackknife, std NaN)."""
     nan = float("nan")
-    t = np.ascontiguousarray(t, dtype=float)
+    t = kernel_array(t, dtype=float)
     rows_g = np.flatnonzero(ok_sp)
     tk, sk = tg[rows_g], sg[rows_g]
     m = tk.size
@@ -806,7 +807,7 @@ def _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks: int):
     blk = np.repeat(np.arange(max(blocks, 1)), np.diff(starts))
     uniform, ga, gb, gc = _grad_coefs(tk)
     j0 = np.searchsorted(t, tk - lags[-1] - 1e-3, side="right") - 1
-    a = np.ascontiguousarray(acc, dtype=float)
+    a = kernel_array(acc, dtype=float)
     p, s1b, s2b, _ = _speed_rows(t, a, tk, lags, j0, uniform, ga, gb, gc, dg_f, keep_f, blk,
                                  max(blocks, 1))
 
@@ -873,7 +874,7 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
     if m < 20:
         return nan, nan, nan
     ts, c, v = tc[rows_c], cc[rows_c], vc[rows_c]
-    ty, yy = np.ascontiguousarray(ty, dtype=float), np.ascontiguousarray(yy, dtype=float)
+    ty, yy = kernel_array(ty, dtype=float), kernel_array(yy, dtype=float)
     h = 0.5
     # the yaw rate at the middle lag, exactly as _course_signals has it (the turns test)
     tq = ts - lags[lags.size // 2]
@@ -891,8 +892,8 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
     nl = lags.size
 
     def direct(sel: np.ndarray):  # the reference solvers, when the banded one declines
-        dd = unwrap(np.ascontiguousarray(d[sel].T), axis=1)
-        uu = np.ascontiguousarray(u[sel].T)
+        dd = unwrap(kernel_array(d[sel].T), axis=1)
+        uu = kernel_array(u[sel].T)
         if not fit_antenna:
             uu = None
         out = _course_solve_banded(dd, uu, ts[sel], knot_s)
@@ -1037,7 +1038,7 @@ def estimate_gps_latency(
 
     smooth = False  # the yaw's steps all below pi (known from the gyro pass)
     if yaw_rel is None:
-        gz = np.ascontiguousarray(imu.gyro_b[:, 2], dtype=float)
+        gz = kernel_array(imu.gyro_b[:, 2], dtype=float)
         yaw_rel = np.empty(t.size)
         clean, smooth = _yaw_scan(t, gz, True, yaw_rel)
         if not clean:  # gaps or repeated stamps: the plain path
@@ -1056,7 +1057,7 @@ def estimate_gps_latency(
         sel = np.isfinite(gv.course_rad) & (gv.speed_mps > min_speed_mps)
         tc, cc, vc = gv.stamp_s[sel], gv.course_rad[sel], gv.speed_mps[sel]
 
-        yr = np.ascontiguousarray(yaw_rel, dtype=float)
+        yr = kernel_array(yaw_rel, dtype=float)
         if not smooth:
             clean, smooth = _yaw_scan(t, yr, False, yr[:0])
             ok_y = np.ones(t.size, bool) if clean else np.isfinite(yr)

@@ -37,6 +37,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
+from ._arrays import kernel_array
 from ._stats import median as _median
 from .calibration import MagCalibration, level_field, roll_pitch
 from .errors import ImunavError, InsufficientDataError
@@ -386,9 +387,9 @@ def _disturbed_kernel(m, total, radius, rel_tol, bad_in, psi_s, t, rate_g, rate_
 def _wrapped_difference(a: np.ndarray, b: np.ndarray, weights: np.ndarray | None = None
                         ) -> tuple[np.ndarray, np.ndarray]:
     """(wrap_rad(a - b), sums): see :func:`_wrap_diff_kernel`."""
-    a = np.ascontiguousarray(a, dtype=float)
-    b = np.ascontiguousarray(b, dtype=float)
-    w = np.empty(0) if weights is None else np.ascontiguousarray(weights, dtype=float)
+    a = kernel_array(a, dtype=float)
+    b = kernel_array(b, dtype=float)
+    w = np.empty(0) if weights is None else kernel_array(weights, dtype=float)
     return _wrap_diff_kernel(a, b, 0.0, w, True, weights is not None)
 
 
@@ -401,14 +402,14 @@ def _circ_ref(sums: np.ndarray, trusted: bool) -> float:
 
 def _wrap_about(d: np.ndarray, ref: float) -> np.ndarray:
     """``wrap_rad(d - ref) + ref`` in one compiled pass (bit for bit)."""
-    d = np.ascontiguousarray(d, dtype=float)
+    d = kernel_array(d, dtype=float)
     return _wrap_diff_kernel(d, d, float(ref), np.empty(0), False, False)[0]
 
 
 def _gradient(f: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``np.gradient(f, x)`` for 1-D float arrays, in one compiled pass."""
-    f = np.ascontiguousarray(f, dtype=float)
-    x = np.ascontiguousarray(x, dtype=float)
+    f = kernel_array(f, dtype=float)
+    x = kernel_array(x, dtype=float)
     if f.shape[0] < 3 or x.shape != f.shape:
         return np.gradient(f, x)
     return _gradient_kernel(f, x)
@@ -463,7 +464,7 @@ def gyro_yaw(
         dt = np.where((dt > max_gap_s) | (dt < 0), 0.0, dt)
         inc = 0.5 * (r[1:] + r[:-1]) * dt
         return yaw0 + np.concatenate([[0.0], np.cumsum(inc)])
-    return _trapezoid_kernel(np.ascontiguousarray(t), np.ascontiguousarray(r), float(yaw0),
+    return _trapezoid_kernel(kernel_array(t), kernel_array(r), float(yaw0),
                              float(max_gap_s))
 
 
@@ -551,14 +552,14 @@ def _gyro_bias(t: np.ndarray, fs: float, gyro_b: np.ndarray, acc_b: np.ndarray |
     if nwin == 0:
         return 0.0, 0.0
     blocks = g[: nwin * w].reshape(nwin, w, 3)  # (N, 3) or a ValueError, as before
-    mean, std = _block_stats_kernel(np.ascontiguousarray(g[: nwin * w]), w, nwin,
+    mean, std = _block_stats_kernel(kernel_array(g[: nwin * w]), w, nwin,
                                     np.empty(0, bool))
     with np.errstate(invalid="ignore"):
         quiet = np.all(std < max_std_rad_s, axis=1) & np.all(np.abs(mean) < max_mean_rad_s,
                                                               axis=1)
         if acc_b is not None:  # only where the gyro is quiet (NaN, not quiet, elsewhere)
             a = np.asarray(acc_b, float)[: nwin * w].reshape(nwin * w, 3)
-            quiet &= np.all(_block_stats_kernel(np.ascontiguousarray(a), w, nwin, quiet)[1]
+            quiet &= np.all(_block_stats_kernel(kernel_array(a), w, nwin, quiet)[1]
                             < max_acc_std, axis=1)
     total = float(quiet.sum() * w / fs)
     if total < min_total_s:
@@ -722,9 +723,9 @@ def _disturbance_weights(
     n = m.shape[0]
     if (n >= 3 and m.ndim == 2 and m.shape[1] == 3 and t.shape == (n,)
             and 0 <= 2 * g + 1 <= n):
-        return _disturbed_kernel(np.ascontiguousarray(m), magnitude != "horizontal",
+        return _disturbed_kernel(kernel_array(m), magnitude != "horizontal",
                                  float(radius_t), float(radius_rel_tol), bad_in, psi_s,
-                                 np.ascontiguousarray(t), rate_g, float(rate_tol_rad_s),
+                                 kernel_array(t), rate_g, float(rate_tol_rad_s),
                                  max(g, 0))
     h = np.hypot(m[:, 0], m[:, 1])
     size = h if magnitude == "horizontal" else np.hypot(h, m[:, 2])
@@ -810,7 +811,7 @@ def _max_step(y: np.ndarray, c: float = 0.0) -> float:
     """max |step| of ``y + c`` (NaN if a sample is not finite)."""
     if y.shape[0] < 2:
         return float("nan")
-    return float(_max_step_kernel(np.ascontiguousarray(y, dtype=float), float(c)))
+    return float(_max_step_kernel(kernel_array(y, dtype=float), float(c)))
 
 
 def _sorted_finite(t: np.ndarray) -> bool:

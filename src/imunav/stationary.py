@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ._arrays import kernel_array
 from ._memo import RecordMemo
 from ._stats import median as _median
 from .errors import InsufficientDataError
@@ -70,7 +71,7 @@ def moving_std(x: np.ndarray, window: int) -> np.ndarray:
     half = window // 2
     out = np.empty(x.shape)
     for k in range(x.shape[1]):  # a loop over the axes, not the samples
-        col = np.ascontiguousarray(x[:, k])
+        col = kernel_array(x[:, k])
         ok = np.isfinite(col)
         med = float(np.median(col[ok])) if ok.any() else 0.0
         out[:, k] = _moving_std_kernel(col, med, half, window)
@@ -130,7 +131,7 @@ def _moving_std_reference(x: np.ndarray, window: int) -> np.ndarray:
     hi = np.clip(i - half + window, 0, n)
     out = np.empty(x.shape)
     for k in range(x.shape[1]):
-        col = np.ascontiguousarray(x[:, k])
+        col = kernel_array(x[:, k])
         ok = np.isfinite(col)
         med = float(np.median(col[ok])) if ok.any() else 0.0
         xc = np.where(ok, col - med, 0.0)
