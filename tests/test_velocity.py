@@ -824,3 +824,28 @@ def test_cached_centripetal_term_equals_fresh(sim_run):
     np.testing.assert_array_equal(got, vel.forward_acceleration(other, np.zeros(len(imu)),
                                                                 lever_arm_m=1.2))
     assert not np.array_equal(got, fresh)
+
+
+def test_gps_speed_at_cache_keeps_one_stamps_array_per_record():
+    """The cache holds the stamps it was computed for: asked for with ever new stamp
+    arrays (a loop over lags), it keeps the latest only instead of every one (16 bytes a
+    sample each, alive as long as the GPS record)."""
+    import gc
+    import weakref
+
+    from imunav import stationary as stn
+    from imunav.sim import simulate
+
+    run = simulate("driving", seed=4, duration_s=300.0)
+    imu, gps = run.recording.imu, run.recording.gps
+    assert imu.stamp_s.size >= 10_000
+    refs = []
+    for lag in (0.1, 0.2, 0.3):
+        t = imu.stamp_s - lag
+        np.testing.assert_array_equal(stn.gps_speed_at(t, gps), stn._gps_speed_at(t, gps, 3.5))
+        refs.append(weakref.ref(t))
+        del t
+    gc.collect()
+    assert [r() is None for r in refs] == [True, True, False]
+    t = refs[-1]()
+    np.testing.assert_array_equal(stn.gps_speed_at(t, gps), stn._gps_speed_at(t, gps, 3.5))

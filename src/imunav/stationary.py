@@ -196,7 +196,9 @@ def gps_speed_at(stamp_s: np.ndarray, gps: GpsData, *, max_gap_s: float = 3.5) -
     """
     big = isinstance(stamp_s, np.ndarray) and stamp_s.ndim == 1 and stamp_s.size >= 10_000
     if big:  # IMU stamps: asked for by the stop test, the pitch and the GPS coverage
-        key = ("speed_at", id(stamp_s), float(max_gap_s))
+        # one entry per record and gap (the stamps are among the sources, so other
+        # stamps are not served): stamps asked for earlier are not kept alive
+        key = ("speed_at", float(max_gap_s))
         src = (stamp_s, *(getattr(gps, f) for f in _GPS_FIELDS))
         hit = _SPEED_AT_CACHE.get(gps, key, src)
         if hit is not RecordMemo.MISSING:
@@ -208,9 +210,8 @@ def gps_speed_at(stamp_s: np.ndarray, gps: GpsData, *, max_gap_s: float = 3.5) -
 
 
 _SPEED_AT_CACHE = RecordMemo()
-"""GpsData -> {(id of the stamps, max gap): (stamps and GPS arrays, speed)}: GPS speed at
-the IMU stamps, for the three places of the velocity that ask for it. The
-stamps array is among the sources, so an id cannot be reused while it is cached."""
+"""GpsData -> {max gap: (stamps and GPS arrays, speed)}: GPS speed at the IMU stamps, for
+the three places of the velocity that ask for it (the latest stamps asked for only)."""
 
 
 def _gps_speed_at(stamp_s, gps: GpsData, max_gap_s: float) -> np.ndarray:
