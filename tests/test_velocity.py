@@ -849,3 +849,36 @@ def test_gps_speed_at_cache_keeps_one_stamps_array_per_record():
     assert [r() is None for r in refs] == [True, True, False]
     t = refs[-1]()
     np.testing.assert_array_equal(stn.gps_speed_at(t, gps), stn._gps_speed_at(t, gps, 3.5))
+
+
+def test_caches_do_not_pile_up_per_gps_record():
+    """The stop mask and the GPS pitch reference are cached per IMU record; the GPS record
+    is among their sources, not their keys: velocity after velocity (each with its own
+    lag-shifted GPS copy) replaces the entries instead of keeping every GPS copy and
+    its N-sample arrays alive as long as the IMU record."""
+    import gc
+    import weakref
+
+    from imunav import stationary as stn
+    from imunav import velocity as vel
+    from imunav.sim import simulate
+
+    run = simulate("driving", seed=4, duration_s=300.0)
+    imu, gps = run.recording.imu, run.recording.gps
+
+    def entries() -> tuple[int, int]:
+        return (len(vel._PITCH_REF_CACHE._by_owner.get(imu, {})),
+                len(stn._IMU_STILL_CACHE._by_owner.get(imu, {})))
+
+    first = forward_velocity(imu, gps)
+    once = entries()
+    copies = [replace(gps, stamp_s=gps.stamp_s + 0.01 * k) for k in range(3)]
+    refs = [weakref.ref(g) for g in copies]
+    for g in copies:
+        forward_velocity(imu, g)
+    del g, copies
+    again = forward_velocity(imu, gps)
+    gc.collect()
+    assert entries() == once
+    assert all(r() is None for r in refs)
+    np.testing.assert_array_equal(again.v_mps, first.v_mps)

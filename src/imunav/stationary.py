@@ -301,7 +301,9 @@ def detect_stationary(
     src = (imu.stamp_s, imu.acc_b, imu.gyro_b)
     if use_gps:
         src += (gps, *(getattr(gps, f) for f in _GPS_FIELDS))
-    key = ("mask", s, gps if use_gps else None)
+    # the GPS record is among the sources (not in the key): another record replaces the
+    # entry instead of adding one that keeps it alive as long as the IMU record
+    key = ("mask", s, use_gps)
     hit = _IMU_STILL_CACHE.get(imu, key, src)
     if hit is not RecordMemo.MISSING:
         return hit.copy()

@@ -358,8 +358,9 @@ class _PitchModel:
 
 
 _PITCH_REF_CACHE = RecordMemo()
-"""ImuData -> {(gps, dt): (source arrays, reference)}: the GPS acceleration reference of
-the 'gps' pitch, the same in every lever-arm iteration."""
+"""ImuData -> {(with GPS, dt): (the GPS record and source arrays, reference)}: the GPS
+acceleration reference of the 'gps' pitch, the same in every lever-arm iteration (for the
+latest GPS record asked with: the velocity's lag-shifted copies do not pile up)."""
 
 
 def _gps_pitch_reference(imu: ImuData, gps: GpsData | None, dt: float
@@ -370,7 +371,7 @@ def _gps_pitch_reference(imu: ImuData, gps: GpsData | None, dt: float
     use = gps is not None and len(gps) >= 3
     src = (imu.stamp_s, *((gps, gps.stamp_s, gps.utm_e_m, gps.utm_n_m, gps.speed_mps)
                           if use else ()))
-    key = (gps if use else None, float(dt))
+    key = (use, float(dt))  # the GPS record is among the sources: one entry, not one each
     hit = _PITCH_REF_CACHE.get(imu, key, src)
     if hit is not RecordMemo.MISSING:
         return hit
