@@ -882,3 +882,26 @@ def test_caches_do_not_pile_up_per_gps_record():
     assert entries() == once
     assert all(r() is None for r in refs)
     np.testing.assert_array_equal(again.v_mps, first.v_mps)
+
+
+def test_a_few_gps_fixes_in_a_long_drive_fall_back_to_no_pitch():
+    """Three GPS fixes (2 s) in a 3-minute IMU run: gps_ls still runs on them, the GPS-aided
+    pitch (which needs GPS speed over much of the run) is not chosen, and says why, instead
+    of the 'auto' choice raising (found as: 3 fixes failed where 2 ran)."""
+    imu, v, _ = make_drive(bias=0.05, seed=2)
+    t = imu.stamp_s
+    gps = gps_from_speed(t, v, noise=0.0)
+    mid = np.flatnonzero(gps.stamp_s > t[0] + 60.0)[:3]
+    from dataclasses import fields
+
+    m = gps.stamp_s.shape[0]
+    few = replace(gps, **{f.name: getattr(gps, f.name)[mid] for f in fields(gps)
+                          if isinstance(getattr(gps, f.name), np.ndarray)
+                          and getattr(gps, f.name).shape[:1] == (m,)})
+    assert len(few) == 3
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = forward_velocity(imu, few)
+    assert res.pitch_source == "none"
+    assert any("covers only" in str(w.message) for w in caught)
+    assert np.all(np.isfinite(res.v_mps))

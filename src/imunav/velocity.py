@@ -899,8 +899,12 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepare
             inside = (t >= tg[0]) & (t <= tg[-1])
             sp_t = gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s)[inside]
             cover = float(np.isfinite(sp_t).mean()) if sp_t.size else 0.0
-            if cover > 0.97:
+            whole = _gps_pitch_reference(imu, gps, dt)[0] if cover > 0.97 else 0.0
+            if cover > 0.97 and whole >= 0.2:
                 psource = "gps"
+            elif cover > 0.97:  # a short GPS span in a long IMU run (a few fixes)
+                notes.append(f"GPS speed covers only {100 * whole:.0f} % of the IMU "
+                             "recording: no GPS-aided pitch (pitch source 'none')")
             else:
                 notes.append(f"GPS speed covers only {100 * cover:.0f} % of the drive: no "
                              "GPS-aided pitch (pitch source 'none')")
