@@ -40,6 +40,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .calibration import EARTH_FIELD_MAX_T, EARTH_FIELD_MIN_T, median_field_t
 from .errors import CalibrationError, ImunavError, StreamNotFoundError
 from .filters import unwrap
 from .model import ImuData, Recording
@@ -86,10 +87,6 @@ STAGES = (
     ("truth", "comparison with the simulation truth"),
 )
 """(key, label) of every stage, in order."""
-
-# Earth's field is 22-67 uT at the surface; hard iron near a car's steel adds up to ~1 G.
-_FIELD_MIN_T = 5.0e-6
-_FIELD_MAX_T = 5.0e-4
 
 
 @dataclass(frozen=True)
@@ -286,15 +283,6 @@ def load_runs(circles_paths: Sequence[str | Path], driving_paths: Sequence[str |
 # --------------------------------------------------------------------------- checks
 
 
-def _median_field_t(imu: ImuData) -> float:
-    m = np.asarray(imu.mag_b, float)
-    n2 = np.einsum("ij,ij->i", m, m)  # |m|^2 per row without copying the rows; NaN stays
-    ok = np.isfinite(n2)
-    if not ok.any():
-        return float("nan")
-    return float(np.median(np.sqrt(n2[ok])))
-
-
 def _net_turn_deg(imu: ImuData) -> tuple[float, float]:
     """(net heading change from the integrated gyro z in degrees, fraction of time turning
     faster than 5 deg/s)."""
@@ -349,9 +337,9 @@ def check_runs(circles: Recording, driving: Recording, *, swap_check: bool = Tru
                 f"missing or out of range when read as {units} ({dropped} flagged by the "
                 f"importer): the units are wrong; pass {flag} {other} (or auto)"
             )
-        b = field_t[id(imu)] = _median_field_t(imu)
-        if not (_FIELD_MIN_T <= b <= _FIELD_MAX_T):
-            guess = "gauss" if b > _FIELD_MAX_T else "tesla"
+        b = field_t[id(imu)] = median_field_t(imu.mag_b)
+        if not (EARTH_FIELD_MIN_T <= b <= EARTH_FIELD_MAX_T):
+            guess = "gauss" if b > EARTH_FIELD_MAX_T else "tesla"
             raise ImunavError(
                 f"{name}: the magnetometer reads a median {b:.3g} T "
                 f"({b * GAUSS_PER_TESLA:.3g} G) when read as {units}, not an Earth field "

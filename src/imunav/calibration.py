@@ -48,6 +48,7 @@ from .units import GAUSS_PER_TESLA, TESLA_PER_GAUSS
 
 __all__ = [
     "check_field_units",
+    "median_field_t",
     "MagCalibration",
     "CalibrationQuality",
     "EllipseParams",
@@ -61,6 +62,7 @@ __all__ = [
 
 _SECTOR_DEG = 5.0
 _MIN_SAMPLES = 30
+# Earth's field is 22-67 uT at the surface; hard iron near a car's steel adds up to ~1 G
 EARTH_FIELD_MIN_T = 5.0e-6
 EARTH_FIELD_MAX_T = 5.0e-4
 _MIN_HORIZONTAL_T = 1.0e-6  # 0.01 gauss: below this the horizontal field is not a circle
@@ -513,6 +515,17 @@ def _gyro_coverage_deg(stamp_s: np.ndarray, gyro_z: np.ndarray, used: np.ndarray
     return float(np.degrees(0.5 * (max(np.max(yaw), 0.0) - min(np.min(yaw), 0.0))))
 
 
+def median_field_t(mag_b: np.ndarray) -> float:
+    """Median magnitude of the (N, 3) field over the rows with every component finite, in
+    the array's units (NaN when there is none); without copying the rows."""
+    m = np.asarray(mag_b, float)
+    n2 = np.einsum("ij,ij->i", m, m)  # |m|^2 per row; a row with NaN stays NaN
+    ok = np.isfinite(n2)
+    if not ok.any():
+        return float("nan")
+    return float(np.median(np.sqrt(n2[ok])))
+
+
 def check_field_units(
     imu: ImuData,
     *,
@@ -544,7 +557,7 @@ def check_field_units(
         )
     if not rows.any():
         return
-    b = float(np.median(np.linalg.norm(mag[rows], axis=1)))
+    b = median_field_t(mag)
     if not (EARTH_FIELD_MIN_T <= b <= EARTH_FIELD_MAX_T):
         guess = "gauss" if b > EARTH_FIELD_MAX_T else "tesla"
         raise CalibrationError(
