@@ -212,6 +212,26 @@ def _quantize(x: np.ndarray, step: float) -> np.ndarray:
     return np.round(x / step) * step
 
 
+def _inertial_errors(true_b, rng, rng_scale, dt, dt_nom, sq, engine_on, *, turn_on,
+                     instability, corr_time_s, walk, density, vibration,
+                     scale_sigma):
+    """(measured (N, 3), bias (N, 3), scale (3,)) of one inertial sensor (gyro or
+    accelerometer): turn-on bias + Gauss-Markov bias instability + random walk, white noise
+    (with the engine's vibration when running) and a scale error, drawn in that order."""
+    n = true_b.shape[0]
+    bias = (
+        rng.normal(0.0, turn_on, 3)[None, :]
+        + gauss_markov(rng, n, dt_nom, instability, corr_time_s)
+        + random_walk(rng, dt, walk)
+    )
+    sigma = density * sq
+    if engine_on:
+        sigma = float(np.hypot(sigma, vibration))
+    noise = rng.standard_normal((n, 3)) * sigma
+    scale = rng_scale.normal(0.0, scale_sigma, 3)
+    return true_b * (1.0 + scale) + bias + noise, bias, scale
+
+
 def imu_samples(
     truth: ImuTruth,
     stamp_s: np.ndarray,
@@ -228,31 +248,18 @@ def imu_samples(
     dt = np.diff(stamp_s)
     sq = np.sqrt(rate_hz)
 
-    rg = rngs["gyro"]
-    gyro_bias = (
-        rg.normal(0.0, params.gyro_turn_on_bias_sigma, 3)[None, :]
-        + gauss_markov(rg, n, dt_nom, params.gyro_bias_instability, params.gyro_bias_corr_time_s)
-        + random_walk(rg, dt, params.gyro_rate_random_walk)
-    )
-    gyro_sigma = params.gyro_noise_density * sq
-    if engine_on:
-        gyro_sigma = float(np.hypot(gyro_sigma, params.gyro_vibration_rms))
-    gyro_noise = rg.standard_normal((n, 3)) * gyro_sigma
-    gyro_scale = rngs["scale"].normal(0.0, params.gyro_scale_sigma, 3)
-    gyro = truth.gyro_b * (1.0 + gyro_scale) + gyro_bias + gyro_noise
-
-    ra = rngs["acc"]
-    acc_bias = (
-        ra.normal(0.0, params.acc_turn_on_bias_sigma, 3)[None, :]
-        + gauss_markov(ra, n, dt_nom, params.acc_bias_instability, params.acc_bias_corr_time_s)
-        + random_walk(ra, dt, params.acc_random_walk)
-    )
-    acc_sigma = params.acc_noise_density * sq
-    if engine_on:
-        acc_sigma = float(np.hypot(acc_sigma, params.acc_vibration_rms))
-    acc_noise = ra.standard_normal((n, 3)) * acc_sigma
-    acc_scale = rngs["scale"].normal(0.0, params.acc_scale_sigma, 3)
-    acc = truth.acc_b * (1.0 + acc_scale) + acc_bias + acc_noise
+    gyro, gyro_bias, gyro_scale = _inertial_errors(
+        truth.gyro_b, rngs["gyro"], rngs["scale"], dt, dt_nom, sq, engine_on,
+        turn_on=params.gyro_turn_on_bias_sigma, instability=params.gyro_bias_instability,
+        corr_time_s=params.gyro_bias_corr_time_s, walk=params.gyro_rate_random_walk,
+        density=params.gyro_noise_density, vibration=params.gyro_vibration_rms,
+        scale_sigma=params.gyro_scale_sigma)
+    acc, acc_bias, acc_scale = _inertial_errors(
+        truth.acc_b, rngs["acc"], rngs["scale"], dt, dt_nom, sq, engine_on,
+        turn_on=params.acc_turn_on_bias_sigma, instability=params.acc_bias_instability,
+        corr_time_s=params.acc_bias_corr_time_s, walk=params.acc_random_walk,
+        density=params.acc_noise_density, vibration=params.acc_vibration_rms,
+        scale_sigma=params.acc_scale_sigma)
 
     rm = rngs["mag"]
     mag = truth.mag_b @ params.soft_iron.T + params.hard_iron_t[None, :]
