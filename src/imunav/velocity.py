@@ -1174,7 +1174,6 @@ def forward_velocity_with_lever_arm(
     s = settings or VelocitySettings()
     prep = _prepare(imu, gps, s)  # what does not depend on x_c, once
     vel = prep.solve(s.lever_arm_m)
-    first, first_warnings = True, vel.warnings
     dyn = dynamics_check(imu, vel.v_mps, dynamics)
     x_c = s.lever_arm_m
     seen: list[tuple[float, float]] = []  # (x_c used, x_c fitted from that velocity)
@@ -1186,11 +1185,7 @@ def forward_velocity_with_lever_arm(
         del vel, dyn  # (not kept alive during the next pass: 5 arrays of N)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # already warned once
-            vel = prep.solve(x_c)
-        first = False
+            vel = prep.solve(x_c)  # (its notes are the first pass's: none depends on x_c)
         dyn = dynamics_check(imu, vel.v_mps, dynamics)
-    if not first:  # notes of the first pass that a later one did not repeat
-        extra = tuple(w for w in first_warnings if w not in vel.warnings)
-        vel = replace(vel, warnings=vel.warnings + extra)
     return vel, dyn
 
