@@ -16,6 +16,8 @@ __all__ = [
     "latlon_to_utm",
     "utm_to_latlon",
     "meridian_convergence_rad",
+    "latlon_to_local_ned",
+    "local_ned_to_latlon",
 ]
 
 _BANDS = "CDEFGHJKLMNPQRSTUVWXX"
@@ -104,3 +106,39 @@ def meridian_convergence_rad(
         f = _utm_proj(int(zone), bool(south)).get_factors(lon_b[ok], lat_b[ok])
         out[ok] = np.radians(f.meridian_convergence)
     return out
+
+
+@lru_cache(maxsize=32)
+def _aeqd(lat0_deg: float, lon0_deg: float) -> Transformer:
+    # azimuthal equidistant on the origin: x east, y north (true north at the origin), as
+    # the simulator's tangent plane
+    return Transformer.from_crs(
+        "EPSG:4326", f"+proj=aeqd +lat_0={lat0_deg} +lon_0={lon0_deg} +datum=WGS84 +units=m",
+        always_xy=True,
+    )
+
+
+def latlon_to_local_ned(
+    lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray,
+    origin: tuple[float, float, float],
+) -> np.ndarray:
+    """(N, 3) north, east, down metres of WGS-84 points on the tangent plane of
+    ``origin`` = (lat deg, lon deg, alt m) (azimuthal equidistant; a NaN altitude gives a
+    NaN down)."""
+    lat0, lon0, alt0 = origin
+    x, y = _aeqd(float(lat0), float(lon0)).transform(np.asarray(lon_deg, float),
+                                                      np.asarray(lat_deg, float))
+    d = -(np.asarray(alt_m, float) - alt0)
+    return np.stack([np.asarray(y, float), np.asarray(x, float), d], axis=-1)
+
+
+def local_ned_to_latlon(
+    pos_ned_m: np.ndarray, origin: tuple[float, float, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(latitude deg, longitude deg, altitude m) of tangent-plane NED points (the inverse
+    of :func:`latlon_to_local_ned`)."""
+    lat0, lon0, alt0 = origin
+    p = np.asarray(pos_ned_m, float)
+    lon, lat = _aeqd(float(lat0), float(lon0)).transform(p[..., 1], p[..., 0],
+                                                          direction="INVERSE")
+    return np.asarray(lat, float), np.asarray(lon, float), alt0 - p[..., 2]

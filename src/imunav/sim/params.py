@@ -219,6 +219,10 @@ class SimParams:
     gps_repeat_prob: float = 0.0
     """Probability that a fix repeats the previous position (the puck had no new
     solution), independently per fix (the Ruggles puck repeats 12 % of its fixes)."""
+    gps_jump_prob: float = 0.0
+    """Probability that a fix carries a multipath jump, independently per fix (0: none)."""
+    gps_jump_m: float = 15.0
+    """Standard deviation of a multipath jump per horizontal axis, m."""
     gps_static_hold_mps: float = 0.2
     """Below this antenna speed the puck holds its position (static hold: the fixes repeat
     exactly while the car stands, as the Ruggles puck does), m/s; 0 disables it."""
@@ -252,7 +256,7 @@ class SimParams:
                     and isinstance(getattr(self, name), float) and getattr(self, name) < 0]
         if negative:
             raise ImunavError(f"SimParams: {', '.join(negative)} cannot be negative")
-        for name in ("gps_dropout_prob", "gps_repeat_prob"):
+        for name in ("gps_dropout_prob", "gps_repeat_prob", "gps_jump_prob"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ImunavError(f"SimParams: {name} must be in [0, 1)")
         if self.gps_rate_hz <= 0:

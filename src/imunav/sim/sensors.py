@@ -24,6 +24,12 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import lfilter
 
+from ..fusion.earth import (
+    EARTH_RATE_RADPS,
+    earth_rate_ned,
+    normal_gravity,
+    transport_rate_ned,
+)
 from .params import SimParams
 from .vehicle import Kinematics
 
@@ -42,37 +48,6 @@ __all__ = [
     "GpsSamples",
     "gps_samples",
 ]
-
-EARTH_RATE_RADPS = 7.2921150e-5
-"""WGS-84 rotation rate of the Earth, rad/s."""
-_A = 6378137.0
-_E2 = 6.69437999014e-3
-
-
-def normal_gravity(lat_deg: float, alt_m: float = 0.0) -> float:
-    """Somigliana normal gravity with the free-air correction, m/s^2 (down)."""
-    s2 = np.sin(np.radians(lat_deg)) ** 2
-    g0 = 9.7803253359 * (1.0 + 0.00193185265241 * s2) / np.sqrt(1.0 - _E2 * s2)
-    return float(g0 - 3.086e-6 * alt_m)
-
-
-def earth_rate_ned(lat_deg: float) -> np.ndarray:
-    """(3,) the Earth's rotation in NED at a latitude, rad/s."""
-    lat = np.radians(lat_deg)
-    return EARTH_RATE_RADPS * np.array([np.cos(lat), 0.0, -np.sin(lat)])
-
-
-def transport_rate_ned(vel_n: np.ndarray, lat_deg: float, alt_m: float = 0.0) -> np.ndarray:
-    """(N, 3) rotation of the local-level frame as it moves over the ellipsoid, rad/s."""
-    lat = np.radians(lat_deg)
-    s2 = np.sin(lat) ** 2
-    rn = _A / np.sqrt(1.0 - _E2 * s2)  # prime vertical
-    rm = _A * (1.0 - _E2) / (1.0 - _E2 * s2) ** 1.5  # meridian
-    ve, vn = vel_n[:, 1], vel_n[:, 0]
-    return np.stack(
-        [ve / (rn + alt_m), -vn / (rm + alt_m), -ve * np.tan(lat) / (rn + alt_m)], axis=1
-    )
-
 
 def gauss_markov(
     rng: np.random.Generator, n: int, dt: float, sigma: float, tau: float, dims: int = 3
@@ -319,6 +294,8 @@ class GpsSamples:
     """(M,) int16 satellites used."""
     fix_quality: np.ndarray
     """(M,) int16 GGA fix quality."""
+    jump: np.ndarray | None = None
+    """(M,) bool: the fix carries a multipath jump (``SimParams.gps_jump_prob``)."""
 
 
 def gps_samples(
@@ -352,6 +329,11 @@ def gps_samples(
     fresh[:1] = True
     src = np.maximum.accumulate(np.where(fresh, np.arange(m), 0))
     pos = pos[src]
+    jump = np.zeros(m, bool)
+    if params.gps_jump_prob > 0:  # drawn last: runs without jumps keep their numbers
+        jump = rng.random(m) < params.gps_jump_prob
+        pos = pos.copy()
+        pos[jump, :2] += rng.standard_normal((int(jump.sum()), 2)) * params.gps_jump_m
     rel = valid_s - t0_stamp_s
     out = np.zeros(m, bool)
     for start, length in params.gps_outages:  # a handful of intervals
@@ -376,4 +358,5 @@ def gps_samples(
         hdop=hdop[keep],
         num_sats=sats[keep],
         fix_quality=quality[keep],
+        jump=jump[keep],
     )

@@ -1,0 +1,622 @@
+"""``fuse(recording) -> FusionResult``: the whole GPS/INS pipeline, pure (no files).
+
+1. the stops (:func:`imunav.stationary.detect_stationary`) and the GPS fixes on the
+   tangent plane of the first fix, each with its noise from HDOP and fix quality; repeated
+   (stale) fixes and ``withhold`` windows left out and counted;
+2. the initial alignment (:mod:`.alignment`), no magnetometer needed;
+3. unless the mounting is given: a first forward pass without the car constraints, and the
+   mounting from it (:mod:`.mounting`);
+4. the GPS latency, estimated as ``imunav velocity`` does (:func:`imunav.gpsvel.
+   estimate_gps_latency`) on the car-frame forward acceleration and yaw rate;
+5. the forward error-state filter (:mod:`.ekf`) and the RTS smoother (:mod:`.smoother`).
+
+Defaults (:class:`FusionSettings`) are one documented set for every drive; the process
+noise comes from the sensor's noise parameters (:class:`imunav.noise.ImuNoise`: the VN-100
+datasheet, or ``imunav allan``'s measurement).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .._arrays import kernel_array
+from ..errors import ImunavError, InsufficientDataError
+from ..geo import latlon_to_local_ned, latlon_to_utm, local_ned_to_latlon
+from ..model import Recording
+from ..noise import ImuNoise, datasheet_noise
+from .alignment import Alignment, align
+from .ekf import (
+    AIDING_ALL,
+    FIX_INVALID,
+    FIX_REJECTED,
+    FIX_STALE,
+    FIX_UNUSED,
+    FIX_USED,
+    FIX_WITHHELD,
+    N_PIECES,
+    N_PRM,
+    PRM,
+    build_epochs,
+    filter_run,
+)
+from .mounting import Mounting, estimate_mounting
+from .smoother import rts, smoothed_trajectory
+from .states import (
+    E_ATT,
+    E_BA,
+    E_BG,
+    E_GB,
+    E_POS,
+    E_VEL,
+    NX,
+    X_BA,
+    X_BG,
+    X_GB,
+    X_LEVER,
+    X_MOUNT,
+    X_POS,
+    X_QUAT,
+    X_VEL,
+    StateLayout,
+    state_layout,
+)
+from .strapdown import EarthModel, earth_model, mat_to_euler, quat_to_mat
+
+__all__ = ["FusionSettings", "FusionResult", "FilterProblem", "ForwardRun", "fuse",
+           "filter_parameters"]
+
+_DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class FusionSettings:
+    """Everything the fusion can vary. The defaults are the one set used for every drive
+    (``docs/fusion.md`` explains each); nothing is tuned per drive."""
+
+    noise: ImuNoise | None = None
+    """The IMU's noise (None: the VN-100 datasheet, :func:`imunav.noise.datasheet_noise`)."""
+    acc_vibration_density: float = 0.004
+    """Engine and road vibration added to the accelerometer's white noise, m/s^2/sqrt(Hz)
+    (a datasheet is measured at rest; a car idling shakes the VN-100 by 0.02 m/s^2 RMS per
+    40 Hz sample)."""
+    gyro_vibration_density: float = 1.0e-4
+    """Vibration added to the gyro's white noise, rad/s/sqrt(Hz)."""
+    bias_corr_time_s: float = 300.0
+    """Time over which the bias instability B is reached: the bias random walk density is
+    ``sqrt(2 B^2 / tau + K^2)``, s."""
+    epoch_s: float = 0.5
+    """Longest interval between two filter epochs (covariance propagation, car
+    constraints), s; every GPS fix also makes one."""
+    gps_sigma_per_hdop_m: float = 0.6
+    """White part of the GPS horizontal error per unit of HDOP, m (1-sigma per axis)."""
+    gps_vertical_factor: float = 2.5
+    """Vertical white error relative to the horizontal one."""
+    gps_error_sigma_m: float = 1.5
+    """Slowly varying GPS error per horizontal axis (Gauss-Markov state), m: a consumer
+    puck's CEP is 2-3 m, of which the white part below is a fraction)."""
+    gps_error_tau_s: float = 1000.0
+    """Correlation time of that error, s."""
+    gps_vel_sigma_mps: float = 0.3
+    """GPS (Doppler) velocity noise per axis, m/s; used above ``gps_vel_min_speed_mps``."""
+    gps_vel_min_speed_mps: float = 2.0
+    """Slowest GPS speed whose velocity (course) is used, m/s."""
+    use_gps_velocity: bool = True
+    """Use the GPS speed and course (RMC) where the recording has them."""
+    gate_chi2: float = 13.8
+    """Normalised innovation squared above which a GPS fix is rejected (chi-square, 2
+    degrees of freedom, p = 0.001): jumps and multipath."""
+    max_reject_run: int = 5
+    """After this many rejected fixes in a row the next one is used anyway (recovery)."""
+    nhc_lateral_sigma_mps: float = 0.1
+    """Non-holonomic constraint: lateral velocity noise, m/s."""
+    nhc_lateral_per_yaw_rate_m: float = 1.5
+    """... plus this times the car's yaw rate (rad/s): the IMU is not on the rear axle, so
+    it slides sideways in turns, m."""
+    nhc_vertical_sigma_mps: float = 0.15
+    """Non-holonomic constraint: vertical velocity noise (bumps), m/s."""
+    nhc_min_speed_mps: float = 0.5
+    """Slowest speed at which the car constraints are applied, m/s."""
+    use_nhc: bool = True
+    """Apply the non-holonomic constraint."""
+    zupt_sigma_mps: float = 0.02
+    """Zero-velocity update noise at stops, m/s."""
+    zaru_sigma_radps: float = 2.0e-4
+    """Zero-rotation update noise at stops (mean gyro over an epoch), rad/s."""
+    zupt_max_speed_mps: float = 0.3
+    """A stop the IMU sees is used only where the filter's own speed is below this (a
+    slowly rolling car looks still to the IMU), m/s."""
+    use_stops: bool = True
+    """Apply the zero-velocity and zero-rotation updates at stops."""
+    mount: Mounting | None = None
+    """The IMU-to-car rotation if known (``--mount R,P,Y``); None: estimated."""
+    estimate_mount: bool = True
+    """Refine the mounting's pitch and yaw as filter states (reported with 1-sigma)."""
+    lever_arm_v_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """GPS antenna relative to the IMU in the car frame (forward, right, down), m."""
+    estimate_lever_arm: bool = False
+    """Estimate the antenna lever arm as three more states."""
+    latency_s: float | None = None
+    """GPS latency (a fix stamped t was valid at t - latency), s; None: estimated."""
+    withhold: tuple[tuple[float, float], ...] = ()
+    """GPS ignored for A <= t < B, seconds since the first IMU sample."""
+    smooth: bool = True
+    """Run the RTS smoother (False: the forward filter, as a real-time system has it)."""
+    init_sigma: dict = field(default_factory=lambda: {
+        "pos_m": 5.0, "vel_mps": 0.5, "tilt_deg": 1.0, "yaw_deg": 5.0,
+        "gyro_bias_degps": 0.05, "acc_bias_mps2": 0.1, "mount_deg": 2.0, "lever_m": 0.5})
+    """Initial 1-sigma of the error states."""
+
+    def __post_init__(self) -> None:
+        for name in ("epoch_s", "gps_sigma_per_hdop_m", "gps_error_sigma_m",
+                     "gps_error_tau_s", "gps_vel_sigma_mps", "gate_chi2", "bias_corr_time_s",
+                     "nhc_lateral_sigma_mps", "nhc_vertical_sigma_mps", "zupt_sigma_mps",
+                     "zaru_sigma_radps"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ImunavError(f"FusionSettings.{name} must be a positive number, not {v!r}")
+        for a, b in self.withhold:
+            if not (math.isfinite(a) and math.isfinite(b) and b > a):
+                raise ImunavError(f"withhold window {a}:{b}: give A:B with A < B, seconds")
+
+    def to_json(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k not in ("noise", "mount")}
+        d["noise"] = (self.noise or datasheet_noise()).to_json()
+        d["mount"] = (None if self.mount is None
+                      else np.degrees(self.mount.ypr_rad[::-1]).round(4).tolist())
+        d["withhold"] = [list(w) for w in self.withhold]
+        return d
+
+
+def filter_parameters(s: FusionSettings) -> np.ndarray:
+    """The ``prm`` array of the compiled kernels from the settings."""
+    nz = s.noise or datasheet_noise()
+    p = np.zeros(N_PRM)
+    tau = s.bias_corr_time_s
+    p[PRM["q_acc"]] = nz.accel_N ** 2 + s.acc_vibration_density ** 2
+    p[PRM["q_gyro"]] = nz.gyro_N ** 2 + s.gyro_vibration_density ** 2
+    p[PRM["q_bg"]] = 2.0 * nz.gyro_B ** 2 / tau + nz.gyro_K ** 2
+    p[PRM["q_ba"]] = 2.0 * nz.accel_B ** 2 / tau + nz.accel_K ** 2
+    p[PRM["gb_sigma"]] = s.gps_error_sigma_m
+    p[PRM["gb_tau"]] = s.gps_error_tau_s
+    p[PRM["nhc_lat"]] = s.nhc_lateral_sigma_mps
+    p[PRM["nhc_lat_per_rate"]] = s.nhc_lateral_per_yaw_rate_m
+    p[PRM["nhc_vert"]] = s.nhc_vertical_sigma_mps
+    p[PRM["zupt_sig"]] = s.zupt_sigma_mps
+    p[PRM["zaru_sig"]] = s.zaru_sigma_radps
+    p[PRM["gate_pos"]] = s.gate_chi2
+    p[PRM["gate_vel"]] = s.gate_chi2
+    p[PRM["vel_min_speed"]] = s.gps_vel_min_speed_mps
+    p[PRM["gps_vel_sig"]] = s.gps_vel_sigma_mps
+    p[PRM["max_reject_run"]] = s.max_reject_run
+    p[PRM["q_mount"]] = (0.01 * _DEG) ** 2 / 3600.0
+    p[PRM["q_lever"]] = 0.01 ** 2 / 3600.0
+    p[PRM["use_nhc"]] = float(s.use_nhc)
+    p[PRM["use_zupt"]] = float(s.use_stops)
+    p[PRM["use_gps_vel"]] = float(s.use_gps_velocity)
+    p[PRM["nhc_min_speed"]] = s.nhc_min_speed_mps
+    p[PRM["zupt_max_speed"]] = s.zupt_max_speed_mps
+    return p
+
+
+@dataclass(frozen=True, eq=False)
+class FilterProblem:
+    """Everything the compiled filter reads, prepared once (the outage test reuses it)."""
+
+    t_s: np.ndarray
+    """(N,) seconds since the first IMU sample."""
+    gyro_b: np.ndarray
+    """(N, 3) rad/s."""
+    acc_b: np.ndarray
+    """(N, 3) m/s^2."""
+    still: np.ndarray
+    """(N,) bool stop mask."""
+    epoch_idx: np.ndarray
+    """(E,) IMU sample index of each epoch."""
+    epoch_fix: np.ndarray
+    """(E,) GPS fix handled at each epoch, or -1."""
+    epoch_stop: np.ndarray
+    """(E,) bool: the car stood still over the interval ending at the epoch (IMU and the
+    GPS that is not withheld)."""
+    epoch_stop_imu: np.ndarray
+    """(E,) bool: the same from the IMU alone (what the outage test may use)."""
+    fix_t_s: np.ndarray
+    """(M,) time of validity of each fix, seconds since the first IMU sample."""
+    fix_pos_n_m: np.ndarray
+    """(M, 3) fix positions on the tangent plane, NED, m."""
+    fix_sig_h_m: np.ndarray
+    """(M,) white horizontal 1-sigma, m."""
+    fix_sig_v_m: np.ndarray
+    """(M,) white vertical 1-sigma, m."""
+    fix_vel_ne_mps: np.ndarray
+    """(M, 2) GPS velocity north/east (NaN where unknown), m/s."""
+    fix_ok: np.ndarray
+    """(M,) bool: usable (not invalid, stale or withheld)."""
+    fix_status0: np.ndarray
+    """(M,) int8 status before filtering (invalid, stale, withheld, unused)."""
+    earth: EarthModel
+    prm: np.ndarray
+    layout: StateLayout
+    mat_vb0: np.ndarray
+    """(3, 3) the mounting the filter starts from."""
+    origin: tuple[float, float, float]
+    """(lat deg, lon deg, alt m) of the tangent plane's origin."""
+
+
+@dataclass(frozen=True, eq=False)
+class ForwardRun:
+    """The forward filter's stored epochs."""
+
+    nav: np.ndarray
+    """(N, 10) nominal pos (NED m), vel (NED m/s), q_nb at every IMU sample."""
+    ep_x: np.ndarray
+    """(E, NX) nominal state after each epoch's update."""
+    ep_p: np.ndarray
+    """(E, n, n) covariance after each epoch's update."""
+    ep_m: np.ndarray
+    """(E, 25) pieces of the transition into each epoch."""
+    ep_u: np.ndarray
+    """(E, n) correction applied at each epoch."""
+    fix_status: np.ndarray
+    """(M,) int8 what happened to each fix (FIX_*)."""
+    fix_nis: np.ndarray
+    """(M,) normalised innovation squared of each fix (NaN: not tested)."""
+
+
+def _run_forward(pb: FilterProblem, x0: np.ndarray, p0: np.ndarray) -> ForwardRun:
+    n_imu = pb.t_s.shape[0]
+    e = pb.epoch_idx.shape[0]
+    n = pb.layout.n
+    nav = np.zeros((n_imu, 10))
+    ep_x = np.zeros((e, NX))
+    ep_p = np.zeros((e, n, n))
+    ep_m = np.zeros((e, N_PIECES))
+    ep_u = np.zeros((e, n))
+    status = pb.fix_status0.copy()
+    nis = np.full(pb.fix_t_s.shape[0], np.nan)
+    filter_run(pb.t_s, pb.gyro_b, pb.acc_b, pb.epoch_idx, pb.epoch_fix, pb.epoch_stop,
+               pb.fix_t_s, pb.fix_pos_n_m, pb.fix_sig_h_m, pb.fix_sig_v_m, pb.fix_vel_ne_mps,
+               pb.fix_ok, pb.earth.array, pb.prm, n, pb.layout.mount, pb.layout.lever,
+               pb.mat_vb0, x0, p0, 0, e - 1, AIDING_ALL, True, nav, ep_x, ep_p, ep_m, ep_u,
+               status, nis)
+    return ForwardRun(nav, ep_x, ep_p, ep_m, ep_u, status, nis)
+
+
+@dataclass(frozen=True, eq=False)
+class FusionResult:
+    """The fused trajectory at the IMU rate, the estimated states with 1-sigma, and what
+    the filter did. Frames: NED tangent plane of ``origin`` (positions of the IMU), true
+    north; the car's attitude is ``C_nv = C_nb C_vb^T``."""
+
+    t_s: np.ndarray
+    """(N,) seconds since the first IMU sample."""
+    stamp_s: np.ndarray
+    """(N,) UNIX seconds."""
+    pos_n_m: np.ndarray
+    """(N, 3) IMU position, NED tangent plane, m (smoothed unless ``smoothed`` is False)."""
+    vel_n_mps: np.ndarray
+    """(N, 3) IMU velocity, NED, m/s."""
+    q_nb: np.ndarray
+    """(N, 4) IMU attitude, body -> NED."""
+    car_ypr_rad: np.ndarray
+    """(N, 3) the car's yaw (true heading, clockwise from north), pitch, roll, rad."""
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    alt_m: np.ndarray
+    utm_e_m: np.ndarray
+    utm_n_m: np.ndarray
+    utm_zone: int
+    sigma_h_m: np.ndarray
+    """(N,) horizontal position 1-sigma, m (sqrt of the north plus east variances)."""
+    sigma_yaw_rad: np.ndarray
+    """(N,) heading 1-sigma, rad."""
+    gps_used: np.ndarray
+    """(N,) bool: a GPS fix was applied at this IMU sample."""
+    forward_pos_n_m: np.ndarray
+    """(N, 3) the forward filter's position (what a real-time system has), m."""
+    epoch_t_s: np.ndarray
+    """(E,) filter epochs, s since the first IMU sample."""
+    states: np.ndarray
+    """(E, NX) nominal states at the epochs (smoothed when ``smoothed``)."""
+    states_sigma: np.ndarray
+    """(E, n) 1-sigma of the error states at the epochs."""
+    layout: StateLayout
+    mounting: Mounting
+    """The final IMU-to-car rotation (``source``: given/estimated/assumed)."""
+    mount_sigma_rad: np.ndarray
+    """(2,) 1-sigma of the mounting's pitch and yaw (NaN when not estimated)."""
+    latency_s: float
+    alignment: Alignment
+    fix_status: np.ndarray
+    """(M,) int8 FIX_* of every GPS fix."""
+    fix_t_s: np.ndarray
+    """(M,) time of validity of every fix, s since the first IMU sample."""
+    smoothed: bool
+    settings: FusionSettings
+    problem: FilterProblem
+    forward: ForwardRun
+    notes: tuple[str, ...] = ()
+    """What was inferred or doubtful, one sentence each."""
+
+    @property
+    def fix_counts(self) -> dict[str, int]:
+        s = self.fix_status
+        return {"total": int(s.size), "used": int((s == FIX_USED).sum()),
+                "rejected": int((s == FIX_REJECTED).sum()),
+                "withheld": int((s == FIX_WITHHELD).sum()),
+                "stale": int((s == FIX_STALE).sum()),
+                "invalid": int((s == FIX_INVALID).sum()),
+                "unused": int((s == FIX_UNUSED).sum())}
+
+    @property
+    def mount_ypr_deg(self) -> np.ndarray:
+        return np.degrees(self.mounting.ypr_rad)
+
+
+def _gps_inputs(rec: Recording, t0: float, latency_s: float, s: FusionSettings):
+    gps = rec.require_gps("GPS/INS fusion")
+    ok = np.isfinite(gps.lat_deg) & np.isfinite(gps.lon_deg) & (gps.fix_quality != 0)
+    if ok.sum() < 10:
+        raise InsufficientDataError(
+            f"{', '.join(rec.sources) or 'recording'}: {int(ok.sum())} GPS fixes with a "
+            "position; the fusion needs at least 10")
+    i0 = int(np.flatnonzero(ok)[0])
+    alt = np.where(np.isfinite(gps.alt_m), gps.alt_m, np.nan)
+    alt0 = float(alt[i0]) if np.isfinite(alt[i0]) else 0.0
+    origin = (float(gps.lat_deg[i0]), float(gps.lon_deg[i0]), alt0)
+    pos = latlon_to_local_ned(gps.lat_deg, gps.lon_deg, alt, origin)
+    status = np.full(len(gps), FIX_UNUSED, np.int8)
+    status[~ok] = FIX_INVALID
+    same = np.zeros(len(gps), bool)
+    same[1:] = (gps.lat_deg[1:] == gps.lat_deg[:-1]) & (gps.lon_deg[1:] == gps.lon_deg[:-1])
+    status[ok & same] = FIX_STALE
+    tv = gps.stamp_s - latency_s - t0
+    for a, b in s.withhold:
+        status[(tv >= a) & (tv < b) & (status == FIX_UNUSED)] = FIX_WITHHELD
+    hdop = np.where(np.isfinite(gps.hdop) & (gps.hdop > 0), gps.hdop, 1.5)
+    q = gps.fix_quality
+    factor = np.where(q == 4, 0.05, np.where(q == 5, 0.3, np.where(q == 2, 0.7, 1.0)))
+    sig_h = s.gps_sigma_per_hdop_m * np.maximum(hdop, 0.5) * factor
+    sig_v = s.gps_vertical_factor * sig_h + (0.0 if np.isfinite(alt).any() else 1e3)
+    pos = np.where(np.isfinite(pos), pos, 0.0)
+    vel = np.stack([gps.speed_mps * np.cos(gps.course_rad),
+                    gps.speed_mps * np.sin(gps.course_rad)], axis=1)
+    vel[(gps.speed_mps < 0.3) & ~np.isfinite(gps.course_rad)] = 0.0
+    return tv, pos, sig_h, sig_v, vel, status, origin
+
+
+def _alignment_velocity(rec: Recording, vel: np.ndarray) -> np.ndarray:
+    """GPS velocity for the alignment: RMC where present, else differenced positions."""
+    if np.isfinite(vel).all(axis=1).sum() >= 10:
+        return vel
+    from ..gpsvel import gps_velocity
+
+    gv = gps_velocity(rec.require_gps())
+    return np.stack([gv.vel_n, gv.vel_e], axis=1)
+
+
+def _initial(al: Alignment, pos0: np.ndarray, vel0: np.ndarray, layout: StateLayout,
+             s: FusionSettings, lever_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x = np.zeros(NX)
+    x[X_POS:X_POS + 3] = pos0
+    x[X_VEL:X_VEL + 3] = vel0
+    x[X_QUAT:X_QUAT + 4] = al.q0_nb
+    x[X_BG:X_BG + 3] = al.gyro_bias_b
+    x[X_LEVER:X_LEVER + 3] = lever_b
+    sg = s.init_sigma
+    d = np.zeros(layout.n)
+    d[E_POS:E_POS + 3] = sg["pos_m"]
+    d[E_VEL:E_VEL + 3] = sg["vel_mps"]
+    d[E_ATT:E_ATT + 2] = sg["tilt_deg"] * _DEG
+    d[E_ATT + 2] = sg["yaw_deg"] * _DEG
+    d[E_BG:E_BG + 3] = sg["gyro_bias_degps"] * _DEG
+    d[E_BA:E_BA + 3] = sg["acc_bias_mps2"]
+    d[E_GB:E_GB + 2] = s.gps_error_sigma_m
+    if layout.mount >= 0:
+        d[layout.mount:layout.mount + 2] = sg["mount_deg"] * _DEG
+    if layout.lever >= 0:
+        d[layout.lever:layout.lever + 3] = sg["lever_m"]
+    return x, np.diag(d * d)
+
+
+def _erode(still: np.ndarray, t: np.ndarray, before_s: float = 1.0,
+           after_s: float = 0.5) -> np.ndarray:
+    """The stop mask without the first ``before_s`` and last ``after_s`` seconds of every
+    stop: the ends of a detected stop are where a car rolling slowly looks still (a zero
+    velocity there pulls the position by metres after a GPS outage)."""
+    cs = np.concatenate([[0], np.cumsum(~still)])
+    lo = np.searchsorted(t, t - before_s, side="left")
+    hi = np.searchsorted(t, t + after_s, side="right")
+    return still & (cs[hi] - cs[lo] == 0)
+
+
+def _epoch_stops(still: np.ndarray, ep_idx: np.ndarray) -> np.ndarray:
+    """(E,) bool: every sample since the previous epoch is a stop."""
+    cs = np.concatenate([[0], np.cumsum(~still)])
+    moving_in = cs[ep_idx + 1] - cs[np.concatenate([[ep_idx[0]], ep_idx[:-1]]) + 1]
+    ep_stop = (moving_in == 0) & still[ep_idx]
+    ep_stop[0] = False
+    return ep_stop
+
+
+def _problem(rec, t, gyro, acc, still, still_imu, tv, pos, sig_h, sig_v, vel, status,
+             origin, earth, prm, layout, mat_vb0, epoch_s) -> FilterProblem:
+    finite = np.isfinite(tv) & (status != FIX_INVALID)
+    ep_idx, ep_fix = build_epochs(t, np.where(finite, tv, np.nan), epoch_s)
+    ok = status == FIX_UNUSED
+    return FilterProblem(
+        t_s=t, gyro_b=gyro, acc_b=acc, still=still, epoch_idx=ep_idx, epoch_fix=ep_fix,
+        epoch_stop=_epoch_stops(still, ep_idx), epoch_stop_imu=_epoch_stops(still_imu, ep_idx),
+        fix_t_s=kernel_array(np.nan_to_num(tv, nan=-1e9)),
+        fix_pos_n_m=kernel_array(pos), fix_sig_h_m=kernel_array(sig_h),
+        fix_sig_v_m=kernel_array(sig_v), fix_vel_ne_mps=kernel_array(vel),
+        fix_ok=ok, fix_status0=status, earth=earth, prm=prm, layout=layout,
+        mat_vb0=kernel_array(mat_vb0), origin=origin)
+
+
+def _car_signals(t, gyro, acc, mat_vb, bg):
+    """(yaw angle of the car integrated from the gyro, forward acceleration) (N,)."""
+    w = (gyro - bg) @ mat_vb.T
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:, 2] + w[:-1, 2]) * np.diff(t))])
+    return yaw, (acc @ mat_vb.T)[:, 0]
+
+
+def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult:
+    """GPS-aided inertial navigation of one drive (see the module doc)."""
+    from ..stationary import detect_stationary
+
+    s = settings or FusionSettings()
+    imu = rec.require_imu("GPS/INS fusion")
+    gps = rec.require_gps("GPS/INS fusion")
+    notes: list[str] = []
+    good = np.isfinite(imu.acc_b).all(axis=1) & np.isfinite(imu.gyro_b).all(axis=1)
+    if not good.all():
+        notes.append(f"{int((~good).sum())} IMU samples without acceleration or rate "
+                     "were left out")
+        imu = imu.select(good)
+    if len(imu) < 100:
+        raise InsufficientDataError(
+            f"{', '.join(rec.sources) or 'recording'}: {len(imu)} IMU samples; the fusion "
+            "needs at least 100")
+    t0 = float(imu.stamp_s[0])
+    t = kernel_array(imu.stamp_s - t0)
+    gyro = kernel_array(imu.gyro_b)
+    acc = kernel_array(imu.acc_b)
+    # the stops: from the IMU and the GPS that is not withheld (a withheld window must not
+    # learn from its GPS), and from the IMU alone for the outage test
+    tg = gps.stamp_s - t0
+    keep = np.ones(len(gps), bool)
+    for a, b in s.withhold:
+        keep &= ~((tg >= a) & (tg < b))
+    still_imu = _erode(detect_stationary(imu), t)
+    still = (_erode(detect_stationary(imu, gps=gps.select(keep)), t) if keep.sum() >= 2
+             else still_imu)
+    lever_v = np.asarray(s.lever_arm_v_m, float)
+    prm = filter_parameters(s)
+
+    tv, pos, sig_h, sig_v, vel, status, origin = _gps_inputs(rec, t0, 0.0, s)
+    earth = earth_model(origin[0], origin[2])
+    al = align(t, gyro, acc, still, tv, _alignment_velocity(rec, vel), earth)
+    ifx = int(np.flatnonzero(status == FIX_UNUSED)[0])
+    pos0 = pos[ifx] - (tv[ifx] - 0.0) * 0.0
+    vel0 = np.zeros(3) if still[0] else np.array([*np.nan_to_num(vel[ifx]), 0.0])
+
+    # --- the mounting
+    if s.mount is not None:
+        mount = s.mount
+    else:
+        lay1 = state_layout(False, False)
+        p1 = prm.copy()
+        p1[PRM["use_nhc"]] = 0.0
+        pb1 = _problem(rec, t, gyro, acc, still, still_imu, tv, pos, sig_h, sig_v, vel, status, origin,
+                       earth, p1, lay1, np.eye(3), s.epoch_s)
+        x0, p0 = _initial(al, pos0, vel0, lay1, s, np.zeros(3))
+        fw1 = _run_forward(pb1, x0, p0)
+        mount = estimate_mounting(t, fw1.nav, gyro, acc, still)
+        if mount.source == "assumed":
+            notes.append("the car never drove straight fast enough to find the mounting; "
+                         "the IMU's x axis is taken as forward (give --mount)")
+    lever_b = mount.mat_vb.T @ lever_v
+
+    # --- the GPS latency on the car-frame signals
+    if s.latency_s is None:
+        from ..gpsvel import estimate_gps_latency
+
+        yaw_rel, a_fwd = _car_signals(t, gyro, acc, mount.mat_vb, al.gyro_bias_b)
+        try:
+            lat = estimate_gps_latency(imu, gps, yaw_rel=yaw_rel, acc_forward_mps2=a_fwd)
+            latency = float(lat.latency_s) if lat.estimated else 0.0
+            if not lat.estimated:
+                notes.append("the GPS latency could not be estimated; 0 s is used")
+        except ImunavError as err:
+            latency = 0.0
+            notes.append(f"the GPS latency could not be estimated ({err}); 0 s is used")
+    else:
+        latency = float(s.latency_s)
+    if latency != 0.0:
+        tv, pos, sig_h, sig_v, vel, status, origin = _gps_inputs(rec, t0, latency, s)
+
+    # --- the filter and the smoother
+    layout = state_layout(s.estimate_mount and s.mount is None, s.estimate_lever_arm)
+    pb = _problem(rec, t, gyro, acc, still, still_imu, tv, pos, sig_h, sig_v, vel, status, origin,
+                  earth, prm, layout, mount.mat_vb, s.epoch_s)
+    x0, p0 = _initial(al, pos0, vel0, layout, s, lever_b)
+    fw = _run_forward(pb, x0, p0)
+    e = pb.epoch_idx.shape[0]
+    n = layout.n
+    if s.smooth:
+        ds = np.zeros((e, n))
+        sig = np.zeros((e, n))
+        rts(fw.ep_p, fw.ep_m, fw.ep_u, prm, n, layout.mount, layout.lever, 0, e - 1, ds, sig)
+        nav = np.empty_like(fw.nav)
+        smoothed_trajectory(t, fw.nav, pb.epoch_idx, fw.ep_u, ds, 0, e - 1, nav)
+        states = _corrected_states(fw.ep_x, ds, layout)
+    else:
+        nav = fw.nav
+        sig = np.sqrt(np.maximum(np.diagonal(fw.ep_p, axis1=1, axis2=2), 0.0))
+        states = fw.ep_x.copy()
+    return _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes)
+
+
+def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> np.ndarray:
+    out = ep_x.copy()
+    out[:, X_POS:X_POS + 3] += ds[:, E_POS:E_POS + 3]
+    out[:, X_VEL:X_VEL + 3] += ds[:, E_VEL:E_VEL + 3]
+    out[:, X_BG:X_BG + 3] += ds[:, E_BG:E_BG + 3]
+    out[:, X_BA:X_BA + 3] += ds[:, E_BA:E_BA + 3]
+    out[:, X_GB:X_GB + 2] += ds[:, E_GB:E_GB + 2]
+    from scipy.spatial.transform import Rotation
+
+    # true C_nb = (I + [phi x]) C_nb_hat: rotate by phi on the navigation side
+    q = out[:, X_QUAT:X_QUAT + 4]
+    r = Rotation.from_rotvec(ds[:, E_ATT:E_ATT + 3]) * Rotation.from_quat(q[:, [1, 2, 3, 0]])
+    xyzw = r.as_quat()
+    out[:, X_QUAT:X_QUAT + 4] = np.where(xyzw[:, 3:4] < 0, -1.0, 1.0) * xyzw[:, [3, 0, 1, 2]]
+    if layout.mount >= 0:
+        out[:, X_MOUNT:X_MOUNT + 2] += ds[:, layout.mount:layout.mount + 2]
+    if layout.lever >= 0:
+        out[:, X_LEVER:X_LEVER + 3] += ds[:, layout.lever:layout.lever + 3]
+    return out
+
+
+def _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes
+            ) -> FusionResult:
+    from .ekf import mount_matrix
+
+    layout = pb.layout
+    ep_t = t[pb.epoch_idx]
+    # the final mounting (constant state: the smoothed value is the same at every epoch)
+    mat_vb = mount.mat_vb
+    m_sig = np.full(2, np.nan)
+    if layout.mount >= 0:
+        mat_vb = mount_matrix(pb.mat_vb0, float(states[-1, X_MOUNT]),
+                              float(states[-1, X_MOUNT + 1]))
+        m_sig = sig[-1 if not s.smooth else 0, layout.mount:layout.mount + 2]
+    final_mount = Mounting(np.asarray(mat_vb), mount.source, mount.samples)
+    c_nb = quat_to_mat(nav[:, 6:10])
+    car = mat_to_euler(c_nb @ mat_vb.T)
+    sh = np.interp(t, ep_t, np.hypot(sig[:, E_POS], sig[:, E_POS + 1]))
+    sy = np.interp(t, ep_t, sig[:, E_ATT + 2])
+    lat, lon, alt = local_ned_to_latlon(nav[:, 0:3], pb.origin)
+    gps = rec.require_gps()
+    e_m, n_m, zone, _ = latlon_to_utm(lat, lon, zone=gps.utm_zone or None,
+                                      south=pb.origin[0] < 0)
+    used = np.zeros(t.shape[0], bool)
+    fe = pb.epoch_fix >= 0
+    used[pb.epoch_idx[fe]] = fw.fix_status[pb.epoch_fix[fe]] == FIX_USED
+    counts = fw.fix_status
+    n_used = int((counts == FIX_USED).sum())
+    n_rej = int((counts == FIX_REJECTED).sum())
+    if n_used and n_rej > 0.2 * (n_used + n_rej):
+        notes.append(f"{n_rej} of {n_used + n_rej} GPS fixes failed the innovation gate: "
+                     "the trajectory is doubtful (GPS jumps, or a wrong mounting/latency)")
+    return FusionResult(
+        t_s=t, stamp_s=t + t0, pos_n_m=nav[:, 0:3], vel_n_mps=nav[:, 3:6], q_nb=nav[:, 6:10],
+        car_ypr_rad=car, lat_deg=lat, lon_deg=lon, alt_m=alt, utm_e_m=e_m, utm_n_m=n_m,
+        utm_zone=int(zone), sigma_h_m=sh, sigma_yaw_rad=sy, gps_used=used,
+        forward_pos_n_m=fw.nav[:, 0:3], epoch_t_s=ep_t, states=states, states_sigma=sig,
+        layout=layout, mounting=final_mount, mount_sigma_rad=m_sig, latency_s=latency,
+        alignment=al, fix_status=fw.fix_status, fix_t_s=pb.fix_t_s, smoothed=s.smooth,
+        settings=s, problem=pb, forward=fw, notes=tuple(notes))

@@ -1,0 +1,404 @@
+"""The error-state Kalman filter engine (compiled): mechanisation at the IMU rate,
+covariance and measurements at the filter epochs.
+
+Standard practice for low-cost GPS/INS (e.g. Groves, *Principles of GNSS, Inertial and
+Multisensor Integrated Navigation*, 2nd ed., sec. 14.2.4): the nominal state is propagated
+at every IMU sample (:func:`imunav.fusion.strapdown.mech_step`), while the error-state
+covariance is propagated only from one filter epoch to the next with the transition
+matrix of the accumulated system matrix ``M = int F dt`` over the interval,
+``Phi = I + M + M^2 / 2``. An epoch is placed at every GPS fix and between fixes every
+``epoch_s`` (0.5 s by default); the non-holonomic and stop updates run at every epoch.
+That makes the cost of a drive ``O(N * 30 + E * n^3)`` instead of ``O(N * n^3)``: a
+per-sample 19-state covariance propagation would cost ~14,000 multiply-adds per IMU
+sample.
+
+The error-state dynamics (``phi`` the NED attitude error, see :mod:`.states`):
+
+    dp' = dv
+    dv' = -[f_n x] phi - (2 w_ie + w_en) x dv - C_nb d_ba + w_a
+    phi' = -(w_ie + w_en) x phi - C_nb d_bg + w_g
+    d_bg' = w_bg,  d_ba' = w_ba  (random walks)
+    d_gb' = -d_gb / tau_gps + w_gb  (first-order Gauss-Markov GPS error)
+
+Measurements are applied as sequential scalar updates (their noises are independent),
+GPS position and velocity gated by their normalised innovation squared, then the error
+state is injected into the nominal state and reset to zero. What the smoother needs is
+stored per epoch: the nominal state, the covariance, the pieces of ``M`` and the applied
+correction.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .measurements import (
+    gps_position,
+    gps_velocity,
+    nonholonomic,
+    scalar_update,
+    zero_rotation,
+    zero_velocity,
+)
+from .states import (
+    E_ATT,
+    E_BA,
+    E_BG,
+    E_GB,
+    E_POS,
+    E_VEL,
+    NX,
+    X_BA,
+    X_BG,
+    X_GB,
+    X_LEVER,
+    X_MOUNT,
+    X_POS,
+    X_QUAT,
+    X_VEL,
+)
+from .strapdown import end_correction, mech_step, q_from_rotvec, q_mul, q_normalize, q_to_dcm
+
+__all__ = [
+    "PRM", "N_PRM", "N_PIECES", "AIDING_NONE", "AIDING_CAR", "AIDING_ALL",
+    "FIX_UNUSED", "FIX_USED", "FIX_REJECTED", "FIX_WITHHELD", "FIX_STALE", "FIX_INVALID",
+    "build_epochs", "filter_run", "build_transition", "mount_matrix",
+]
+
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+PRM = {name: i for i, name in enumerate((
+    "q_acc", "q_gyro", "q_bg", "q_ba", "gb_sigma", "gb_tau", "nhc_lat", "nhc_lat_per_rate",
+    "nhc_vert", "zupt_sig", "zaru_sig", "gate_pos", "gate_vel", "vel_min_speed",
+    "gps_vel_sig", "max_reject_run", "q_mount", "q_lever", "use_nhc", "use_zupt",
+    "use_gps_vel", "nhc_min_speed", "zupt_max_speed",
+))}
+"""Index of each filter parameter in the ``prm`` array the kernels take."""
+N_PRM = len(PRM)
+N_PIECES = 25
+"""Per epoch: T, sum C_nb dt (9), sum [f_n x] dt (9), w_in (3), 2 w_ie + w_en (3)."""
+
+AIDING_NONE, AIDING_CAR, AIDING_ALL = 0, 1, 2
+"""Free inertial; car constraints only (NHC, stops: a GPS outage); everything."""
+FIX_UNUSED, FIX_USED, FIX_REJECTED, FIX_WITHHELD, FIX_STALE, FIX_INVALID = 0, 1, 2, 3, 4, 5
+"""What happened to each GPS fix."""
+
+_Q_ACC, _Q_GYRO, _Q_BG, _Q_BA = 0, 1, 2, 3
+_GB_SIGMA, _GB_TAU, _NHC_LAT, _NHC_LAT_RATE, _NHC_VERT = 4, 5, 6, 7, 8
+_ZUPT, _ZARU, _GATE_POS, _GATE_VEL, _VEL_MIN = 9, 10, 11, 12, 13
+_GPS_VEL_SIG, _MAX_REJECT, _Q_MOUNT, _Q_LEVER = 14, 15, 16, 17
+_USE_NHC, _USE_ZUPT, _USE_GPS_VEL, _NHC_MIN_SPEED, _ZUPT_MAX_SPEED = 18, 19, 20, 21, 22
+
+
+def build_epochs(t_s: np.ndarray, fix_valid_s: np.ndarray, epoch_s: float, i_start: int = 0
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(epoch sample indices (E,), GPS fix per epoch (E,) or -1): an epoch at the first
+    IMU sample at or after each fix's time of validity, and between them one every
+    ``epoch_s`` seconds. Sorted, unique, the first is ``i_start``."""
+    t = np.asarray(t_s, float)
+    n = t.shape[0]
+    tv = np.asarray(fix_valid_s, float)
+    fi = np.searchsorted(t, tv, side="left")
+    ok = (fi < n) & (fi > i_start) & np.isfinite(tv)
+    grid_t = np.arange(t[i_start], t[-1] + 1e-9, epoch_s)
+    gi = np.searchsorted(t, grid_t, side="left")
+    gi = gi[(gi < n) & (gi >= i_start)]
+    # drop grid epochs within epoch_s / 2 of a fix epoch (the fix epoch serves)
+    fix_idx = fi[ok]
+    if fix_idx.size and gi.size:
+        near = np.searchsorted(fix_idx, gi)
+        lo = np.abs(t[gi] - t[fix_idx[np.clip(near - 1, 0, fix_idx.size - 1)]])
+        hi = np.abs(t[gi] - t[fix_idx[np.clip(near, 0, fix_idx.size - 1)]])
+        gi = gi[np.minimum(lo, hi) >= 0.5 * epoch_s]
+    idx = np.unique(np.concatenate([[i_start], gi, fix_idx, [n - 1]]).astype(np.int64))
+    fix_of = np.full(idx.shape[0], -1, np.int64)
+    # the last fix that maps to an epoch wins (two fixes in one IMU period: rare)
+    pos = np.searchsorted(idx, fix_idx)
+    fix_of[pos] = np.flatnonzero(ok)
+    return idx, fix_of
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def mount_matrix(c_vb0, dm0, dm1):  # pragma: no cover - compiled
+    """``C_vb = exp(-[dm x]) C_vb0`` with ``dm = (0, dm0, dm1)`` (pitch, yaw)."""
+    q = q_from_rotvec(0.0, -dm0, -dm1)
+    r = np.empty((3, 3))
+    q_to_dcm(q, r)
+    return r @ c_vb0
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _skew_into(m, r0, c0, a0, a1, a2, scale):  # pragma: no cover - compiled
+    """m[r0:r0+3, c0:c0+3] += scale * [a x]."""
+    m[r0 + 0, c0 + 1] += -scale * a2
+    m[r0 + 0, c0 + 2] += scale * a1
+    m[r0 + 1, c0 + 0] += scale * a2
+    m[r0 + 1, c0 + 2] += -scale * a0
+    m[r0 + 2, c0 + 0] += -scale * a1
+    m[r0 + 2, c0 + 1] += scale * a0
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no cover
+    """Fill ``phi`` (n, n) and ``qd`` (n, n) for one epoch interval from its ``pieces``."""
+    tt = pieces[0]
+    m = np.zeros((n, n))
+    for i in range(3):
+        m[E_POS + i, E_VEL + i] = tt
+        for j in range(3):
+            m[E_VEL + i, E_ATT + j] = -pieces[10 + 3 * i + j]
+            m[E_VEL + i, E_BA + j] = -pieces[1 + 3 * i + j]
+            m[E_ATT + i, E_BG + j] = -pieces[1 + 3 * i + j]
+    _skew_into(m, E_VEL, E_VEL, pieces[22], pieces[23], pieces[24], -tt)
+    _skew_into(m, E_ATT, E_ATT, pieces[19], pieces[20], pieces[21], -tt)
+    tau = prm[_GB_TAU]
+    for i in range(2):
+        m[E_GB + i, E_GB + i] = -tt / tau
+    mm = m @ m
+    for i in range(n):
+        for j in range(n):
+            phi[i, j] = m[i, j] + 0.5 * mm[i, j]
+            qd[i, j] = 0.0
+        phi[i, i] += 1.0
+    qa = prm[_Q_ACC]
+    for i in range(3):
+        qd[E_VEL + i, E_VEL + i] = qa * tt
+        qd[E_POS + i, E_POS + i] = qa * tt * tt * tt / 3.0
+        qd[E_POS + i, E_VEL + i] = qa * tt * tt / 2.0
+        qd[E_VEL + i, E_POS + i] = qa * tt * tt / 2.0
+        qd[E_ATT + i, E_ATT + i] = prm[_Q_GYRO] * tt
+        qd[E_BG + i, E_BG + i] = prm[_Q_BG] * tt
+        qd[E_BA + i, E_BA + i] = prm[_Q_BA] * tt
+    s = prm[_GB_SIGMA]
+    for i in range(2):
+        qd[E_GB + i, E_GB + i] = s * s * (1.0 - math.exp(-2.0 * tt / tau))
+    if i_mount >= 0:
+        for i in range(2):
+            qd[i_mount + i, i_mount + i] = prm[_Q_MOUNT] * tt
+    if i_lever >= 0:
+        for i in range(3):
+            qd[i_lever + i, i_lever + i] = prm[_Q_LEVER] * tt
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _inject(x, dx, i_mount, i_lever):  # pragma: no cover - compiled
+    for i in range(3):
+        x[X_POS + i] += dx[E_POS + i]
+        x[X_VEL + i] += dx[E_VEL + i]
+        x[X_BG + i] += dx[E_BG + i]
+        x[X_BA + i] += dx[E_BA + i]
+    for i in range(2):
+        x[X_GB + i] += dx[E_GB + i]
+    dq = q_from_rotvec(dx[E_ATT], dx[E_ATT + 1], dx[E_ATT + 2])
+    qn = q_mul(dq, x[X_QUAT:X_QUAT + 4])
+    q_normalize(qn)
+    for i in range(4):
+        x[X_QUAT + i] = qn[i]
+    if i_mount >= 0:
+        x[X_MOUNT] += dx[i_mount]
+        x[X_MOUNT + 1] += dx[i_mount + 1]
+    if i_lever >= 0:
+        for i in range(3):
+            x[X_LEVER + i] += dx[i_lever + i]
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _apply_rows(p_mat, dx, h, z, r, rows, ph):  # pragma: no cover - compiled
+    for k in range(rows):
+        scalar_update(p_mat, dx, h[k], z[k], r[k], ph)
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _nis(p_mat, h, z, r, rows, ph):  # pragma: no cover - compiled
+    """Normalised innovation squared of ``rows`` rows together (at most 2, zero dx)."""
+    n = p_mat.shape[0]
+    s = np.zeros((2, 2))
+    for a in range(rows):
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += p_mat[i, j] * h[a, j]
+            ph[i] = acc
+        for b in range(rows):
+            acc = 0.0
+            for i in range(n):
+                acc += h[b, i] * ph[i]
+            s[a, b] = acc
+        s[a, a] += r[a]
+    if rows == 1:
+        return z[0] * z[0] / s[0, 0]
+    det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
+    if det <= 0.0:
+        return 0.0
+    return (s[1, 1] * z[0] * z[0] - 2.0 * s[0, 1] * z[0] * z[1] + s[0, 0] * z[1] * z[1]) / det
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h, fix_sig_v,
+               fix_vel, fix_ok, earth, prm, n, i_mount, i_lever, c_vb0, x0, p0, e0, e1,
+               aiding, store, nav_out, ep_x, ep_p, ep_m, ep_u, fix_status,
+               fix_nis):  # pragma: no cover - compiled
+    """Run the filter from epoch ``e0`` (state ``x0``, covariance ``p0`` there, after its
+    update) to epoch ``e1``. ``aiding``: AIDING_NONE (free inertial), AIDING_CAR (NHC and
+    stops only) or AIDING_ALL. With ``store`` the IMU-rate nominal ``nav_out`` (N, 10:
+    pos, vel, quat) and the per-epoch arrays are written. Returns (x, P) at ``e1``."""
+    x = x0.copy()
+    p_mat = p0.copy()
+    c0 = np.empty((3, 3))
+    c1 = np.empty((3, 3))
+    w0 = np.empty(3)
+    w1 = np.empty(3)
+    f0 = np.empty(3)
+    f1 = np.empty(3)
+    dw = np.empty(3)
+    df = np.empty(3)
+    pieces = np.zeros(N_PIECES)
+    phi = np.empty((n, n))
+    qd = np.empty((n, n))
+    h = np.zeros((3, n))
+    z = np.zeros(3)
+    r = np.zeros(3)
+    ph = np.empty(n)
+    dx = np.zeros(n)
+    gsum = np.zeros(3)
+    c_vb = mount_matrix(c_vb0, x[X_MOUNT], x[X_MOUNT + 1])
+    w_ie = earth[1:4].copy()
+    reject_run = 0
+    i = ep_idx[e0]
+    q_to_dcm(x[X_QUAT:X_QUAT + 4], c0)
+    if store:
+        for j in range(10):
+            nav_out[i, j] = x[j]
+        for j in range(NX):
+            ep_x[e0, j] = x[j]
+        ep_p[e0] = p_mat
+    for e in range(e0 + 1, e1 + 1):
+        i_next = ep_idx[e]
+        for j in range(N_PIECES):
+            pieces[j] = 0.0
+        for j in range(3):
+            gsum[j] = 0.0
+        for j in range(3):
+            w0[j] = gyro[i, j] - x[X_BG + j]
+            f0[j] = acc[i, j] - x[X_BA + j]
+        pos = x[X_POS:X_POS + 3]
+        vel = x[X_VEL:X_VEL + 3]
+        q = x[X_QUAT:X_QUAT + 4]
+        for k in range(i, i_next):
+            dt = t[k + 1] - t[k]
+            for j in range(3):
+                w1[j] = gyro[k + 1, j] - x[X_BG + j]
+                f1[j] = acc[k + 1, j] - x[X_BA + j]
+                gsum[j] += gyro[k + 1, j]
+            end_correction(gyro, k, dt, dw)
+            end_correction(acc, k, dt, df)
+            mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1)
+            # accumulate int F dt with the end-of-step attitude and force
+            pieces[0] += dt
+            fn0 = c1[0, 0] * f1[0] + c1[0, 1] * f1[1] + c1[0, 2] * f1[2]
+            fn1 = c1[1, 0] * f1[0] + c1[1, 1] * f1[1] + c1[1, 2] * f1[2]
+            fn2 = c1[2, 0] * f1[0] + c1[2, 1] * f1[1] + c1[2, 2] * f1[2]
+            for a in range(3):
+                for b in range(3):
+                    pieces[1 + 3 * a + b] += c1[a, b] * dt
+            pieces[10 + 1] += -fn2 * dt
+            pieces[10 + 2] += fn1 * dt
+            pieces[10 + 3] += fn2 * dt
+            pieces[10 + 5] += -fn0 * dt
+            pieces[10 + 6] += -fn1 * dt
+            pieces[10 + 7] += fn0 * dt
+            if store:
+                for j in range(10):
+                    nav_out[k + 1, j] = x[j]
+            for j in range(3):
+                w0[j] = w1[j]
+                f0[j] = f1[j]
+            c0[:, :] = c1
+        wen0 = vel[1] / earth[5]
+        wen1 = -vel[0] / earth[4]
+        wen2 = -vel[1] * earth[6] / earth[5]
+        pieces[19] = earth[1] + wen0
+        pieces[20] = earth[2] + wen1
+        pieces[21] = earth[3] + wen2
+        pieces[22] = 2.0 * earth[1] + wen0
+        pieces[23] = 2.0 * earth[2] + wen1
+        pieces[24] = 2.0 * earth[3] + wen2
+        build_transition(pieces, prm, n, i_mount, i_lever, phi, qd)
+        p_mat = phi @ p_mat @ phi.T + qd
+        i = i_next
+        if store:
+            for j in range(N_PIECES):
+                ep_m[e, j] = pieces[j]
+        # ------------------------------------------------------------- updates
+        for j in range(n):
+            dx[j] = 0.0
+        speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
+        fx = ep_fix[e]
+        if aiding == AIDING_ALL and fx >= 0:
+            if not fix_ok[fx]:
+                pass
+            else:
+                gb = x[X_GB:X_GB + 2]
+                lever = x[X_LEVER:X_LEVER + 3]
+                rows = gps_position(pos, vel, c0, gb, lever, t[i] - fix_tv[fx], fix_pos[fx],
+                                    fix_sig_h[fx], fix_sig_v[fx], i_lever, h, z, r)
+                nis = _nis(p_mat, h, z, r, 2, ph)
+                if store:
+                    fix_nis[fx] = nis
+                if nis > prm[_GATE_POS] and reject_run < prm[_MAX_REJECT]:
+                    reject_run += 1
+                    if store:
+                        fix_status[fx] = FIX_REJECTED
+                else:
+                    reject_run = 0
+                    _apply_rows(p_mat, dx, h, z, r, rows, ph)
+                    if store:
+                        fix_status[fx] = FIX_USED
+                    gspeed = math.hypot(fix_vel[fx, 0], fix_vel[fx, 1])
+                    if prm[_USE_GPS_VEL] > 0 and gspeed > prm[_VEL_MIN]:
+                        for j in range(3):
+                            w1[j] = gyro[i, j] - x[X_BG + j]
+                        rows = gps_velocity(vel, c0, w1, lever, fix_vel[fx],
+                                            prm[_GPS_VEL_SIG], h, z, r)
+                        if _nis(p_mat, h, z, r, 2, ph) <= prm[_GATE_VEL]:
+                            _apply_rows(p_mat, dx, h, z, r, rows, ph)
+        if aiding >= AIDING_CAR:
+            stop = ep_stop[e] and prm[_USE_ZUPT] > 0
+            if stop:
+                # a stop seen by the IMU alone can be a smooth deceleration: the zero
+                # velocity must agree with the filter's own velocity and its covariance
+                rows = zero_velocity(vel, prm[_ZUPT], h, z, r)
+                stop = (_nis(p_mat, h, z, r, 2, ph) <= prm[_GATE_POS]
+                        and speed <= prm[_ZUPT_MAX_SPEED])
+            if stop:
+                _apply_rows(p_mat, dx, h, z, r, rows, ph)
+                nk = i - ep_idx[e - 1]
+                if nk > 0:
+                    for j in range(3):
+                        gsum[j] /= nk
+                    rows = zero_rotation(x[X_BG:X_BG + 3], c0, w_ie, gsum, prm[_ZARU], h, z, r)
+                    _apply_rows(p_mat, dx, h, z, r, rows, ph)
+            elif prm[_USE_NHC] > 0 and speed > prm[_NHC_MIN_SPEED]:
+                # the car's yaw rate widens the lateral noise (the IMU is not on the axle)
+                wz = 0.0
+                for j in range(3):
+                    wz += c_vb[2, j] * (gyro[i, j] - x[X_BG + j])
+                sig_lat = prm[_NHC_LAT] + prm[_NHC_LAT_RATE] * abs(wz)
+                rows = nonholonomic(vel, c0, c_vb, i_mount, sig_lat, prm[_NHC_VERT], h, z, r)
+                _apply_rows(p_mat, dx, h, z, r, rows, ph)
+        _inject(x, dx, i_mount, i_lever)
+        p_mat = 0.5 * (p_mat + p_mat.T)
+        if i_mount >= 0:
+            c_vb = mount_matrix(c_vb0, x[X_MOUNT], x[X_MOUNT + 1])
+        q_to_dcm(x[X_QUAT:X_QUAT + 4], c0)
+        if store:
+            for j in range(10):
+                nav_out[i, j] = x[j]
+            for j in range(NX):
+                ep_x[e, j] = x[j]
+            ep_p[e] = p_mat
+            for j in range(n):
+                ep_u[e, j] = dx[j]
+    return x, p_mat

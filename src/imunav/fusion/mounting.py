@@ -1,0 +1,107 @@
+"""The IMU's rotation relative to the car, from the data or given.
+
+The car frame ``v`` is forward-right-down. ``C_vb`` (body -> car) is built from two axes
+seen in the body frame:
+
+* forward: the mean direction of the IMU velocity in the body frame, ``C_nb^T v_n``, while
+  the car drives straight faster than 4 m/s (a car moves along its own x axis: this is
+  the non-holonomic condition itself, so it fixes the mounting's yaw and pitch);
+* down: the mean of ``-f_b / |f_b|`` at the stops (roads are level on average), made
+  orthogonal to forward: it fixes the mounting's roll.
+
+Any mounting works, upside down or turned on the roof. The filter then refines pitch and
+yaw as states and reports their 1-sigma. Angles follow the simulator's convention:
+``C_vb = R_z(yaw) R_y(pitch) R_x(roll)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ImunavError
+from .strapdown import euler_to_mat, mat_to_euler, quat_to_mat
+
+__all__ = ["Mounting", "mounting_from_angles", "estimate_mounting", "parse_mount"]
+
+
+@dataclass(frozen=True)
+class Mounting:
+    """An IMU-to-car rotation and where it came from."""
+
+    mat_vb: np.ndarray
+    """(3, 3) rotation body -> car (forward, right, down)."""
+    source: str
+    """'given', 'estimated' or 'assumed' (body = car, when nothing else was possible)."""
+    samples: int = 0
+    """IMU samples the forward axis was averaged over (estimated only)."""
+
+    @property
+    def ypr_rad(self) -> np.ndarray:
+        """(3,) yaw, pitch, roll of the mounting, rad."""
+        return mat_to_euler(self.mat_vb)
+
+
+def mounting_from_angles(roll_rad: float, pitch_rad: float, yaw_rad: float,
+                         source: str = "given") -> Mounting:
+    """The mounting of given angles (radians)."""
+    return Mounting(euler_to_mat(yaw_rad, pitch_rad, roll_rad), source)
+
+
+def parse_mount(text: str) -> Mounting | None:
+    """``'auto'`` -> None; ``'R,P,Y'`` (degrees) -> the given :class:`Mounting`."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise ImunavError(f"--mount {text!r}: give 'auto' or ROLL,PITCH,YAW in degrees, "
+                          "e.g. --mount 180,0,0 for a unit mounted upside down")
+    r, p, y = np.radians(vals)
+    return mounting_from_angles(float(r), float(p), float(y))
+
+
+def estimate_mounting(
+    t_s: np.ndarray,
+    nav: np.ndarray,
+    gyro_b: np.ndarray,
+    acc_b: np.ndarray,
+    still: np.ndarray,
+    *,
+    min_speed_mps: float = 4.0,
+    max_rate_radps: float = 0.05,
+    skip_s: float = 60.0,
+) -> Mounting:
+    """The mounting from a first filter pass ``nav`` (N, 10: pos, vel, quat)."""
+    t = np.asarray(t_s, float)
+    vel = nav[:, 3:6]
+    speed = np.linalg.norm(vel, axis=1)
+    rate = np.linalg.norm(gyro_b, axis=1)
+    sel = (speed > min_speed_mps) & (rate < max_rate_radps) & (t > t[0] + skip_s) & ~still
+    if sel.sum() < 100:
+        sel = (speed > min_speed_mps) & (rate < max_rate_radps) & ~still
+    # down axis from gravity at the stops
+    f = acc_b[still] if still.sum() >= 20 else acc_b
+    fu = f / np.linalg.norm(f, axis=1, keepdims=True)
+    down = -np.nanmean(fu, axis=0)
+    down /= np.linalg.norm(down)
+    if sel.sum() < 20:
+        # no straight driving: forward assumed the body x axis levelled
+        fwd = np.array([1.0, 0.0, 0.0])
+        source, count = "assumed", 0
+    else:
+        c = quat_to_mat(nav[sel, 6:10])
+        v_b = np.einsum("nji,nj->ni", c, vel[sel])
+        u = v_b / np.linalg.norm(v_b, axis=1, keepdims=True)
+        fwd = u.mean(axis=0)
+        fwd /= np.linalg.norm(fwd)
+        source, count = "estimated", int(sel.sum())
+    down = down - (down @ fwd) * fwd
+    down /= np.linalg.norm(down)
+    right = np.cross(down, fwd)
+    mat_bv = np.stack([fwd, right, down], axis=1)  # car axes in body coordinates
+    return Mounting(mat_bv.T.copy(), source, count)

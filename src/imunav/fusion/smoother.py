@@ -1,0 +1,95 @@
+"""The Rauch-Tung-Striebel smoother over the forward filter's epochs, and the smoothed
+trajectory at the IMU rate (compiled).
+
+Error-state form: at epoch ``k`` the forward filter's nominal state (after its update) has
+zero error mean and covariance ``P_k``; the prediction to ``k+1`` is ``P-_{k+1} = Phi P_k
+Phi^T + Q`` (recomputed from the stored pieces of ``int F dt``, not stored), and the update
+at ``k+1`` moved the nominal by ``u_{k+1}``. The smoothed error relative to the forward
+nominal is
+
+    A_k = P_k Phi^T (P-_{k+1})^-1
+    ds_k = A_k (ds_{k+1} + u_{k+1}),      ds_last = 0
+    Ps_k = P_k + A_k (Ps_{k+1} - P-_{k+1}) A_k^T
+
+(``ds_{k+1} + u_{k+1}`` is the smoothed error relative to the *predicted* nominal at
+``k+1``). Between two epochs the correction is interpolated linearly from ``ds_k`` to
+``ds_{k+1} + u_{k+1}``, so that the smoothed trajectory has no jumps at the updates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .ekf import N_PIECES, build_transition
+from .states import E_ATT, E_POS, E_VEL
+from .strapdown import q_from_rotvec, q_mul, q_normalize
+
+__all__ = ["rts", "smoothed_trajectory"]
+
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
+        sig_out):  # pragma: no cover - compiled
+    """Backward pass from epoch ``e1`` to ``e0``: smoothed corrections ``ds_out`` (E, n)
+    and 1-sigma ``sig_out`` (E, n)."""
+    phi = np.empty((n, n))
+    qd = np.empty((n, n))
+    pieces = np.empty(N_PIECES)
+    ps = ep_p[e1].copy()
+    ds = np.zeros(n)
+    for j in range(n):
+        ds_out[e1, j] = 0.0
+        sig_out[e1, j] = np.sqrt(max(ps[j, j], 0.0))
+    for e in range(e1 - 1, e0 - 1, -1):
+        for j in range(N_PIECES):
+            pieces[j] = ep_m[e + 1, j]
+        build_transition(pieces, prm, n, i_mount, i_lever, phi, qd)
+        pf = ep_p[e]
+        phi_pf = phi @ pf
+        pp = phi_pf @ phi.T + qd
+        pp = 0.5 * (pp + pp.T)
+        # A^T = Pp^-1 Phi Pf (Pp symmetric positive definite)
+        at = np.linalg.solve(pp, phi_pf)
+        a = at.T
+        nxt = ds + ep_u[e + 1]
+        ds = a @ nxt
+        ps = pf + a @ (ps - pp) @ at
+        ps = 0.5 * (ps + ps.T)
+        for j in range(n):
+            ds_out[e, j] = ds[j]
+            sig_out[e, j] = np.sqrt(max(ps[j, j], 0.0))
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def smoothed_trajectory(t, nav, ep_idx, ep_u, ds, e0, e1, out):  # pragma: no cover
+    """The forward nominal ``nav`` (N, 10) corrected by the smoothed errors, interpolated
+    between epochs, into ``out`` (N, 10)."""
+    n_err = ds.shape[1]
+    corr = np.empty(n_err)
+    for e in range(e0, e1):
+        ia = ep_idx[e]
+        ib = ep_idx[e + 1]
+        ta = t[ia]
+        span = t[ib] - ta
+        last = ib + 1 if e == e1 - 1 else ib
+        for k in range(ia, last):
+            if k == ib:
+                wgt = -1.0  # the epoch itself (after its update): its own correction
+            else:
+                wgt = (t[k] - ta) / span if span > 0 else 0.0
+            for j in range(n_err):
+                if wgt < 0.0:
+                    corr[j] = ds[e + 1, j]
+                else:
+                    corr[j] = (1.0 - wgt) * ds[e, j] + wgt * (ds[e + 1, j] + ep_u[e + 1, j])
+            for j in range(3):
+                out[k, j] = nav[k, j] + corr[E_POS + j]
+                out[k, 3 + j] = nav[k, 3 + j] + corr[E_VEL + j]
+            dq = q_from_rotvec(corr[E_ATT], corr[E_ATT + 1], corr[E_ATT + 2])
+            qn = q_mul(dq, nav[k, 6:10])
+            q_normalize(qn)
+            for j in range(4):
+                out[k, 6 + j] = qn[j]
