@@ -33,6 +33,7 @@ _COMMANDS = (
     "heading",
     "velocity",
     "deadreckon",
+    "fuse",
     "allan",
     "record",
     "emulate",

@@ -82,8 +82,10 @@ class FusionSettings:
     """Engine and road vibration added to the accelerometer's white noise, m/s^2/sqrt(Hz)
     (a datasheet is measured at rest; a car idling shakes the VN-100 by 0.02 m/s^2 RMS per
     40 Hz sample)."""
-    gyro_vibration_density: float = 1.0e-4
-    """Vibration added to the gyro's white noise, rad/s/sqrt(Hz)."""
+    gyro_vibration_density: float = 3.0e-4
+    """Added to the gyro's white noise for the engine's vibration and what the error state
+    leaves out (scale factors, axis misalignment: 0.1 % of a 30 deg/s turn is 0.03 deg/s),
+    rad/s/sqrt(Hz)."""
     bias_corr_time_s: float = 300.0
     """Time over which the bias instability B is reached: the bias random walk density is
     ``sqrt(2 B^2 / tau + K^2)``, s."""
@@ -112,7 +114,7 @@ class FusionSettings:
     """After this many rejected fixes in a row the next one is used anyway (recovery)."""
     nhc_lateral_sigma_mps: float = 0.1
     """Non-holonomic constraint: lateral velocity noise, m/s."""
-    nhc_lateral_per_yaw_rate_m: float = 1.5
+    nhc_lateral_per_yaw_rate_m: float = 0.2
     """... plus this times the car's yaw rate (rad/s): the IMU is not on the rear axle, so
     it slides sideways in turns, m."""
     nhc_vertical_sigma_mps: float = 0.15
@@ -121,7 +123,7 @@ class FusionSettings:
     """Slowest speed at which the car constraints are applied, m/s."""
     use_nhc: bool = True
     """Apply the non-holonomic constraint."""
-    zupt_sigma_mps: float = 0.02
+    zupt_sigma_mps: float = 0.05
     """Zero-velocity update noise at stops, m/s."""
     zaru_sigma_radps: float = 2.0e-4
     """Zero-rotation update noise at stops (mean gyro over an epoch), rad/s."""
@@ -519,6 +521,7 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
             notes.append("the car never drove straight fast enough to find the mounting; "
                          "the IMU's x axis is taken as forward (give --mount)")
     lever_b = mount.mat_vb.T @ lever_v
+    prm[PRM["nhc_lever_x"]] = mount.axle_ahead_m
 
     # --- the GPS latency on the car-frame signals
     if s.latency_s is None:
@@ -594,7 +597,8 @@ def _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, no
         mat_vb = mount_matrix(pb.mat_vb0, float(states[-1, X_MOUNT]),
                               float(states[-1, X_MOUNT + 1]))
         m_sig = sig[-1 if not s.smooth else 0, layout.mount:layout.mount + 2]
-    final_mount = Mounting(np.asarray(mat_vb), mount.source, mount.samples)
+    final_mount = Mounting(np.asarray(mat_vb), mount.source, mount.samples,
+                           mount.axle_ahead_m)
     c_nb = quat_to_mat(nav[:, 6:10])
     car = mat_to_euler(c_nb @ mat_vb.T)
     sh = np.interp(t, ep_t, np.hypot(sig[:, E_POS], sig[:, E_POS + 1]))

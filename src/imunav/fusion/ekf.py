@@ -73,7 +73,7 @@ PRM = {name: i for i, name in enumerate((
     "q_acc", "q_gyro", "q_bg", "q_ba", "gb_sigma", "gb_tau", "nhc_lat", "nhc_lat_per_rate",
     "nhc_vert", "zupt_sig", "zaru_sig", "gate_pos", "gate_vel", "vel_min_speed",
     "gps_vel_sig", "max_reject_run", "q_mount", "q_lever", "use_nhc", "use_zupt",
-    "use_gps_vel", "nhc_min_speed", "zupt_max_speed",
+    "use_gps_vel", "nhc_min_speed", "zupt_max_speed", "nhc_lever_x",
 ))}
 """Index of each filter parameter in the ``prm`` array the kernels take."""
 N_PRM = len(PRM)
@@ -90,6 +90,7 @@ _GB_SIGMA, _GB_TAU, _NHC_LAT, _NHC_LAT_RATE, _NHC_VERT = 4, 5, 6, 7, 8
 _ZUPT, _ZARU, _GATE_POS, _GATE_VEL, _VEL_MIN = 9, 10, 11, 12, 13
 _GPS_VEL_SIG, _MAX_REJECT, _Q_MOUNT, _Q_LEVER = 14, 15, 16, 17
 _USE_NHC, _USE_ZUPT, _USE_GPS_VEL, _NHC_MIN_SPEED, _ZUPT_MAX_SPEED = 18, 19, 20, 21, 22
+_NHC_LEVER_X = 23
 
 
 def build_epochs(t_s: np.ndarray, fix_valid_s: np.ndarray, epoch_s: float, i_start: int = 0
@@ -387,6 +388,8 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                     wz += c_vb[2, j] * (gyro[i, j] - x[X_BG + j])
                 sig_lat = prm[_NHC_LAT] + prm[_NHC_LAT_RATE] * abs(wz)
                 rows = nonholonomic(vel, c0, c_vb, i_mount, sig_lat, prm[_NHC_VERT], h, z, r)
+                # the IMU, l ahead of the rear axle, moves sideways at w_z l in a turn
+                z[0] += wz * prm[_NHC_LEVER_X]
                 _apply_rows(p_mat, dx, h, z, r, rows, ph)
         _inject(x, dx, i_mount, i_lever)
         p_mat = 0.5 * (p_mat + p_mat.T)

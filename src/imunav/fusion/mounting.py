@@ -37,6 +37,9 @@ class Mounting:
     """'given', 'estimated' or 'assumed' (body = car, when nothing else was possible)."""
     samples: int = 0
     """IMU samples the forward axis was averaged over (estimated only)."""
+    axle_ahead_m: float = 0.0
+    """How far the IMU sits ahead of the rear axle (the point that never slides sideways),
+    from the lateral velocity in turns: ``v_lat = w_z l``, m (0 when not estimated)."""
 
     @property
     def ypr_rad(self) -> np.ndarray:
@@ -104,4 +107,18 @@ def estimate_mounting(
     down /= np.linalg.norm(down)
     right = np.cross(down, fwd)
     mat_bv = np.stack([fwd, right, down], axis=1)  # car axes in body coordinates
-    return Mounting(mat_bv.T.copy(), source, count)
+    mat_vb = mat_bv.T.copy()
+    return Mounting(mat_vb, source, count, _axle_ahead(nav, gyro_b, still, mat_vb, t, skip_s))
+
+
+def _axle_ahead(nav, gyro_b, still, mat_vb, t, skip_s: float) -> float:
+    """Least-squares ``l`` in ``v_lat = w_z l`` over the turns of the drive (car frame),
+    clipped to [-3, 3] m; 0 with too few turns."""
+    c = quat_to_mat(nav[:, 6:10])
+    v_v = np.einsum("ij,nkj,nk->ni", mat_vb, c, nav[:, 3:6])
+    w_z = gyro_b @ mat_vb[2]
+    sel = (~still) & (v_v[:, 0] > 2.0) & (np.abs(w_z) > 0.05) & (t > t[0] + skip_s)
+    if sel.sum() < 200:
+        return 0.0
+    l_m = float(np.sum(v_v[sel, 1] * w_z[sel]) / np.sum(w_z[sel] ** 2))
+    return float(np.clip(l_m, -3.0, 3.0))
