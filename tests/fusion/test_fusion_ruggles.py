@@ -8,12 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import real_path
 from imunav.fusion import evaluate_outages, fuse
 from imunav.io import load
 from imunav.model import Recording
 from imunav.units import wrap_rad
-
-from conftest import real_path
 
 
 @pytest.fixture(scope="module")
