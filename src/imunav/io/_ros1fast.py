@@ -157,7 +157,7 @@ def read_ros1_payloads(path: Path) -> tuple[dict[str, tuple[Payloads, np.ndarray
         out[topic] = time_sorted_payloads(joined, lst)
     from rosbags.interfaces import MessageDefinitionFormat
 
-    from ._salvage import _Conn, _MsgDef
+    from ._connection import _Conn, _MsgDef
 
     conns = []
     seen: set[str] = set()

@@ -10,26 +10,12 @@ interface that :mod:`._bag` uses: ``connections`` and ``messages()``.
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
 from pathlib import Path
 
+from ._connection import _Conn, _MsgDef
 from ._ros1fast import decompress_chunk
 
 __all__ = ["SalvageReader", "open_salvage"]
-
-
-@dataclass
-class _MsgDef:
-    format: object
-    data: str
-
-
-@dataclass
-class _Conn:
-    id: int
-    topic: str
-    msgtype: str
-    msgdef: _MsgDef
 
 
 class SalvageReader:
