@@ -124,7 +124,7 @@ def test_banded_course_solver_equals_dense_lstsq():
     """The banded (Frisch-Waugh) course solver equals the reference dense least squares per
     lag on random data, with and without the antenna term, also with gaps in the fixes
     (knots without fixes, as the jackknife leaves them)."""
-    from imunav import gpsvel as g
+    from imunav.gpsvel import _latency as g
 
     rng = np.random.default_rng(7)
     lags = np.arange(-1.5, 1.51, 0.02)

@@ -19,7 +19,8 @@ from scipy.integrate import cumulative_trapezoid
 
 from conftest import real_path
 from imunav.filters import unwrap
-from imunav.gpsvel import GpsLatency, _interp_row, estimate_gps_latency, gps_velocity
+from imunav.gpsvel import GpsLatency, estimate_gps_latency, gps_velocity
+from imunav.gpsvel._latency_kernels import _interp_row
 from imunav.model import GpsData, ImuData
 
 _STEP_S = 0.02
@@ -458,7 +459,7 @@ def _with_gyro_bias(imu: ImuData, bias: float) -> ImuData:
 def test_same_as_before_when_the_course_unwraps_across_a_removed_block(monkeypatch):
     """A gyro drifting 3.75 rad per block: without a block the course-minus-yaw jumps by
     2 pi at the hole (the subsets' sums get the step term)."""
-    from imunav import gpsvel as g
+    from imunav.gpsvel import _latency as g
     from test_gpsvel import _turning_drive
 
     steps = []
@@ -550,7 +551,7 @@ def test_interp_row_is_np_interp_bit_for_bit():
 
 def test_speed_pass_integrates_like_cumulative_trapezoid():
     """The compiled speed pass's double integral is scipy's, bit for bit."""
-    from imunav.gpsvel import _speed_rows
+    from imunav.gpsvel._latency_kernels import _speed_rows
 
     rng = np.random.default_rng(4)
     t = 1.7e9 + np.cumsum(rng.uniform(0.02, 0.03, 5000))
@@ -592,7 +593,7 @@ def test_tridiagonal_solve_is_lapacks():
     matrix is reported by a NaN pivot."""
     from scipy.linalg import cho_solve_banded, cholesky_banded
 
-    from imunav.gpsvel import _tridiag_solve
+    from imunav.gpsvel._latency_kernels import _tridiag_solve
 
     rng = np.random.default_rng(8)
     n = 60
@@ -615,7 +616,7 @@ def test_tridiagonal_solve_is_lapacks():
 def test_same_as_before_when_the_banded_solve_declines(monkeypatch, decline):
     """Where the tridiagonal normal matrix is (near) singular the reference solvers take
     over (forced here): the same numbers."""
-    from imunav import gpsvel as g
+    from imunav.gpsvel import _latency as g
     from test_gpsvel import _turning_drive
 
     imu, gps = _turning_drive(0.2, antenna_m=1.0, seed=7)

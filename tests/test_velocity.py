@@ -784,14 +784,15 @@ def test_gps_speed_at_cache_equals_fresh_and_hands_out_copies():
     """GPS speed at IMU stamps is cached per GPS record: the same values as a fresh
     computation, a copy each time, and other stamps (or another max gap) not confused."""
     from imunav import stationary as stn
+    from imunav.gpsvel import _velocity as gsp
     from imunav.sim import simulate
 
     run = simulate("driving", seed=4, duration_s=400.0)
     imu, gps = run.recording.imu, run.recording.gps
     t = imu.stamp_s
     assert t.size >= 10_000
-    stn._SPEED_AT_CACHE.clear()
-    fresh = stn._gps_speed_at(t, gps, 3.5)
+    gsp._SPEED_AT_CACHE.clear()
+    fresh = gsp._gps_speed_at(t, gps, 3.5)
     a = stn.gps_speed_at(t, gps)
     b = stn.gps_speed_at(t, gps)  # from the cache
     np.testing.assert_array_equal(a, fresh)
@@ -799,11 +800,11 @@ def test_gps_speed_at_cache_equals_fresh_and_hands_out_copies():
     a[:] = -1.0  # the caller's copy
     np.testing.assert_array_equal(stn.gps_speed_at(t, gps), fresh)
     t2 = t + 0.5  # other stamps, same length
-    np.testing.assert_array_equal(stn.gps_speed_at(t2, gps), stn._gps_speed_at(t2, gps, 3.5))
+    np.testing.assert_array_equal(stn.gps_speed_at(t2, gps), gsp._gps_speed_at(t2, gps, 3.5))
     np.testing.assert_array_equal(stn.gps_speed_at(t, gps, max_gap_s=0.5),
-                                  stn._gps_speed_at(t, gps, 0.5))
+                                  gsp._gps_speed_at(t, gps, 0.5))
     lagged = replace(gps, stamp_s=gps.stamp_s - 0.3)  # a new record: not served
-    np.testing.assert_array_equal(stn.gps_speed_at(t, lagged), stn._gps_speed_at(t, lagged, 3.5))
+    np.testing.assert_array_equal(stn.gps_speed_at(t, lagged), gsp._gps_speed_at(t, lagged, 3.5))
 
 
 def test_cached_centripetal_term_equals_fresh(sim_run):
@@ -834,6 +835,7 @@ def test_gps_speed_at_cache_keeps_one_stamps_array_per_record():
     import weakref
 
     from imunav import stationary as stn
+    from imunav.gpsvel import _velocity as gsp
     from imunav.sim import simulate
 
     run = simulate("driving", seed=4, duration_s=300.0)
@@ -842,13 +844,13 @@ def test_gps_speed_at_cache_keeps_one_stamps_array_per_record():
     refs = []
     for lag in (0.1, 0.2, 0.3):
         t = imu.stamp_s - lag
-        np.testing.assert_array_equal(stn.gps_speed_at(t, gps), stn._gps_speed_at(t, gps, 3.5))
+        np.testing.assert_array_equal(stn.gps_speed_at(t, gps), gsp._gps_speed_at(t, gps, 3.5))
         refs.append(weakref.ref(t))
         del t
     gc.collect()
     assert [r() is None for r in refs] == [True, True, False]
     t = refs[-1]()
-    np.testing.assert_array_equal(stn.gps_speed_at(t, gps), stn._gps_speed_at(t, gps, 3.5))
+    np.testing.assert_array_equal(stn.gps_speed_at(t, gps), gsp._gps_speed_at(t, gps, 3.5))
 
 
 def test_caches_do_not_pile_up_per_gps_record():

@@ -20,6 +20,7 @@ from ._arrays import kernel_array
 from ._memo import RecordMemo
 from ._stats import median as _median
 from .errors import InsufficientDataError
+from .gpsvel import _GPS_FIELDS, gps_speed_at
 from .model import GpsData, ImuData
 
 __all__ = [
@@ -185,65 +186,6 @@ def _drop_short_runs(mask: np.ndarray, stamp_s: np.ndarray, min_s: float) -> np.
     return out
 
 
-def gps_speed_at(stamp_s: np.ndarray, gps: GpsData, *, max_gap_s: float = 3.5) -> np.ndarray:
-    """GPS ground speed interpolated to ``stamp_s``, m/s (NaN outside or across gaps).
-
-    Uses the receiver's RMC/VTG speed where at least half of the fixes have it, otherwise
-    the speed from :func:`imunav.gpsvel.gps_velocity` (central differences on UTM). Runs
-    of three or more identical fixes (a puck's static hold while the car stands) count
-    as zero speed where the differences give none. For IMU-sized stamp arrays (>= 10,000)
-    the result is cached per GPS record (a copy is returned).
-    """
-    big = isinstance(stamp_s, np.ndarray) and stamp_s.ndim == 1 and stamp_s.size >= 10_000
-    if big:  # IMU stamps: asked for by the stop test, the pitch and the GPS coverage
-        # one entry per record and gap (the stamps are among the sources, so other
-        # stamps are not served): stamps asked for earlier are not kept alive
-        key = ("speed_at", float(max_gap_s))
-        src = (stamp_s, *(getattr(gps, f) for f in _GPS_FIELDS))
-        hit = _SPEED_AT_CACHE.get(gps, key, src)
-        if hit is not RecordMemo.MISSING:
-            return hit.copy()
-    out = _gps_speed_at(stamp_s, gps, max_gap_s)
-    if big:
-        _SPEED_AT_CACHE.put(gps, key, src, out.copy())
-    return out
-
-
-_SPEED_AT_CACHE = RecordMemo()
-"""GpsData -> {max gap: (stamps and GPS arrays, speed)}: GPS speed at the IMU stamps, for
-the three places of the velocity that ask for it (the latest stamps asked for only)."""
-
-
-def _gps_speed_at(stamp_s, gps: GpsData, max_gap_s: float) -> np.ndarray:
-    from .gpsvel import gps_velocity
-
-    tg = np.asarray(gps.stamp_s, float)
-    rmc = np.asarray(gps.speed_mps, float)
-    if tg.size and np.isfinite(rmc).mean() >= 0.5:
-        speed = rmc
-    else:
-        gv = gps_velocity(gps, max_gap_s=max_gap_s)
-        speed = gv.speed_mps.copy()
-        rep = gv.repeated
-        # i repeats i-1 and i+1 repeats i: the middle of a run of >= 3 identical fixes
-        held = np.zeros(rep.shape[0], bool)
-        if rep.shape[0] >= 3:
-            r2 = rep[1:-1] & rep[2:]
-            held[1:-1] = r2
-            held[:-2] |= r2
-            held[2:] |= r2
-        speed[held & ~np.isfinite(speed)] = 0.0
-    ok = np.isfinite(speed) & np.isfinite(tg)
-    out = np.full(np.shape(stamp_s), np.nan)
-    if ok.sum() < 2:
-        return out
-    tk, sk = tg[ok], speed[ok]
-    out = np.interp(stamp_s, tk, sk, left=np.nan, right=np.nan)
-    idx = np.clip(np.searchsorted(tk, stamp_s), 1, tk.size - 1)
-    out[(tk[idx] - tk[idx - 1]) > max_gap_s] = np.nan
-    return out
-
-
 _IMU_STILL_CACHE = RecordMemo()
 """ImuData -> {thresholds: (the arrays it was computed from, mask)}: the IMU-only part of
 :func:`detect_stationary` is computed once per recording (the velocity's lever-arm
@@ -310,11 +252,6 @@ def detect_stationary(
     mask = _detect_stationary(imu, t, gps if use_gps else None, s)
     _IMU_STILL_CACHE.put(imu, key, src, mask.copy())
     return mask
-
-
-_GPS_FIELDS = ("stamp_s", "utm_e_m", "utm_n_m", "speed_mps", "course_rad", "lat_deg",
-               "lon_deg")
-"""The GPS arrays the stop test reads (through :func:`gps_speed_at`)."""
 
 
 def _detect_stationary(imu: ImuData, t: np.ndarray, gps: GpsData | None,
