@@ -42,9 +42,10 @@ import numpy as np
 
 from .calibration import EARTH_FIELD_MAX_T, EARTH_FIELD_MIN_T, median_field_t
 from .errors import CalibrationError, ImunavError, StreamNotFoundError
-from .filters import unwrap
+from .heading import heading_error_vs_course
 from .model import ImuData, Recording
-from .units import GAUSS_PER_TESLA, wrap_rad
+from .units import GAUSS_PER_TESLA
+from .velocity import moving_mean_speed_mps
 
 __all__ = [
     "AnalyzeSettings",
@@ -427,32 +428,6 @@ def _need(mod_name: str, attr: str):
     return getattr(mod, attr)
 
 
-def heading_error_vs_course(stamp_s: np.ndarray, yaw_mag_rad: np.ndarray, gps_vel: Any,
-                            declination_rad: float, min_speed_mps: float
-                            ) -> tuple[np.ndarray, np.ndarray]:
-    """(GPS stamps, heading error in degrees) of a magnetic yaw series against the GPS
-    true course, at the fixes faster than ``min_speed_mps``.
-
-    ``gps_vel`` is anything with ``stamp_s``, ``speed_mps`` and ``course_rad`` arrays
-    (:class:`imunav.gpsvel.GpsVelocity`, or the heading stage's latency-corrected
-    :class:`imunav.heading.GpsCourse`). The yaw (N,) rad is unwrapped, interpolated to the
-    fix times, turned into true heading by adding the declination, and the difference is
-    wrapped to (-180, 180].
-    """
-    t = np.asarray(stamp_s, float)
-    y = np.asarray(yaw_mag_rad, float)
-    ok = np.isfinite(y)
-    tg = np.asarray(gps_vel.stamp_s, float)
-    if ok.sum() < 2 or tg.size == 0:
-        return np.empty(0), np.empty(0)
-    yu = unwrap(y[ok])
-    at = np.interp(tg, t[ok], yu, left=np.nan, right=np.nan)
-    use = (np.asarray(gps_vel.speed_mps) > min_speed_mps) & np.isfinite(gps_vel.course_rad)
-    use &= np.isfinite(at)
-    err = np.degrees(wrap_rad(at[use] + declination_rad - np.asarray(gps_vel.course_rad)[use]))
-    return tg[use], err
-
-
 def _stage_calibration(circles: Recording, settings: AnalyzeSettings, dname: str):
     fit = _need("calibration", "fit_calibration")
     cname = _source_name(circles, "the circles run")
@@ -502,14 +477,6 @@ def _stage_latency(driving: Recording, settings: AnalyzeSettings) -> tuple[Any, 
         f"{est.latency_s:+.2f} +/- {est.std_s:.2f} s estimated once from the GPS speed against "
         f"the forward acceleration and the GPS course against the gyro "
         f"(imunav.gpsvel.estimate_gps_latency)")
-
-
-def moving_mean_speed_mps(speed_mps: Any, *, moving_mps: float = 1.0) -> float:
-    """The mean speed this analysis reports everywhere: the mean of the GPS (or IMU) speed
-    over the samples faster than ``moving_mps`` (stops excluded), m/s; NaN if none."""
-    sp = np.asarray(speed_mps, float)
-    sp = sp[np.isfinite(sp) & (sp > moving_mps)]
-    return float(np.mean(sp)) if sp.size else float("nan")
 
 
 def _stage_heading(driving: Recording, calibration: Any, settings: AnalyzeSettings,

@@ -49,6 +49,7 @@ from .filters import (
     weighted_lowpass,
 )
 from .gpsvel import (
+    GpsVelocity,
     antenna_from_course,
     estimate_gps_latency,
     gps_velocity,
@@ -73,6 +74,7 @@ __all__ = [
     "gps_course",
     "interp_angle",
     "score_heading",
+    "heading_error_vs_course",
     "mounting_offset",
     "gps_latency",
     "estimate_headings",
@@ -894,6 +896,33 @@ def gps_latency(
     d = d[np.isfinite(d)]
     ref = np.arctan2(np.mean(np.sin(d)), np.mean(np.cos(d))) if d.size else 0.0
     return lag, float(np.degrees(np.std(wrap_rad(d - ref)))) if d.size else float("nan")
+
+
+def heading_error_vs_course(stamp_s: np.ndarray, yaw_mag_rad: np.ndarray,
+                            gps_vel: GpsCourse | GpsVelocity,
+                            declination_rad: float, min_speed_mps: float
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """(GPS stamps, heading error in degrees) of a magnetic yaw series against the GPS
+    true course, at the fixes faster than ``min_speed_mps``.
+
+    ``gps_vel`` is anything with ``stamp_s``, ``speed_mps`` and ``course_rad`` arrays
+    (:class:`imunav.gpsvel.GpsVelocity`, or the heading stage's latency-corrected
+    :class:`imunav.heading.GpsCourse`). The yaw (N,) rad is unwrapped, interpolated to the
+    fix times, turned into true heading by adding the declination, and the difference is
+    wrapped to (-180, 180].
+    """
+    t = np.asarray(stamp_s, float)
+    y = np.asarray(yaw_mag_rad, float)
+    ok = np.isfinite(y)
+    tg = np.asarray(gps_vel.stamp_s, float)
+    if ok.sum() < 2 or tg.size == 0:
+        return np.empty(0), np.empty(0)
+    yu = unwrap(y[ok])
+    at = np.interp(tg, t[ok], yu, left=np.nan, right=np.nan)
+    use = (np.asarray(gps_vel.speed_mps) > min_speed_mps) & np.isfinite(gps_vel.course_rad)
+    use &= np.isfinite(at)
+    err = np.degrees(wrap_rad(at[use] + declination_rad - np.asarray(gps_vel.course_rad)[use]))
+    return tg[use], err
 
 
 @dataclass(frozen=True)

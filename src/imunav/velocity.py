@@ -55,6 +55,7 @@ from .stationary import StationarySettings, detect_stationary, gps_speed_at, sta
 from .units import STANDARD_GRAVITY
 
 __all__ = [
+    "moving_mean_speed_mps",
     "VelocitySettings",
     "VelocityResult",
     "VelocityScore",
@@ -435,6 +436,14 @@ def _yaw_rate_squared(imu: ImuData, t: np.ndarray, dt: float) -> np.ndarray:
 
 _W2_CACHE = RecordMemo()
 """ImuData -> {dt: (source arrays, w^2)} for :func:`_yaw_rate_squared`."""
+
+
+def moving_mean_speed_mps(speed_mps: np.ndarray, *, moving_mps: float = 1.0) -> float:
+    """The mean speed this analysis reports everywhere: the mean of the GPS (or IMU) speed
+    over the samples faster than ``moving_mps`` (stops excluded), m/s; NaN if none."""
+    sp = np.asarray(speed_mps, float)
+    sp = sp[np.isfinite(sp) & (sp > moving_mps)]
+    return float(np.mean(sp)) if sp.size else float("nan")
 
 
 def score_vs_gps(

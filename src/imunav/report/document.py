@@ -177,7 +177,7 @@ def _fig3(a: Any, m: dict):
 
 
 def _heading_errors(a: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    from ..analyze import heading_error_vs_course
+    from ..heading import heading_error_vs_course
 
     h = a.heading
     out = {}

@@ -171,7 +171,7 @@ def _gps(a: Any) -> dict:
     out["loop_closure_m"] = float(np.hypot(g.utm_e_m[-1] - g.utm_e_m[0],
                                            g.utm_n_m[-1] - g.utm_n_m[0]))
     if gv is not None:
-        from ..analyze import moving_mean_speed_mps
+        from ..velocity import moving_mean_speed_mps
 
         sp = np.asarray(gv.speed_mps, float)
         # one definition of "mean speed" in the whole report (GPS and datasheet sections)
