@@ -18,6 +18,7 @@ from scipy import signal
 
 import imunav.filters as new_filters
 import imunav.heading as new
+from imunav._stats import median as stats_median
 from imunav.calibration import MagCalibration, fit_calibration, level_field, roll_pitch
 from imunav.errors import ImunavError, InsufficientDataError
 from imunav.filters import FilterKind
@@ -30,6 +31,9 @@ from imunav.heading import (
     HeadingSettings,
     gps_course,
 )
+from imunav.heading import _angles as heading_angles
+from imunav.heading import _kernels as heading_kernels
+from imunav.heading import _score as heading_score
 from imunav.model import GpsData, ImuData
 from imunav.units import wrap_rad
 
@@ -974,7 +978,7 @@ def test_pieces_equal_old_on_random_data():
     wrapped = wrap_rad(yaw)
     for a in (yaw, wrapped, wrapped[:2], np.array([np.nan, 1.0, 5.0, np.nan, -3.0])):
         np.testing.assert_array_equal(new_filters.unwrap(a), unwrap(a))
-        np.testing.assert_array_equal(new._unwrap(a), _unwrap(a))
+        np.testing.assert_array_equal(heading_angles._unwrap(a), _unwrap(a))
     x = rng.normal(size=n).cumsum()
     for w in (1, 2, 5, 400, n + 3):
         np.testing.assert_array_equal(new_filters.moving_average(x, w), moving_average(x, w))
@@ -1040,9 +1044,9 @@ def test_unwrap_wrap_and_moving_average_bit_for_bit_at_the_edges():
     ]
     for a in cases:
         _bits(new_filters.unwrap(a), np.unwrap(a), str(a[:4]))
-        _bits(new._wrap_about(a, 0.0) - 0.0, wrap_rad(a - 0.0) + 0.0)
-        _bits(new._wrap_about(a, 1.3), wrap_rad(a - 1.3) + 1.3)
-        d, sums = new._wrapped_difference(a, a[::-1])
+        _bits(heading_angles._wrap_about(a, 0.0) - 0.0, wrap_rad(a - 0.0) + 0.0)
+        _bits(heading_angles._wrap_about(a, 1.3), wrap_rad(a - 1.3) + 1.3)
+        d, sums = heading_angles._wrapped_difference(a, a[::-1])
         _bits(d, wrap_rad(a - a[::-1]))
         ok = np.isfinite(d)
         assert sums[2] == ok.sum()
@@ -1089,7 +1093,7 @@ def test_gradient_trapezoid_and_block_stats_bit_for_bit():
     f = rng.normal(size=n).cumsum()
     with np.errstate(all="ignore"):
         for tt in (t_uniform, t, t_dup, t_back, t[:3]):
-            _bits(new._gradient(f[: tt.shape[0]], tt), np.gradient(f[: tt.shape[0]], tt))
+            _bits(heading_angles._gradient(f[: tt.shape[0]], tt), np.gradient(f[: tt.shape[0]], tt))
     gz = rng.normal(0, 0.1, n)
     gz[[0, 50, 51, n - 1]] = np.nan
     t_gap = t.copy()
@@ -1100,10 +1104,10 @@ def test_gradient_trapezoid_and_block_stats_bit_for_bit():
     x = rng.normal(0, 0.01, (n, 3))
     x[5, 1] = np.nan
     x[400:500, 2] = np.nan  # a whole block
-    mean, std = new._block_stats_kernel(np.ascontiguousarray(x[:3000]), 100, 30,
+    mean, std = heading_kernels._block_stats_kernel(np.ascontiguousarray(x[:3000]), 100, 30,
                                         np.empty(0, bool))
     some = np.arange(30) % 3 == 0
-    m_some, s_some = new._block_stats_kernel(np.ascontiguousarray(x[:3000]), 100, 30, some)
+    m_some, s_some = heading_kernels._block_stats_kernel(np.ascontiguousarray(x[:3000]), 100, 30, some)
     np.testing.assert_array_equal(m_some[some], mean[some])
     np.testing.assert_array_equal(s_some[some], std[some])
     assert np.isnan(s_some[~some]).all()
@@ -1167,13 +1171,13 @@ def test_shared_interpolation_equals_interp_angle():
     jumpy[2000:2300] += 2 * np.pi
     holes = smooth.copy()
     holes[[7, 8, 2500]] = np.nan
-    at = new._AngleAt(t, ts)
+    at = heading_score._AngleAt(t, ts)
     for y in (smooth, jumpy, wrap_rad(smooth), holes, smooth * 1e3):
         for add in (0.0, -0.24):
             _bits(at(y, add), interp_angle(ts, t, y + add))
     shuffled = t.copy()
     shuffled[[10, 11]] = shuffled[[11, 10]]
-    _bits(new._AngleAt(shuffled, ts)(smooth), interp_angle(ts, shuffled, smooth))
+    _bits(heading_score._AngleAt(shuffled, ts)(smooth), interp_angle(ts, shuffled, smooth))
 
 
 def test_median_equals_numpy():
@@ -1184,7 +1188,7 @@ def test_median_equals_numpy():
              np.sort(rng.normal(size=200_000)), np.sort(rng.normal(size=200_000))[::-1],
              0.005 + rng.normal(0, 1e-4, 123_457), rng.normal(size=999)]
     for x in cases:
-        assert new._median(x.copy()) == np.median(x)
+        assert stats_median(x.copy()) == np.median(x)
 
 
 def test_wrap_bit_for_bit_on_large_and_adversarial_values():
@@ -1205,7 +1209,7 @@ def test_wrap_bit_for_bit_on_large_and_adversarial_values():
     with np.errstate(invalid="ignore"):
         for ref in (0.0, 1.3, -2.9):
             want = wrap_rad(x - ref) + ref if ref else wrap_rad(x)
-            got = new._wrap_about(x, ref) if ref else new._wrapped_difference(
+            got = heading_angles._wrap_about(x, ref) if ref else heading_angles._wrapped_difference(
                 x, np.zeros_like(x))[0]
             fin = np.isfinite(want)
             _bits(got[fin], want[fin], str(ref))
