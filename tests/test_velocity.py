@@ -581,7 +581,7 @@ def test_gps_ls_past_the_last_fix_does_not_reverse():
 def test_tall_least_squares_equals_svd_lstsq():
     """The normal-equation solver of the dynamics check equals numpy's SVD least squares
     on random tall systems (and falls back to it on a rank-deficient one)."""
-    from imunav.velocity import _lstsq_tall
+    from imunav.velocity._dynamics import _lstsq_tall
 
     rng = np.random.default_rng(3)
     for ncol in (2, 3):
@@ -624,7 +624,7 @@ def test_cached_stops_and_dynamics_equal_fresh_computation():
     assert np.array_equal(stn.detect_stationary(other), expect)
     v = np.asarray(run.truth.speed_mps, float)
     d1 = vel.dynamics_check(imu, v)
-    vel._DYN_IMU_CACHE.clear()
+    vel._dynamics._DYN_IMU_CACHE.clear()
     d2 = vel.dynamics_check(imu, v)
     assert d1.x_c_m == d2.x_c_m and np.array_equal(d1.ay_obs_mps2, d2.ay_obs_mps2)
     d1.yaw_rate_rps[:] = 0.0  # results own their arrays
@@ -736,7 +736,7 @@ def test_lever_arm_iteration_reaches_the_fixed_point(sim_run):
 @given(st.lists(st.booleans(), min_size=1, max_size=300), st.integers(0, 60))
 def test_gap_dilation_equals_the_convolution(mask, half):
     """The O(N) dilation of the GPS-gap mask equals the convolution it replaced."""
-    from imunav.velocity import _dilate
+    from imunav.velocity._pitch import _dilate
 
     m = np.array(mask)
     width = 2 * half + 1
@@ -750,7 +750,7 @@ def test_normal_equation_solver_equals_svd_least_squares():
     """The Cholesky solve of the gps_ls normal equations equals numpy's SVD least squares
     on well-posed systems, and gives the SVD's minimum-norm answer on a singular one (a
     knot with no observation and no penalty row)."""
-    from imunav.velocity import _solve_normal
+    from imunav.velocity._bias import _solve_normal
 
     rng = np.random.default_rng(5)
     for k in (3, 40, 400):
@@ -773,7 +773,7 @@ def test_normal_equation_solver_equals_svd_least_squares():
 def test_count_of_edges_equals_searchsorted(ts, edges, sort_t):
     """The cumulative-count binning equals np.searchsorted(edges, t, 'right'), sorted
     stamps or not, with ties on the edges."""
-    from imunav.velocity import _count_le
+    from imunav.velocity._bias import _count_le
 
     e = np.sort(np.array(edges + ts[:2]))  # some edges exactly on samples
     t = np.sort(np.array(ts)) if sort_t else np.array(ts)
@@ -813,7 +813,7 @@ def test_cached_centripetal_term_equals_fresh(sim_run):
     from imunav import velocity as vel
 
     imu = sim_run.recording.imu
-    vel._W2_CACHE.clear()
+    vel._acceleration._W2_CACHE.clear()
     fresh = vel.forward_acceleration(imu, np.zeros(len(imu)), lever_arm_m=1.2)
     again = vel.forward_acceleration(imu, np.zeros(len(imu)), lever_arm_m=1.2)
     np.testing.assert_array_equal(fresh, again)
@@ -821,7 +821,7 @@ def test_cached_centripetal_term_equals_fresh(sim_run):
     gyro[:, 2] *= 2.0
     other = replace(imu, gyro_b=gyro)
     got = vel.forward_acceleration(other, np.zeros(len(imu)), lever_arm_m=1.2)
-    vel._W2_CACHE.clear()
+    vel._acceleration._W2_CACHE.clear()
     np.testing.assert_array_equal(got, vel.forward_acceleration(other, np.zeros(len(imu)),
                                                                 lever_arm_m=1.2))
     assert not np.array_equal(got, fresh)
@@ -869,7 +869,7 @@ def test_caches_do_not_pile_up_per_gps_record():
     imu, gps = run.recording.imu, run.recording.gps
 
     def entries() -> tuple[int, int]:
-        return (len(vel._PITCH_REF_CACHE._by_owner.get(imu, {})),
+        return (len(vel._pitch._PITCH_REF_CACHE._by_owner.get(imu, {})),
                 len(stn._IMU_STILL_CACHE._by_owner.get(imu, {})))
 
     first = forward_velocity(imu, gps)

@@ -1,0 +1,242 @@
+"""The forward velocity of a drive (:func:`forward_velocity`): the shared preparation and the chosen bias method."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.integrate import cumulative_trapezoid
+
+from ..errors import InsufficientDataError
+from ..gpsvel import estimate_gps_latency
+from ..model import GpsData, ImuData
+from ..stationary import detect_stationary, gps_speed_at, stationary_periods
+from ..units import STANDARD_GRAVITY
+from ._acceleration import _yaw_rate_squared
+from ._bias import (
+    _bias_gps_ls,
+    _bias_interp,
+    _bias_lab,
+    _close_segments,
+    _hold_outside_gps,
+    _integrate_with_resets,
+)
+from ._pitch import _gps_pitch_reference, _PitchModel
+from ._score import score_vs_gps
+from ._settings import VelocityResult, VelocitySettings
+from ._signals import _fill_nan, _median_dt
+
+__all__ = ["forward_velocity"]
+
+
+def forward_velocity(
+    imu: ImuData,
+    gps: GpsData | None = None,
+    settings: VelocitySettings | None = None,
+) -> VelocityResult:
+    """Forward velocity at every IMU sample, adjusted to remove bias and gravity leak.
+
+    Raises :class:`InsufficientDataError` with fewer than 10 IMU samples. Warns (and
+    records the warning in the result) and falls back when a method cannot run: no stop
+    for 'lab'/'interp' (gps_ls with GPS, else no bias removal), no usable GPS for
+    'gps_ls' (interp), a recording shorter than ``min_duration_s``.
+    """
+    s = settings or VelocitySettings()
+    return _prepare(imu, gps, s).solve(s.lever_arm_m)
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """Everything :func:`forward_velocity` computes that does not depend on the lever arm
+    (the GPS lag, GPS speed, stops, the method and pitch source, the pitch's own parts):
+    :func:`forward_velocity_with_lever_arm` computes it once and only :meth:`solve` runs
+    again for each new x_c."""
+
+    s: VelocitySettings
+    t: np.ndarray
+    dt: float
+    ax: np.ndarray
+    """(N,) acc_x, NaN filled, m/s^2."""
+    w2: np.ndarray | None
+    """(N,) squared yaw rate (gyro z low-passed at 2 Hz), (rad/s)^2, or None."""
+    still: np.ndarray
+    starts: np.ndarray
+    stops: np.ndarray
+    tg: np.ndarray
+    sg: np.ndarray
+    method: str
+    pitch: _PitchModel
+    v_raw: np.ndarray
+    lag: float
+    lag_std: float
+    notes: tuple[str, ...]
+
+    def solve(self, lever_arm_m: float) -> VelocityResult:
+        s, t, still, tg, sg = self.s, self.t, self.still, self.tg, self.sg
+        n = t.shape[0]
+        notes = list(self.notes)
+        ax = self.ax
+        if lever_arm_m and self.w2 is not None:
+            ax = ax + self.w2 * lever_arm_m
+        pitch = self.pitch.pitch(t, ax, self.dt)
+        # = forward_acceleration(imu, pitch, lever_arm_m=lever_arm_m)
+        a = self.ax - STANDARD_GRAVITY * np.sin(pitch)
+        if lever_arm_m and self.w2 is not None:
+            a = a + self.w2 * lever_arm_m
+        method = self.method
+        scale = 1.0
+        if method == "gps_ls":
+            bias, scale, v = _bias_gps_ls(t, a, still, tg, sg, s, self.dt)
+            if s.zero_at_stops:
+                v[still] = 0.0
+            # outside the GPS coverage nothing pins the fitted bias (on the Ruggles drive
+            # the velocity went to -2.4 m/s in the 8 s after the last fix): hold it, use
+            # the stops
+            before, after = _hold_outside_gps(t, a, still, v, bias, scale, tg, sg,
+                                              s.close_segments)
+            for dur, where in ((before, "before the first"), (after, "after the last")):
+                if dur > 1.0:
+                    notes.append(
+                        f"{dur:.1f} s of IMU data {where} GPS speed fix: the velocity there "
+                        "is integrated with the bias held from the GPS-covered part and "
+                        "restarted at the stops (not fitted to GPS)")
+        else:
+            if method == "lab":
+                bias = _bias_lab(t, a, still, self.starts, self.stops)
+            elif method == "interp":
+                bias = _bias_interp(t, a, still, self.starts, self.stops)
+                if s.close_segments:
+                    bias = _close_segments(t, a - bias, still, bias)
+            else:
+                bias = np.zeros(n)
+            v = _integrate_with_resets(t, a - bias, still, s.zero_at_stops)
+        if s.clamp_nonnegative:
+            v = np.maximum(v, 0.0)
+
+        for msg in notes:
+            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        return VelocityResult(
+            stamp_s=t,
+            v_raw_mps=self.v_raw,
+            v_mps=v,
+            acc_forward_mps2=a,
+            pitch_rad=pitch,
+            stationary=still,
+            bias_mps2=bias,
+            method=method,
+            pitch_source=self.pitch.source,
+            scale=scale,
+            n_stops=int(self.starts.size),
+            gps_stamp_s=tg,
+            gps_speed_mps=sg,
+            score=score_vs_gps(t, v, tg, sg),
+            score_raw=score_vs_gps(t, self.v_raw, tg, sg),
+            gps_lag_s=self.lag,
+            gps_lag_std_s=self.lag_std,
+            warnings=tuple(notes),
+        )
+
+
+def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepared:
+    """The lever-arm-independent part of :func:`forward_velocity` (see :class:`_Prepared`)."""
+    t = np.asarray(imu.stamp_s, float)
+    n = t.shape[0]
+    if n < 10:
+        raise InsufficientDataError(
+            f"forward velocity needs at least 10 IMU samples, got {n}; record longer"
+        )
+    notes: list[str] = []
+    if t[-1] - t[0] < s.min_duration_s:
+        notes.append(
+            f"the IMU recording is only {t[-1] - t[0]:.1f} s long (< {s.min_duration_s:.0f} s): "
+            "too short to judge the velocity drift"
+        )
+    dts = np.diff(t)
+    gaps = dts > 1.0
+    if gaps.any():
+        notes.append(
+            f"{int(gaps.sum())} IMU gaps longer than 1 s (longest {dts.max():.1f} s): the "
+            "acceleration is interpolated across them, the velocity there is a guess"
+        )
+    bad_acc = int((~np.isfinite(imu.acc_b[:, 0])).sum())
+    if bad_acc:
+        notes.append(f"{bad_acc} IMU samples without acc_x were interpolated")
+    dt = _median_dt(t)
+    ax, _ = _fill_nan(t, np.asarray(imu.acc_b[:, 0], float))
+
+    lag = 0.0
+    lag_std = float("nan")
+    if gps is not None and len(gps) >= 2:
+        if s.gps_lag_s is None:
+            # the shared estimate (speed and course signals), as the heading module's;
+            # raw acc_x: the slowly varying bias and gravity leak drop out with the mean
+            est = estimate_gps_latency(imu, gps, acc_forward_mps2=ax - 0.0,
+                                       max_lag_s=s.max_lag_s, max_gap_s=s.gps_max_gap_s)
+            lag, lag_std = est.latency_s, est.std_s
+            notes.extend(est.notes)
+        else:
+            lag = float(s.gps_lag_s)
+        if lag != 0.0:
+            gps = replace(gps, stamp_s=np.asarray(gps.stamp_s, float) - lag)
+
+    # GPS speed at the fixes (RMC speed when recorded, else from the UTM track)
+    tg = np.zeros(0)
+    sg = np.zeros(0)
+    if gps is not None and len(gps) >= 2:
+        tg = np.asarray(gps.stamp_s, float)
+        sg = gps_speed_at(tg, gps, max_gap_s=s.gps_max_gap_s)
+        if np.isfinite(sg).sum() < 3:
+            notes.append(f"GPS has only {int(np.isfinite(sg).sum())} usable speed values")
+    have_gps = bool((np.isfinite(sg) & (tg >= t[0]) & (tg <= t[-1])).sum() >= 3)
+
+    still = detect_stationary(imu, gps=gps, settings=s.stationary)
+    starts, stops = stationary_periods(still)
+
+    method = s.method
+    if method == "auto":
+        method = "gps_ls" if have_gps else "interp"
+    if method == "gps_ls" and not have_gps:
+        notes.append("no usable GPS speed for method 'gps_ls'; fell back to 'interp'")
+        method = "interp"
+    if method in ("lab", "interp") and starts.size == 0:
+        if have_gps:
+            notes.append(
+                f"no stationary period found for method '{method}'; fell back to 'gps_ls'"
+            )
+            method = "gps_ls"
+        else:
+            notes.append(
+                f"no stationary period found for method '{method}' and no GPS: the bias "
+                "cannot be estimated and was not removed (record a stop of a few seconds)"
+            )
+            method = "none"
+
+    psource = s.pitch_source
+    if psource == "auto":
+        # GPS-aided pitch only where the method uses GPS anyway; lab/interp stay IMU-only
+        # (not with a fitted scale: the GPS-aided pitch would absorb part of a scale error;
+        # nor with GPS gaps: around them it did worse than none, 3.0 against 1.0 m/s on
+        # the Ruggles drive with every other 20 s of GPS removed)
+        psource = "none"
+        if method == "gps_ls" and not s.gps_fit_scale:
+            # coverage inside the GPS span (an IMU that starts earlier is not a gap)
+            inside = (t >= tg[0]) & (t <= tg[-1])
+            sp_t = gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s)[inside]
+            cover = float(np.isfinite(sp_t).mean()) if sp_t.size else 0.0
+            whole = _gps_pitch_reference(imu, gps, dt)[0] if cover > 0.97 else 0.0
+            if cover > 0.97 and whole >= 0.2:
+                psource = "gps"
+            elif cover > 0.97:  # a short GPS span in a long IMU run (a few fixes)
+                notes.append(f"GPS speed covers only {100 * whole:.0f} % of the IMU "
+                             "recording: no GPS-aided pitch (pitch source 'none')")
+            else:
+                notes.append(f"GPS speed covers only {100 * cover:.0f} % of the drive: no "
+                             "GPS-aided pitch (pitch source 'none')")
+    pitch = _PitchModel.build(imu, psource, gps, still, s.pitch_tau_s, t, dt)
+    return _Prepared(
+        s=s, t=t, dt=dt, ax=ax, w2=_yaw_rate_squared(imu, t, dt), still=still,
+        starts=starts, stops=stops, tg=tg, sg=sg, method=method, pitch=pitch,
+        v_raw=cumulative_trapezoid(ax, t, initial=0.0), lag=lag, lag_std=lag_std,
+        notes=tuple(notes),
+    )
