@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from .._memo import RecordMemo
+from .._signals import _fill_nan, _lowpass, _median_dt
 from ..model import ImuData
 from ..units import STANDARD_GRAVITY
-from ._signals import _fill_nan, _lowpass, _median_dt
 
 __all__ = ["forward_acceleration"]
 

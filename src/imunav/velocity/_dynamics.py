@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._memo import RecordMemo
+from .._signals import _fill_nan, _lowpass, _median_dt
 from ..errors import InsufficientDataError
 from ..model import ImuData
-from ._signals import _fill_nan, _lowpass, _median_dt
 
 __all__ = ["DynamicsSettings", "DynamicsResult", "dynamics_check"]
 

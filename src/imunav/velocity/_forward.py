@@ -8,6 +8,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
+from .._signals import _fill_nan, _median_dt
 from ..errors import InsufficientDataError
 from ..gpsvel import estimate_gps_latency
 from ..model import GpsData, ImuData
@@ -25,7 +26,6 @@ from ._bias import (
 from ._pitch import _gps_pitch_reference, _PitchModel
 from ._score import score_vs_gps
 from ._settings import VelocityResult, VelocitySettings
-from ._signals import _fill_nan, _median_dt
 
 __all__ = ["forward_velocity"]
 

@@ -8,13 +8,13 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from .._memo import RecordMemo
+from .._signals import _fill_nan, _lowpass, _median_dt
 from ..errors import InsufficientDataError
 from ..model import GpsData, ImuData
 from ..stationary import gps_speed_at, stationary_periods
 from ._acceleration import forward_acceleration
 from ._bias import _period_means
 from ._settings import PitchSource
-from ._signals import _fill_nan, _lowpass, _median_dt
 
 __all__ = ["pitch_from_imu"]
 

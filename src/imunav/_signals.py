@@ -1,11 +1,12 @@
-"""Small signal helpers of the velocity stages: the nominal step, a zero-phase low-pass, NaN filling."""
+"""Small signal helpers shared by the prepared drive and the velocity stages: the nominal
+step, a zero-phase low-pass, NaN filling."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
-from .._stats import median as _median
+from ._stats import median as _median
 
 
 def _median_dt(t: np.ndarray) -> float:
