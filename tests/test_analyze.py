@@ -284,25 +284,27 @@ def test_cli_error_is_one_line(tmp_path, capsys):
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "nope.bag" in err
 
 
-def test_missing_stage_is_reported_not_faked(runs, tmp_path, monkeypatch):
+def test_failed_and_missing_stages_are_reported_not_faked(runs, tmp_path, monkeypatch):
+    """A stage that raises is 'failed' with the error and the others still run; a stage
+    without a result (here: marked 'missing', as a result of another version says) gets
+    the report's box instead of a figure, and its CSV and metrics are absent."""
+    from dataclasses import replace
+
     import imunav.analyze as an
-
-    real = an._module
-
-    def fake(name):
-        return None if name == "deadreckon" else real(name)
 
     def broken(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(an, "_module", fake)
     monkeypatch.setattr(an, "_stage_noise", broken)
     c, d = runs
     a = analyze(c.recording, d.recording, AnalyzeSettings(run_ahrs=False))
-    assert a.stage("deadreckon").state == "missing"
     assert a.stage("noise").state == "failed" and "internal error RuntimeError: boom" in (
         a.stage("noise").message)
     assert a.stage("velocity").state == "ok"  # the other stages still ran
+    assert a.stage("deadreckon").state == "ok" and a.trajectory is not None
+    stages = tuple(an.StageStatus("deadreckon", "missing", "not in this version")
+                   if st.key == "deadreckon" else st for st in a.stages)
+    a = replace(a, stages=stages, deadreckon=None, trajectory=None)
     files = write_outputs(a, tmp_path, figures=False)
     html = files.report_html.read_text()
     assert 'data-missing="fig6_trajectory"' in html and "deadreckon stage was missing" in html
@@ -311,6 +313,20 @@ def test_missing_stage_is_reported_not_faked(runs, tmp_path, monkeypatch):
     assert m["stages"]["deadreckon"]["state"] == "missing"
     assert m["dead_reckoning"] == {} and m["datasheet"] == {}
     assert "Stage noise failed" in html
+
+
+def test_a_stage_that_cannot_run_says_why(runs):
+    """Without GPS the GPS stage is skipped with the reason and the prepared drive still
+    feeds the velocity (IMU-only stops); the dead reckoning runs without a comparison."""
+    from dataclasses import replace
+
+    c, d = runs
+    driving = replace(d.recording, gps=None)
+    a = analyze(c.recording, driving, AnalyzeSettings(run_ahrs=False))
+    assert a.stage("gps").state == "skipped" and "no GPS" in a.stage("gps").message
+    assert a.stage("velocity").state == "ok" and a.velocity is not None
+    assert a.deadreckon is None and a.trajectory is not None
+    assert a.gps_latency_s == 0.0 and a.gps_latency_source == "no GPS"
 
 
 # --------------------------------------------------------------------------- real data

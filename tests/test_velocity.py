@@ -595,42 +595,6 @@ def test_tall_least_squares_equals_svd_lstsq():
     np.testing.assert_allclose(_lstsq_tall(a, b), np.linalg.lstsq(a, b, rcond=None)[0])
 
 
-def test_cached_stops_and_dynamics_equal_fresh_computation():
-    """detect_stationary's and dynamics_check's per-recording caches give what a fresh
-    computation gives, and a new recording (new arrays) is not served from the cache."""
-    from dataclasses import replace as dc_replace
-
-    from imunav import stationary as stn
-    from imunav import velocity as vel
-    from imunav.sim import simulate
-
-    run = simulate("driving", seed=4, duration_s=300.0)
-    imu, gps = run.recording.imu, run.recording.gps
-    first = stn.detect_stationary(imu, gps=gps)
-    stn._IMU_STILL_CACHE.clear()
-    assert np.array_equal(first, stn.detect_stationary(imu, gps=gps))
-    assert np.array_equal(stn.detect_stationary(imu, gps=gps), first)  # from the cache
-    first[:] = True  # the caller's copy: the cache is not touched
-    stn._IMU_STILL_CACHE.clear()
-    fresh = stn.detect_stationary(imu, gps=gps)
-    assert np.array_equal(stn.detect_stationary(imu, gps=gps), fresh)
-    acc = imu.acc_b.copy()
-    acc[:, 0] += np.random.default_rng(0).normal(0.0, 1.0, acc.shape[0])
-    other = dc_replace(imu, acc_b=acc)
-    stn._IMU_STILL_CACHE.clear()
-    expect = stn.detect_stationary(other)
-    stn._IMU_STILL_CACHE.clear()
-    stn.detect_stationary(imu)
-    assert np.array_equal(stn.detect_stationary(other), expect)
-    v = np.asarray(run.truth.speed_mps, float)
-    d1 = vel.dynamics_check(imu, v)
-    vel._dynamics._DYN_IMU_CACHE.clear()
-    d2 = vel.dynamics_check(imu, v)
-    assert d1.x_c_m == d2.x_c_m and np.array_equal(d1.ay_obs_mps2, d2.ay_obs_mps2)
-    d1.yaw_rate_rps[:] = 0.0  # results own their arrays
-    assert np.array_equal(vel.dynamics_check(imu, v).yaw_rate_rps, d2.yaw_rate_rps)
-
-
 def test_moving_std_kernel_equals_the_cumulative_sum_version():
     """The compiled moving standard deviation equals the array (cumulative-sum) version on
     random data with NaN samples and gaps, for odd, even and long windows."""
@@ -736,7 +700,7 @@ def test_lever_arm_iteration_reaches_the_fixed_point(sim_run):
 @given(st.lists(st.booleans(), min_size=1, max_size=300), st.integers(0, 60))
 def test_gap_dilation_equals_the_convolution(mask, half):
     """The O(N) dilation of the GPS-gap mask equals the convolution it replaced."""
-    from imunav.velocity._pitch import _dilate
+    from imunav.prepare import _dilate
 
     m = np.array(mask)
     width = 2 * half + 1
@@ -778,112 +742,6 @@ def test_count_of_edges_equals_searchsorted(ts, edges, sort_t):
     e = np.sort(np.array(edges + ts[:2]))  # some edges exactly on samples
     t = np.sort(np.array(ts)) if sort_t else np.array(ts)
     assert np.array_equal(_count_le(e, t), np.searchsorted(e, t, side="right"))
-
-
-def test_gps_speed_at_cache_equals_fresh_and_hands_out_copies():
-    """GPS speed at IMU stamps is cached per GPS record: the same values as a fresh
-    computation, a copy each time, and other stamps (or another max gap) not confused."""
-    from imunav import stationary as stn
-    from imunav.gpsvel import _velocity as gsp
-    from imunav.sim import simulate
-
-    run = simulate("driving", seed=4, duration_s=400.0)
-    imu, gps = run.recording.imu, run.recording.gps
-    t = imu.stamp_s
-    assert t.size >= 10_000
-    gsp._SPEED_AT_CACHE.clear()
-    fresh = gsp._gps_speed_at(t, gps, 3.5)
-    a = stn.gps_speed_at(t, gps)
-    b = stn.gps_speed_at(t, gps)  # from the cache
-    np.testing.assert_array_equal(a, fresh)
-    np.testing.assert_array_equal(b, fresh)
-    a[:] = -1.0  # the caller's copy
-    np.testing.assert_array_equal(stn.gps_speed_at(t, gps), fresh)
-    t2 = t + 0.5  # other stamps, same length
-    np.testing.assert_array_equal(stn.gps_speed_at(t2, gps), gsp._gps_speed_at(t2, gps, 3.5))
-    np.testing.assert_array_equal(stn.gps_speed_at(t, gps, max_gap_s=0.5),
-                                  gsp._gps_speed_at(t, gps, 0.5))
-    lagged = replace(gps, stamp_s=gps.stamp_s - 0.3)  # a new record: not served
-    np.testing.assert_array_equal(stn.gps_speed_at(t, lagged), gsp._gps_speed_at(t, lagged, 3.5))
-
-
-def test_cached_centripetal_term_equals_fresh(sim_run):
-    """forward_acceleration with a lever arm: the cached w^2 gives what a fresh
-    computation gives, and another gyro record is not served from the cache."""
-    from imunav import velocity as vel
-
-    imu = sim_run.recording.imu
-    vel._acceleration._W2_CACHE.clear()
-    fresh = vel.forward_acceleration(imu, np.zeros(len(imu)), lever_arm_m=1.2)
-    again = vel.forward_acceleration(imu, np.zeros(len(imu)), lever_arm_m=1.2)
-    np.testing.assert_array_equal(fresh, again)
-    gyro = imu.gyro_b.copy()
-    gyro[:, 2] *= 2.0
-    other = replace(imu, gyro_b=gyro)
-    got = vel.forward_acceleration(other, np.zeros(len(imu)), lever_arm_m=1.2)
-    vel._acceleration._W2_CACHE.clear()
-    np.testing.assert_array_equal(got, vel.forward_acceleration(other, np.zeros(len(imu)),
-                                                                lever_arm_m=1.2))
-    assert not np.array_equal(got, fresh)
-
-
-def test_gps_speed_at_cache_keeps_one_stamps_array_per_record():
-    """The cache holds the stamps it was computed for: asked for with ever new stamp
-    arrays (a loop over lags), it keeps the latest only instead of every one (16 bytes a
-    sample each, alive as long as the GPS record)."""
-    import gc
-    import weakref
-
-    from imunav import stationary as stn
-    from imunav.gpsvel import _velocity as gsp
-    from imunav.sim import simulate
-
-    run = simulate("driving", seed=4, duration_s=300.0)
-    imu, gps = run.recording.imu, run.recording.gps
-    assert imu.stamp_s.size >= 10_000
-    refs = []
-    for lag in (0.1, 0.2, 0.3):
-        t = imu.stamp_s - lag
-        np.testing.assert_array_equal(stn.gps_speed_at(t, gps), gsp._gps_speed_at(t, gps, 3.5))
-        refs.append(weakref.ref(t))
-        del t
-    gc.collect()
-    assert [r() is None for r in refs] == [True, True, False]
-    t = refs[-1]()
-    np.testing.assert_array_equal(stn.gps_speed_at(t, gps), gsp._gps_speed_at(t, gps, 3.5))
-
-
-def test_caches_do_not_pile_up_per_gps_record():
-    """The stop mask and the GPS pitch reference are cached per IMU record; the GPS record
-    is among their sources, not their keys: velocity after velocity (each with its own
-    lag-shifted GPS copy) replaces the entries instead of keeping every GPS copy and
-    its N-sample arrays alive as long as the IMU record."""
-    import gc
-    import weakref
-
-    from imunav import stationary as stn
-    from imunav import velocity as vel
-    from imunav.sim import simulate
-
-    run = simulate("driving", seed=4, duration_s=300.0)
-    imu, gps = run.recording.imu, run.recording.gps
-
-    def entries() -> tuple[int, int]:
-        return (len(vel._pitch._PITCH_REF_CACHE._by_owner.get(imu, {})),
-                len(stn._IMU_STILL_CACHE._by_owner.get(imu, {})))
-
-    first = forward_velocity(imu, gps)
-    once = entries()
-    copies = [replace(gps, stamp_s=gps.stamp_s + 0.01 * k) for k in range(3)]
-    refs = [weakref.ref(g) for g in copies]
-    for g in copies:
-        forward_velocity(imu, g)
-    del g, copies
-    again = forward_velocity(imu, gps)
-    gc.collect()
-    assert entries() == once
-    assert all(r() is None for r in refs)
-    np.testing.assert_array_equal(again.v_mps, first.v_mps)
 
 
 def test_a_few_gps_fixes_in_a_long_drive_fall_back_to_no_pitch():

@@ -29,23 +29,45 @@ comparisons add the declination to the magnetic estimates.
 
 from __future__ import annotations
 
-import importlib
+import contextlib
 import math
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-from .calibration import EARTH_FIELD_MAX_T, EARTH_FIELD_MIN_T, median_field_t
+from . import sim
+from .ahrs import madgwick, mahony
+from .calibration import (
+    EARTH_FIELD_MAX_T,
+    EARTH_FIELD_MIN_T,
+    MagCalibration,
+    fit_calibration,
+    median_field_t,
+)
+from .deadreckon import DeadReckoningResult, DeadReckonSettings, compare_with_gps, dead_reckon
 from .errors import CalibrationError, ImunavError, StreamNotFoundError
-from .heading import heading_error_vs_course
+from .gpsvel import GpsLatency, GpsVelocity
+from .heading import HeadingResult, HeadingSettings, estimate_headings, heading_error_vs_course
+from .io import ImportOptions, load
+from .magmodel import earth_field
 from .model import ImuData, Recording
+from .noise import ImuNoise, NavigationBudget, datasheet_noise, navigation_budget
+from .prepare import PreparedDrive, PrepareSettings, prepare_recording
 from .units import GAUSS_PER_TESLA
-from .velocity import moving_mean_speed_mps
+from .velocity import (
+    DynamicsResult,
+    VelocityResult,
+    VelocitySettings,
+    forward_acceleration,
+    forward_velocity_with_lever_arm,
+    moving_mean_speed_mps,
+)
 
 __all__ = [
     "AnalyzeSettings",
@@ -56,6 +78,7 @@ __all__ = [
     "AhrsHeading",
     "OutputFiles",
     "STAGES",
+    "StageSkipped",
     "moving_mean_speed_mps",
     "imu_only_forward_acceleration",
     "deadreckon_heading_true",
@@ -104,11 +127,12 @@ class AnalyzeSettings:
     """Magnetometer calibration model, see :func:`imunav.calibration.fit_calibration`."""
     min_coverage_deg: float = 300.0
     """Heading coverage the circles must reach, degrees."""
-    heading: Any = None
+    heading: HeadingSettings | None = None
     """Settings of :func:`imunav.heading.estimate_headings` (None: its defaults)."""
-    velocity: Any = None
-    """:class:`imunav.velocity.VelocitySettings` (None: its defaults)."""
-    deadreckon: Any = None
+    velocity: VelocitySettings | None = None
+    """:class:`imunav.velocity.VelocitySettings` (None: its defaults); its stop settings
+    are also the prepared drive's (:mod:`imunav.prepare`)."""
+    deadreckon: DeadReckonSettings | None = None
     """Settings of the dead reckoning (None: its defaults)."""
     run_ahrs: bool = True
     """Also run Madgwick and Mahony on the calibrated field and score them."""
@@ -120,7 +144,7 @@ class AnalyzeSettings:
     scores, the velocity and the dead reckoning."""
     deadreckon_heading: Literal["acf", "cf", "gyro", "mag"] = "acf"
     """Heading the dead reckoning uses (as ``imunav deadreckon --heading``)."""
-    allan: Any = None
+    allan: ImuNoise | None = None
     """Measured IMU noise (:class:`imunav.noise.ImuNoise`, e.g. from ``imunav allan``'s
     JSON via :meth:`imunav.allan.AllanAnalysis.imu_noise`), shown next to the datasheet
     budget; None: the datasheet only."""
@@ -140,8 +164,9 @@ class StageStatus:
     key: str
     """Stage key (see :data:`STAGES`)."""
     state: Literal["ok", "missing", "skipped", "failed"]
-    """ok; missing (module not installed yet); skipped (no data for it, e.g. no GPS);
-    failed (it raised: the message says why)."""
+    """ok; skipped (no data for it, e.g. no GPS); failed (it raised: the message says
+    why); missing (a stage this version does not have: never produced by :func:`analyze`,
+    which calls every stage directly, but kept for results written by other versions)."""
     message: str = ""
     """Why it is not ok (one sentence), or notes."""
     seconds: float = 0.0
@@ -188,32 +213,32 @@ class Analysis:
     driving: Recording
     settings: AnalyzeSettings
     stages: tuple[StageStatus, ...]
-    calibration: Any = None
+    calibration: MagCalibration | None = None
     """:class:`imunav.calibration.MagCalibration` fitted on the circles."""
     declination_rad: float = 0.0
     """Declination used (east positive), rad."""
     declination_source: str = ""
     """Where it came from (sentence)."""
-    gps_vel: Any = None
+    gps_vel: GpsVelocity | None = None
     """:class:`imunav.gpsvel.GpsVelocity` of the driving run's GPS (None without GPS)."""
-    heading: Any = None
+    heading: HeadingResult | None = None
     """The heading result (:mod:`imunav.heading`)."""
-    ahrs: dict[str, Any] = field(default_factory=dict)
+    ahrs: dict[str, AhrsHeading] = field(default_factory=dict)
     """Filter name -> :class:`AhrsHeading` (the filter's heading) on the driving run."""
-    velocity: Any = None
+    velocity: VelocityResult | None = None
     """:class:`imunav.velocity.VelocityResult`."""
-    dynamics: Any = None
+    dynamics: DynamicsResult | None = None
     """:class:`imunav.velocity.DynamicsResult`."""
-    deadreckon: Any = None
+    deadreckon: DeadReckoningResult | None = None
     """The dead-reckoning comparison (:mod:`imunav.deadreckon`)."""
     trajectory: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     """The IMU dead-reckoned track: (stamps UNIX s, east m, north m), each (N,); UTM when
     compared with GPS (the lab-aligned track), metres from the start without GPS."""
-    budget: Any = None
+    budget: NavigationBudget | None = None
     """:class:`imunav.noise.NavigationBudget` from the VN-100 datasheet."""
-    budget_measured: Any = None
+    budget_measured: NavigationBudget | None = None
     """:class:`imunav.noise.NavigationBudget` from the measured (Allan) noise, or None."""
-    gps_latency: Any = None
+    gps_latency: GpsLatency | None = None
     """:class:`imunav.gpsvel.GpsLatency` of the one latency estimate (None when given or
     without GPS)."""
     gps_latency_s: float = 0.0
@@ -262,20 +287,13 @@ def _source_name(rec: Recording, fallback: str) -> str:
 
 
 def load_runs(circles_paths: Sequence[str | Path], driving_paths: Sequence[str | Path],
-              options: Any = None, *, circles_options: Any = None,
-              driving_options: Any = None) -> tuple[Recording, Recording]:
+              options: ImportOptions | None = None, *,
+              circles_options: ImportOptions | None = None,
+              driving_options: ImportOptions | None = None) -> tuple[Recording, Recording]:
     """Import the two runs with :func:`imunav.io.load` (one :class:`ImportOptions` for
     both, or one per run)."""
-    try:
-        io = importlib.import_module("imunav.io")
-        load = io.load
-    except (ImportError, AttributeError) as err:  # pragma: no cover - io lands in parallel
-        raise ImunavError(
-            "imunav.io.load is not available in this installation; "
-            "reinstall imunav (pip install -e .)"
-        ) from err
     if options is None:
-        options = io.ImportOptions()
+        options = ImportOptions()
     circles = load([str(p) for p in circles_paths], circles_options or options)
     driving = load([str(p) for p in driving_paths], driving_options or options)
     return circles, driving
@@ -401,39 +419,69 @@ def check_runs(circles: Recording, driving: Recording, *, swap_check: bool = Tru
 
 
 # --------------------------------------------------------------------------- stages
+# Each stage is one function: typed inputs in, a typed result out. One that cannot run on
+# this data raises StageSkipped with the reason; _Stages.run records what happened.
 
 
-def _module(name: str):
-    """The imunav module ``name``, or None when it is not installed (yet)."""
-    try:
-        return importlib.import_module(f"imunav.{name}")
-    except ModuleNotFoundError as err:
-        if err.name and err.name.startswith("imunav"):
-            return None
-        raise
-
-
-class _Skip(Exception):
+class StageSkipped(Exception):
     """A stage that cannot run on this data (the message says why)."""
 
 
-class _Missing(Exception):
-    """A stage whose module (or function) is not available."""
+class _Stages:
+    """The status of every stage, in the order they ran, and the progress calls.
+
+    ``with stages.run(key):`` around one stage call records ``ok``, ``skipped`` (the stage
+    raised :class:`StageSkipped`, or a stream it needs is missing) or ``failed`` (it
+    raised: the message names the error; a bug elsewhere is "internal error ... please
+    report it") with the stage's wall time; the analysis goes on after a failed stage
+    unless ``fatal``."""
+
+    def __init__(self, progress: Progress | None) -> None:
+        self.statuses: list[StageStatus] = []
+        self._progress = progress
+        self._index = {k: i + 1 for i, (k, _) in enumerate(STAGES)}
+        self._labels = dict(STAGES)
+
+    def skip(self, key: str, message: str) -> None:
+        """Record a stage that was not run at all."""
+        self.statuses.append(StageStatus(key, "skipped", message))
+
+    @contextlib.contextmanager
+    def run(self, key: str, *, fatal: bool = False) -> Iterator[None]:
+        if self._progress is not None:
+            self._progress(self._labels[key], self._index[key], len(STAGES))
+        t0 = time.perf_counter()
+        try:
+            yield
+        except StageSkipped as err:
+            self.statuses.append(StageStatus(key, "skipped", str(err), time.perf_counter() - t0))
+        except StreamNotFoundError as err:
+            if fatal:
+                raise
+            self.statuses.append(StageStatus(key, "skipped", str(err), time.perf_counter() - t0))
+        except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
+            if fatal:
+                raise
+            self.statuses.append(StageStatus(key, "failed", f"{type(err).__name__}: {err}",
+                                             time.perf_counter() - t0))
+        except Exception as err:  # noqa: BLE001 - a bug in one stage must not lose the rest
+            if fatal:
+                raise
+            where = traceback.extract_tb(err.__traceback__)[-1]
+            self.statuses.append(StageStatus(
+                key, "failed", f"internal error {type(err).__name__}: {err} "
+                f"(at {Path(where.filename).name}:{where.lineno}; please report it)",
+                time.perf_counter() - t0))
+        else:
+            self.statuses.append(StageStatus(key, "ok", "", time.perf_counter() - t0))
 
 
-def _need(mod_name: str, attr: str):
-    mod = _module(mod_name)
-    if mod is None or not hasattr(mod, attr):
-        raise _Missing(f"imunav.{mod_name}.{attr} is not available in this version")
-    return getattr(mod, attr)
-
-
-def _stage_calibration(circles: Recording, settings: AnalyzeSettings, dname: str):
-    fit = _need("calibration", "fit_calibration")
+def _stage_calibration(circles: Recording, settings: AnalyzeSettings, dname: str
+                       ) -> MagCalibration:
     cname = _source_name(circles, "the circles run")
     try:
-        return fit(circles.require_imu(), model=settings.calibration_model,
-                   min_coverage_deg=settings.min_coverage_deg, source=cname)
+        return fit_calibration(circles.require_imu(), model=settings.calibration_model,
+                               min_coverage_deg=settings.min_coverage_deg, source=cname)
     except CalibrationError as err:
         raise CalibrationError(
             f"{err} (circles run: {cname}; driving run: {dname}; if you swapped them, "
@@ -443,6 +491,7 @@ def _stage_calibration(circles: Recording, settings: AnalyzeSettings, dname: str
 
 def _stage_declination(circles: Recording, driving: Recording, settings: AnalyzeSettings
                        ) -> tuple[float, str]:
+    """(declination rad east, where it came from)."""
     if settings.declination_deg is not None:
         return math.radians(settings.declination_deg), (
             f"{settings.declination_deg:+.2f} deg, given with --declination")
@@ -454,59 +503,49 @@ def _stage_declination(circles: Recording, driving: Recording, settings: Analyze
         if not ok.any():
             continue
         i = int(np.flatnonzero(ok)[0])
-        mm = _need("magmodel", "earth_field")
-        f = mm(float(g.lat_deg[i]), float(g.lon_deg[i]), float(g.stamp_s[i]))
+        f = earth_field(float(g.lat_deg[i]), float(g.lon_deg[i]), float(g.stamp_s[i]))
         return f.declination_rad, (
             f"{math.degrees(f.declination_rad):+.2f} deg from {f.model} at the {which} run's "
             f"first fix ({g.lat_deg[i]:.4f}, {g.lon_deg[i]:.4f})")
     return 0.0, "0 deg: no GPS position to look it up and no --declination given"
 
 
-def _stage_latency(driving: Recording, settings: AnalyzeSettings) -> tuple[Any, float, str]:
-    """(GpsLatency or None, latency s, source sentence): the one GPS latency of the run."""
-    if settings.gps_latency_s is not None:
-        lat = float(settings.gps_latency_s)
-        return None, lat, f"{lat:+.2f} s, given with --gps-lag"
-    if not _has_gps(driving):
-        return None, 0.0, "no GPS"
-    est = _need("gpsvel", "estimate_gps_latency")(
-        driving.require_imu(), driving.gps, min_speed_mps=settings.min_speed_mps)
-    if not est.estimated:
-        return est, 0.0, "0 s: not observable on this drive (" + "; ".join(est.notes) + ")"
-    return est, float(est.latency_s), (
-        f"{est.latency_s:+.2f} +/- {est.std_s:.2f} s estimated once from the GPS speed against "
-        f"the forward acceleration and the GPS course against the gyro "
-        f"(imunav.gpsvel.estimate_gps_latency)")
+def _velocity_settings(settings: AnalyzeSettings) -> VelocitySettings:
+    return settings.velocity or VelocitySettings()
 
 
-def _stage_heading(driving: Recording, calibration: Any, settings: AnalyzeSettings,
-                   declination_rad: float, latency_s: float | None):
-    est = _need("heading", "estimate_headings")
-    hs = settings.heading
-    if hs is None:
-        hs = _need("heading", "HeadingSettings")()
+def _stage_prepare(driving: Recording, settings: AnalyzeSettings) -> PreparedDrive:
+    """The prepared drive (:func:`imunav.prepare.prepare_drive`): the GPS velocity and
+    course, the one GPS latency (for the heading scores, the velocity and the dead
+    reckoning), the stops, the GPS speed at the IMU stamps, the pitch reference, w^2."""
+    vs = _velocity_settings(settings)
+    ps = PrepareSettings(gps_latency_s=settings.gps_latency_s,
+                         latency_min_speed_mps=settings.min_speed_mps,
+                         gps_max_gap_s=vs.gps_max_gap_s, stationary=vs.stationary)
+    return prepare_recording(driving, ps)
+
+
+def _stage_heading(driving: Recording, calibration: MagCalibration | None,
+                   settings: AnalyzeSettings, declination_rad: float,
+                   latency_s: float | None) -> HeadingResult:
+    hs = settings.heading if settings.heading is not None else HeadingSettings()
     # one declination and one GPS latency for the whole analysis: this pipeline's
     hs = replace(hs, declination_deg=math.degrees(declination_rad),
                  min_speed_mps=settings.min_speed_mps)
     if latency_s is not None:
         hs = replace(hs, gps_latency_s=float(latency_s))
-    return est(driving.require_imu(), driving.gps if _has_gps(driving) else None,
-               calibration, hs)
+    return estimate_headings(driving.require_imu(), driving.gps if _has_gps(driving) else None,
+                             calibration, hs)
 
 
-def _stage_ahrs(driving: Recording, calibration: Any) -> dict[str, Any]:
-    ahrs = _module("ahrs")
-    if ahrs is None or not hasattr(ahrs, "madgwick"):
-        raise _Missing("imunav.ahrs is not available in this version")
+def _stage_ahrs(driving: Recording, mag_cal_b_t: np.ndarray) -> dict[str, AhrsHeading]:
+    """Madgwick and Mahony on the calibrated field ``mag_cal_b_t`` (N, 3), tesla."""
     imu = driving.require_imu()
-    mag = calibration.apply(imu.mag_b) if calibration is not None else imu.mag_b
     out = {}
-    for name in ("madgwick", "mahony"):
-        fn = getattr(ahrs, name, None)
-        if fn is not None:
-            res = fn(imu.acc_b, imu.gyro_b, mag, imu.stamp_s)
-            out[name] = AhrsHeading(method=res.method, yaw=res.yaw, used_mag=res.used_mag,
-                                    counts=dict(res.counts))
+    for name, fn in (("madgwick", madgwick), ("mahony", mahony)):
+        res = fn(imu.acc_b, imu.gyro_b, mag_cal_b_t, imu.stamp_s)
+        out[name] = AhrsHeading(method=res.method, yaw=res.yaw, used_mag=res.used_mag,
+                                counts=dict(res.counts))
     return out
 
 
@@ -526,42 +565,45 @@ class AhrsHeading:
     """Steps not fully used, by reason (see :class:`imunav.ahrs.AhrsResult`)."""
 
 
-def _stage_velocity(driving: Recording, settings: AnalyzeSettings, latency_s: float | None):
-    """(VelocityResult, DynamicsResult): the velocity and the lever arm iterated together,
-    as ``imunav velocity`` / ``imunav deadreckon`` do, with the pipeline's GPS latency."""
-    fv = _need("velocity", "forward_velocity_with_lever_arm")
-    vs = settings.velocity or _need("velocity", "VelocitySettings")()
-    if latency_s is not None and _has_gps(driving):
-        vs = replace(vs, gps_lag_s=float(latency_s))
-    return fv(driving.require_imu(), driving.gps if _has_gps(driving) else None, vs)
+def _stage_velocity(driving: Recording, settings: AnalyzeSettings, drive: PreparedDrive | None
+                    ) -> tuple[VelocityResult, DynamicsResult]:
+    """The velocity and the lever arm iterated together, as ``imunav velocity`` /
+    ``imunav deadreckon`` do, on the prepared drive (its GPS latency, stops, ...)."""
+    if drive is None:
+        raise StageSkipped("needs the prepared drive (stage gps), which failed")
+    vs = _velocity_settings(settings)
+    if drive.has_gps:
+        vs = replace(vs, gps_lag_s=drive.latency_s)
+    return forward_velocity_with_lever_arm(drive.imu, drive.gps, vs, drive=drive)
 
 
 def _has_gps(rec: Recording) -> bool:
     return rec.gps is not None and len(rec.gps) > 1
 
 
-def _stage_dynamics(driving: Recording, velocity: Any, dynamics: Any = None):
-    if velocity is None:
-        raise _Skip("needs the forward velocity, which is not available")
-    if dynamics is not None:  # already computed with the velocity (lever arm iterated)
-        return dynamics
-    return _need("velocity", "dynamics_check")(driving.require_imu(), velocity.v_mps)
+def _stage_dynamics(velocity: VelocityResult | None, dynamics: DynamicsResult | None
+                    ) -> DynamicsResult:
+    """The dynamics check, computed with the velocity (the lever arm iterated with it)."""
+    if velocity is None or dynamics is None:
+        raise StageSkipped("needs the forward velocity, which is not available")
+    return dynamics
 
 
-def imu_only_forward_acceleration(imu: ImuData, lever_arm_m: float) -> np.ndarray:
+def imu_only_forward_acceleration(imu: ImuData, lever_arm_m: float, *,
+                                  w2_rps2: np.ndarray | None = None) -> np.ndarray:
     """(N,) forward acceleration, m/s^2, from the IMU alone: acc_x with the gravity leak of
     the unit's own pitch removed (zero pitch when the unit recorded none) and the
     centripetal term of the lever arm. Nothing in it is fitted to GPS, so the fair
     dead-reckoning test may use it (the velocity's own ``acc_forward_mps2`` may carry a
-    GPS-aided pitch). The same input as ``imunav deadreckon``."""
-    fa = _need("velocity", "forward_acceleration")
+    GPS-aided pitch). The same input as ``imunav deadreckon``. ``w2_rps2``: the drive's
+    w^2 (:attr:`imunav.prepare.PreparedDrive.w2_rps2`) when already computed."""
     pitch = (np.nan_to_num(np.asarray(imu.ypr[:, 1], float)) if imu.ypr is not None
              else np.zeros(len(imu)))
     lever = float(lever_arm_m) if np.isfinite(lever_arm_m) else 0.0
-    return fa(imu, pitch, lever_arm_m=lever)
+    return forward_acceleration(imu, pitch, lever_arm_m=lever, w2_rps2=w2_rps2)
 
 
-def deadreckon_heading_true(heading: Any, key: str) -> np.ndarray:
+def deadreckon_heading_true(heading: HeadingResult, key: str) -> np.ndarray:
     """(N,) true heading, rad, of the estimate ``key`` (acf, cf, gyro, mag) of a
     :class:`imunav.heading.HeadingResult`, as ``imunav deadreckon --heading`` picks it."""
     if key == "acf":
@@ -570,44 +612,41 @@ def deadreckon_heading_true(heading: Any, key: str) -> np.ndarray:
     return np.asarray(getattr(heading, attr), float) + float(heading.declination_rad)
 
 
-def _stage_deadreckon(driving: Recording, heading: Any, velocity: Any, dynamics: Any,
-                      settings: AnalyzeSettings, latency_s: float):
-    """(comparison with GPS or None, (stamps, east, north) of the track or None)."""
-    mod = _module("deadreckon")
-    if mod is None or not hasattr(mod, "dead_reckon"):
-        raise _Missing("imunav.deadreckon is not available in this version")
-    if velocity is None:
-        raise _Skip("needs the forward velocity, which is not available")
+def _stage_deadreckon(drive: PreparedDrive | None, heading: HeadingResult | None,
+                      velocity: VelocityResult | None, dynamics: DynamicsResult | None,
+                      settings: AnalyzeSettings
+                      ) -> tuple[DeadReckoningResult | None,
+                                 tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(comparison with GPS or None, (stamps, east, north) of the track)."""
+    if velocity is None or drive is None:
+        raise StageSkipped("needs the forward velocity, which is not available")
     if heading is None:
-        raise _Skip("needs the heading estimates, which are not available")
-    imu = driving.require_imu()
+        raise StageSkipped("needs the heading estimates, which are not available")
     t = np.asarray(heading.stamp_s, float)
     psi = deadreckon_heading_true(heading, settings.deadreckon_heading)
     lever = float("nan")
     if dynamics is not None and np.isfinite(dynamics.x_c_m):
         lever = float(dynamics.x_c_m)
-    if not _has_gps(driving):
-        e, n = mod.dead_reckon(t, np.asarray(velocity.v_mps, float), psi)
+    if not drive.has_gps:
+        e, n = dead_reckon(t, np.asarray(velocity.v_mps, float), psi)
         return None, (t, e, n)
-    cmp = mod.compare_with_gps(
-        t, np.asarray(velocity.v_mps, float), psi, driving.gps,
-        acc_forward_mps2=imu_only_forward_acceleration(imu, lever),
+    imu = drive.imu
+    cmp = compare_with_gps(
+        t, np.asarray(velocity.v_mps, float), psi, drive.gps,
+        acc_forward_mps2=imu_only_forward_acceleration(imu, lever, w2_rps2=drive.w2_rps2),
         # the fair test's zero-velocity updates: stops from the IMU alone (the velocity's
         # own mask is vetoed by the GPS speed)
-        stationary=_need("stationary", "detect_stationary")(
-            imu, settings=getattr(settings.velocity, "stationary", None)),
+        stationary=np.array(drive.stops_imu),
         yaw_rate_rps=np.asarray(imu.gyro_b[:, 2], float), lever_arm_m=lever,
-        gps_lag_s=float(latency_s), settings=settings.deadreckon,
+        gps_lag_s=drive.latency_s, settings=settings.deadreckon,
     )
     return cmp, (cmp.stamp_s, cmp.e_m, cmp.n_m)
 
 
-def _stage_noise(driving: Recording, velocity: Any, gps_vel: Any,
-                 measured: Any = None) -> tuple[Any, Any]:
+def _stage_noise(velocity: VelocityResult | None, gps_vel: GpsVelocity | None,
+                 measured: ImuNoise | None = None
+                 ) -> tuple[NavigationBudget, NavigationBudget | None]:
     """(datasheet budget, measured budget or None) at the drive's moving mean speed."""
-    mod = _module("noise")
-    if mod is None or not hasattr(mod, "navigation_budget"):
-        raise _Missing("imunav.noise is not available in this version")
     speed = float("nan")
     if gps_vel is not None:
         speed = moving_mean_speed_mps(gps_vel.speed_mps)
@@ -615,25 +654,26 @@ def _stage_noise(driving: Recording, velocity: Any, gps_vel: Any,
         speed = moving_mean_speed_mps(velocity.v_mps)
     if not np.isfinite(speed):
         speed = 10.0
-    kw = {"speed_mps": speed,
-          "horizons_s": np.unique(np.concatenate(
-              [np.geomspace(0.5, 600.0, 90), [10.0, 30.0, 60.0, 600.0]])),
-          "thresholds_m": (2.0, 10.0)}
-    sheet = mod.navigation_budget(mod.datasheet_noise(), **kw)
-    meas = mod.navigation_budget(measured, **kw) if measured is not None else None
+    horizons = np.unique(np.concatenate([np.geomspace(0.5, 600.0, 90), [10.0, 30.0, 60.0, 600.0]]))
+    sheet = navigation_budget(datasheet_noise(), speed_mps=speed, horizons_s=horizons,
+                              thresholds_m=(2.0, 10.0))
+    meas = (navigation_budget(measured, speed_mps=speed, horizons_s=horizons,
+                              thresholds_m=(2.0, 10.0)) if measured is not None else None)
     return sheet, meas
 
 
-def _horizontal_radius_t(imu: ImuData, calibration: Any) -> float:
-    """Median horizontal magnitude of the calibrated field, tesla (NaN without samples)."""
-    m = np.asarray(calibration.apply(imu.mag_b), float)
+def _horizontal_radius_t(mag_cal_b_t: np.ndarray) -> float:
+    """Median horizontal magnitude of a calibrated field (N, 3), tesla (NaN without
+    samples)."""
+    m = np.asarray(mag_cal_b_t, float)
     r = np.hypot(m[:, 0], m[:, 1])
     r = r[np.isfinite(r)]
     return float(np.median(r)) if r.size else float("nan")
 
 
-def field_mismatch(circles: Recording, driving: Recording, calibration: Any,
-                   max_rel_diff: float = 0.30) -> tuple[float, str]:
+def field_mismatch(circles: Recording, driving: Recording, calibration: MagCalibration,
+                   max_rel_diff: float = 0.30, *, driving_mag_cal_b_t: np.ndarray | None = None
+                   ) -> tuple[float, str]:
     """(driving / circles ratio of the calibrated horizontal field radius, banner text or
     '').
 
@@ -643,10 +683,13 @@ def field_mismatch(circles: Recording, driving: Recording, calibration: Any,
     a drive at 0.7x and one at 1.43x are equally far off) the circles run does not belong
     to this drive and every calibrated heading is untrustworthy. The same car on the same
     day gives 0.98 (Ruggles 2024), 1.00 (simulation); the 2025 ROS 2 circles against the
-    2024 Ruggles drive 0.71 (1.41x).
+    2024 Ruggles drive 0.71 (1.41x). ``driving_mag_cal_b_t``: the driving run's calibrated
+    field when already computed.
     """
-    rc = _horizontal_radius_t(circles.require_imu(), calibration)
-    rd = _horizontal_radius_t(driving.require_imu(), calibration)
+    rc = _horizontal_radius_t(calibration.apply(circles.require_imu().mag_b))
+    if driving_mag_cal_b_t is None:
+        driving_mag_cal_b_t = calibration.apply(driving.require_imu().mag_b)
+    rd = _horizontal_radius_t(driving_mag_cal_b_t)
     if not (np.isfinite(rc) and np.isfinite(rd)) or rc <= 0:
         return float("nan"), ""
     ratio = rd / rc
@@ -680,125 +723,94 @@ def analyze(circles: Recording, driving: Recording,
     few hundred unknowns) or a memory-bound dot product, and OpenBLAS's thread pool spins
     on a busy machine (1M samples: 2.2 CPU s with it, 1.9 without).
     """
-    with _one_blas_thread():
-        return _analyze(circles, driving, settings, truth=truth, progress=progress)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _analyze(circles, driving, settings or AnalyzeSettings(), truth=truth,
+                        progress=progress)
 
 
-def _one_blas_thread():
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - a declared dependency
-        import contextlib
-
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
-
-
-def _analyze(circles: Recording, driving: Recording, settings: AnalyzeSettings | None,
+def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
              *, truth: Truth | None, progress: Progress | None) -> Analysis:
-    s = settings or AnalyzeSettings()
+    """The stages in order: each is one call, its result passed on by name."""
     t_start = time.perf_counter()
-    stages: list[StageStatus] = []
-    results: dict[str, Any] = {}
+    stages = _Stages(progress)
     warns: list[str] = list(circles.warnings) + list(driving.warnings)
     dname = _source_name(driving, "the driving run")
-    total = len(STAGES)
-    labels = dict(STAGES)
 
-    def run(key: str, fn: Callable[[], Any], *, fatal: bool = False) -> Any:
-        idx = [k for k, _ in STAGES].index(key) + 1
-        if progress is not None:
-            progress(labels[key], idx, total)
-        t0 = time.perf_counter()
-        try:
-            out = fn()
-        except _Missing as err:
-            stages.append(StageStatus(key, "missing", str(err), time.perf_counter() - t0))
-            return None
-        except _Skip as err:
-            stages.append(StageStatus(key, "skipped", str(err), time.perf_counter() - t0))
-            return None
-        except StreamNotFoundError as err:
-            if fatal:
-                raise
-            stages.append(StageStatus(key, "skipped", str(err), time.perf_counter() - t0))
-            return None
-        except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
-            if fatal:
-                raise
-            stages.append(StageStatus(key, "failed", f"{type(err).__name__}: {err}",
-                                      time.perf_counter() - t0))
-            return None
-        except Exception as err:  # noqa: BLE001 - a bug in one stage must not lose the rest
-            if fatal:
-                raise
-            where = traceback.extract_tb(err.__traceback__)[-1]
-            stages.append(StageStatus(
-                key, "failed", f"internal error {type(err).__name__}: {err} "
-                f"(at {Path(where.filename).name}:{where.lineno}; please report it)",
-                time.perf_counter() - t0))
-            return None
-        stages.append(StageStatus(key, "ok", "", time.perf_counter() - t0))
-        return out
+    with stages.run("checks", fatal=True):
+        check_warnings, turn_c = check_runs(circles, driving, swap_check=s.swap_check)
+    warns.extend(check_warnings)
 
-    check = run("checks", lambda: check_runs(circles, driving, swap_check=s.swap_check),
-                fatal=True)
-    warns.extend(check[0])
-    turn_c = check[1]
-    cal = run("calibration", lambda: _stage_calibration(circles, s, dname), fatal=True)
-    decl = run("declination", lambda: _stage_declination(circles, driving, s))
-    decl_rad, decl_src = decl if decl is not None else (0.0, "0 deg: the lookup failed")
-    def gps_stage() -> Any:
-        if not _has_gps(driving):
-            raise _Skip("no GPS in the driving run")
-        gv = _need("gpsvel", "gps_velocity")(driving.gps)
-        # the GPS latency, once, for the heading scores, the velocity and dead reckoning
-        try:
-            results["latency"] = _stage_latency(driving, s)
-        except _Missing:
-            results["latency"] = None  # older gpsvel: the heading stage estimates it
-        return gv
+    with stages.run("calibration", fatal=True):
+        cal = _stage_calibration(circles, s, dname)
 
-    gv = run("gps", gps_stage)
-    lat_obj, lat_s, lat_src = results.get("latency") or (None, None, "")
-    results["heading"] = run("heading",
-                             lambda: _stage_heading(driving, cal, s, decl_rad, lat_s))
-    h = results["heading"]
-    if lat_s is None:  # fallback: the heading stage's estimate, passed on to the others
-        lat_s = float(getattr(h, "gps_latency_s", 0.0)) if h is not None else 0.0
-        lat_src = f"{lat_s:+.2f} s, estimated by the heading stage"
-    ratio, mismatch = float("nan"), ""
-    if cal is not None:
-        ratio, mismatch = field_mismatch(circles, driving, cal, s.max_field_mismatch)
+    decl_rad, decl_src = 0.0, "0 deg: the lookup failed"
+    with stages.run("declination"):
+        decl_rad, decl_src = _stage_declination(circles, driving, s)
+
+    drive: PreparedDrive | None = None
+    with stages.run("gps"):
+        drive = _stage_prepare(driving, s)
+        if not drive.has_gps:
+            raise StageSkipped("no GPS in the driving run")
+    mag_cal = cal.apply(driving.require_imu().mag_b)  # the calibrated field, once
+
+    heading: HeadingResult | None = None
+    with stages.run("heading"):
+        heading = _stage_heading(driving, cal, s, decl_rad,
+                                 drive.latency_s if drive is not None and drive.has_gps
+                                 else None)
+    ratio, mismatch = field_mismatch(circles, driving, cal, s.max_field_mismatch,
+                                     driving_mag_cal_b_t=mag_cal)
+
+    ahrs: dict[str, AhrsHeading] = {}
     if s.run_ahrs:
-        results["ahrs"] = run("ahrs", lambda: _stage_ahrs(driving, cal)) or {}
+        with stages.run("ahrs"):
+            ahrs = _stage_ahrs(driving, mag_cal)
     else:
-        stages.append(StageStatus("ahrs", "skipped", "not asked for"))
-        results["ahrs"] = {}
-    vd = run("velocity", lambda: _stage_velocity(driving, s, lat_s))
-    vel, dyn0 = vd if vd is not None else (None, None)
-    if vel is not None:
-        warns.extend(f"velocity: {w}" for w in getattr(vel, "warnings", ()))
-    dyn = run("dynamics", lambda: _stage_dynamics(driving, vel, dyn0))
-    dr = run("deadreckon",
-             lambda: _stage_deadreckon(driving, results["heading"], vel, dyn, s, lat_s))
-    dr_cmp, dr_traj = dr if dr is not None else (None, None)
-    budgets = run("noise", lambda: _stage_noise(driving, vel, gv, s.allan))
-    budget, budget_meas = budgets if budgets is not None else (None, None)
+        stages.skip("ahrs", "not asked for")
+    del mag_cal
+
+    velocity: VelocityResult | None = None
+    dynamics0: DynamicsResult | None = None
+    with stages.run("velocity"):
+        velocity, dynamics0 = _stage_velocity(driving, s, drive)
+    if velocity is not None:
+        warns.extend(f"velocity: {w}" for w in velocity.warnings)
+
+    dynamics: DynamicsResult | None = None
+    with stages.run("dynamics"):
+        dynamics = _stage_dynamics(velocity, dynamics0)
+
+    deadreckon: DeadReckoningResult | None = None
+    track: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    with stages.run("deadreckon"):
+        deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics, s)
+
+    budget: NavigationBudget | None = None
+    budget_measured: NavigationBudget | None = None
+    with stages.run("noise"):
+        budget, budget_measured = _stage_noise(
+            velocity, drive.gps_vel if drive is not None else None, s.allan)
+
     if truth is None:
-        stages.append(StageStatus("truth", "skipped", "real data: no truth"))
+        stages.skip("truth", "real data: no truth")
     else:
-        run("truth", lambda: None)
+        with stages.run("truth"):
+            pass  # compared with the outputs by the report (imunav.report.metrics)
+
+    has_gps = drive is not None and drive.has_gps
     return Analysis(
-        circles=circles, driving=driving, settings=s, stages=tuple(stages), calibration=cal,
-        declination_rad=float(decl_rad), declination_source=decl_src, gps_vel=gv,
-        heading=results["heading"], ahrs=results["ahrs"], velocity=vel, dynamics=dyn,
-        deadreckon=dr_cmp, trajectory=dr_traj, budget=budget, budget_measured=budget_meas,
-        truth=truth, circles_turn_deg=float(turn_c),
+        circles=circles, driving=driving, settings=s, stages=tuple(stages.statuses),
+        calibration=cal, declination_rad=float(decl_rad), declination_source=decl_src,
+        gps_vel=drive.gps_vel if drive is not None else None,
+        heading=heading, ahrs=ahrs, velocity=velocity, dynamics=dynamics,
+        deadreckon=deadreckon, trajectory=track, budget=budget,
+        budget_measured=budget_measured, truth=truth, circles_turn_deg=float(turn_c),
         warnings=tuple(dict.fromkeys(([mismatch] if mismatch else []) + warns)),
-        gps_latency=lat_obj, gps_latency_s=float(lat_s),
-        gps_latency_source=lat_src if _has_gps(driving) else "no GPS",
-        deadreckon_heading=s.deadreckon_heading if dr is not None else "",
+        gps_latency=drive.latency if drive is not None else None,
+        gps_latency_s=drive.latency_s if drive is not None else 0.0,
+        gps_latency_source=drive.latency_source if has_gps else "no GPS",
+        deadreckon_heading=s.deadreckon_heading if track is not None else "",
         field_mismatch=mismatch, field_radius_ratio=float(ratio),
         seconds=time.perf_counter() - t_start,
     )
@@ -950,7 +962,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
 # --------------------------------------------------------------------------- demo
 
 
-def truth_from_sim(circles_run: Any, driving_run: Any) -> Truth:
+def truth_from_sim(circles_run: sim.SimRun, driving_run: sim.SimRun) -> Truth:
     """The :class:`Truth` of two :class:`imunav.sim.SimRun` (circles, driving)."""
     ct = circles_run.truth
     d = driving_run.truth
@@ -979,10 +991,6 @@ def run_demo(out_dir: str | Path, *, seed: int = 0, rate_hz: float = 40.0,
              ) -> tuple[Analysis, OutputFiles]:
     """Simulate a circles run and a driving run, analyse them with their truth, and write
     everything into ``out_dir``."""
-    sim = _module("sim")
-    if sim is None or not hasattr(sim, "simulate"):
-        raise ImunavError("imunav.sim.simulate is not available in this version; "
-                          "the demo needs the simulator")
     kw: dict[str, Any] = {"seed": seed, "rate_hz": rate_hz}
     t_sim = time.perf_counter()
     circles = sim.simulate("circles", **kw)

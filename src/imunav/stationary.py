@@ -17,10 +17,9 @@ import numpy as np
 from numba import njit
 
 from ._arrays import kernel_array
-from ._memo import RecordMemo
 from ._stats import median as _median
 from .errors import InsufficientDataError
-from .gpsvel import _GPS_FIELDS, gps_speed_at
+from .gpsvel import gps_speed_at
 from .model import GpsData, ImuData
 
 __all__ = [
@@ -28,6 +27,7 @@ __all__ = [
     "detect_stationary",
     "stationary_periods",
     "moving_std",
+    "imu_stop_test",
     "gps_speed_at",
 ]
 
@@ -186,20 +186,12 @@ def _drop_short_runs(mask: np.ndarray, stamp_s: np.ndarray, min_s: float) -> np.
     return out
 
 
-_IMU_STILL_CACHE = RecordMemo()
-"""ImuData -> {thresholds: (the arrays it was computed from, mask)}: the IMU-only part of
-:func:`detect_stationary` is computed once per recording (the velocity's lever-arm
-iterations and the dead reckoning ask for the same stops)."""
-
-
-def _imu_still(imu: ImuData, s: StationarySettings) -> np.ndarray:
-    """(N,) bool: the IMU-only stop test (moving std of acc and gyro, mean yaw rate)."""
-    key = (float(s.window_s), tuple(np.atleast_1d(s.acc_std_max_mps2).tolist()),
-           tuple(np.atleast_1d(s.gyro_std_max_rps).tolist()), float(s.gyro_abs_max_rps))
-    src = (imu.stamp_s, imu.acc_b, imu.gyro_b)
-    hit = _IMU_STILL_CACHE.get(imu, key, src)
-    if hit is not RecordMemo.MISSING:
-        return hit
+def imu_stop_test(imu: ImuData, settings: StationarySettings | None = None) -> np.ndarray:
+    """(N,) bool: the IMU-only part of :func:`detect_stationary` (moving std of every
+    accelerometer and gyro axis, mean yaw rate), before the GPS veto and before short runs
+    are dropped. Computed once by :func:`imunav.prepare.prepare_drive` and passed to
+    :func:`detect_stationary` (``imu_test``) for both of the drive's stop masks."""
+    s = settings or StationarySettings()
     t = np.asarray(imu.stamp_s, float)
     dt = np.diff(t)
     pos = dt[dt > 0]
@@ -214,8 +206,6 @@ def _imu_still(imu: ImuData, s: StationarySettings) -> np.ndarray:
             & np.all(np.nan_to_num(gyr_sd, nan=np.inf) < np.asarray(s.gyro_std_max_rps), axis=1)
             & (yaw_rate < s.gyro_abs_max_rps)
         )
-    still.flags.writeable = False
-    _IMU_STILL_CACHE.put(imu, key, src, still)
     return still
 
 
@@ -224,13 +214,15 @@ def detect_stationary(
     *,
     gps: GpsData | None = None,
     settings: StationarySettings | None = None,
+    imu_test: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N,) bool: True where the car stands still.
 
     Low moving standard deviation of every accelerometer and gyro axis over
     ``settings.window_s``, a small mean yaw rate, and (where GPS speed is known) a GPS
     speed below ``settings.gps_speed_max_mps``; runs shorter than ``min_duration_s`` are
-    dropped.
+    dropped. ``imu_test``: the result of :func:`imu_stop_test` with the same settings,
+    when already computed (otherwise it is computed here).
     """
     s = settings or StationarySettings()
     t = np.asarray(imu.stamp_s, float)
@@ -239,24 +231,17 @@ def detect_stationary(
         raise InsufficientDataError(
             f"stationary detection needs at least 3 IMU samples, got {n}; record longer"
         )
+    if imu_test is None:
+        imu_test = imu_stop_test(imu, s)
+    elif np.shape(imu_test) != (n,):
+        raise ValueError(f"imu_test must have shape ({n},), got {np.shape(imu_test)}")
     use_gps = gps is not None and len(gps) >= 2
-    src = (imu.stamp_s, imu.acc_b, imu.gyro_b)
-    if use_gps:
-        src += (gps, *(getattr(gps, f) for f in _GPS_FIELDS))
-    # the GPS record is among the sources (not in the key): another record replaces the
-    # entry instead of adding one that keeps it alive as long as the IMU record
-    key = ("mask", s, use_gps)
-    hit = _IMU_STILL_CACHE.get(imu, key, src)
-    if hit is not RecordMemo.MISSING:
-        return hit.copy()
-    mask = _detect_stationary(imu, t, gps if use_gps else None, s)
-    _IMU_STILL_CACHE.put(imu, key, src, mask.copy())
-    return mask
+    return _detect_stationary(np.array(imu_test, bool), t, gps if use_gps else None, s)
 
 
-def _detect_stationary(imu: ImuData, t: np.ndarray, gps: GpsData | None,
+def _detect_stationary(still: np.ndarray, t: np.ndarray, gps: GpsData | None,
                        s: StationarySettings) -> np.ndarray:
-    still = _imu_still(imu, s).copy()
+    """The GPS veto and the short runs dropped, on ``still`` (a copy, changed in place)."""
     with np.errstate(invalid="ignore"):
         if gps is not None:
             # GPS speed averaged over a few fixes: differenced positions are noisy at rest

@@ -41,7 +41,6 @@ from ._latency import (
     latency_from_course,
     latency_from_speed,
 )
-from ._velocity import _GPS_FIELDS as _GPS_FIELDS
 from ._velocity import (
     GpsVelocity,
     gps_speed_at,

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._memo import RecordMemo
 from ..geo import meridian_convergence_rad
 from ..model import GpsData
 
@@ -41,30 +40,16 @@ def _convergence_rad(gps: GpsData) -> np.ndarray:
     return np.nan_to_num(conv, nan=0.0)
 
 
-_VELOCITY_MEMO = RecordMemo()
-"""GpsData -> {max_gap_s: (its arrays, GpsVelocity)}: the analysis asks for the velocity of
-one GPS record several times (the GPS stage, the latency, the stop mask, the heading)."""
-
-
 def gps_velocity(gps: GpsData, *, max_gap_s: float = 3.5) -> GpsVelocity:
     """Velocity and course of every fix by central differences of the UTM track.
 
-    Computed once per record and gap setting (remembered while the record lives and holds
-    the same arrays); the arrays of the result are read-only for that reason."""
-    src = (gps.stamp_s, gps.utm_e_m, gps.utm_n_m, gps.lat_deg, gps.lon_deg, gps.utm_zone)
-    key = float(max_gap_s)
-    hit = _VELOCITY_MEMO.get(gps, key, src)
-    if hit is not RecordMemo.MISSING:
-        return hit
-    out = _gps_velocity(gps, max_gap_s=max_gap_s)
-    for a in (out.stamp_s, out.vel_e, out.vel_n, out.speed_mps, out.course_rad, out.repeated):
-        a.flags.writeable = False
-    _VELOCITY_MEMO.put(gps, key, src, out)
-    return out
+    M-sized work (a fix a second): every stage that needs it computes it from its GPS
+    record; the analysis keeps the one of the recorded fixes in the prepared drive
+    (:attr:`imunav.prepare.PreparedDrive.gps_vel`)."""
+    return _gps_velocity(gps, max_gap_s=max_gap_s)
 
 
 def _gps_velocity(gps: GpsData, *, max_gap_s: float) -> GpsVelocity:
-    """:func:`gps_velocity` without the memo."""
     t = np.array(gps.stamp_s, float)
     e = np.asarray(gps.utm_e_m, float)
     n = np.asarray(gps.utm_n_m, float)
@@ -110,38 +95,16 @@ def _gps_velocity(gps: GpsData, *, max_gap_s: float) -> GpsVelocity:
     )
 
 
-_GPS_FIELDS = ("stamp_s", "utm_e_m", "utm_n_m", "speed_mps", "course_rad", "lat_deg",
-               "lon_deg")
-"""The GPS arrays the stop test reads (through :func:`gps_speed_at`)."""
-
-
 def gps_speed_at(stamp_s: np.ndarray, gps: GpsData, *, max_gap_s: float = 3.5) -> np.ndarray:
     """GPS ground speed interpolated to ``stamp_s``, m/s (NaN outside or across gaps).
 
     Uses the receiver's RMC/VTG speed where at least half of the fixes have it, otherwise
     the speed from :func:`imunav.gpsvel.gps_velocity` (central differences on UTM). Runs
     of three or more identical fixes (a puck's static hold while the car stands) count
-    as zero speed where the differences give none. For IMU-sized stamp arrays (>= 10,000)
-    the result is cached per GPS record (a copy is returned).
+    as zero speed where the differences give none. The speed at the IMU stamps of a drive
+    is computed once, in :attr:`imunav.prepare.PreparedDrive.gps_speed_imu_mps`.
     """
-    big = isinstance(stamp_s, np.ndarray) and stamp_s.ndim == 1 and stamp_s.size >= 10_000
-    if big:  # IMU stamps: asked for by the stop test, the pitch and the GPS coverage
-        # one entry per record and gap (the stamps are among the sources, so other
-        # stamps are not served): stamps asked for earlier are not kept alive
-        key = ("speed_at", float(max_gap_s))
-        src = (stamp_s, *(getattr(gps, f) for f in _GPS_FIELDS))
-        hit = _SPEED_AT_CACHE.get(gps, key, src)
-        if hit is not RecordMemo.MISSING:
-            return hit.copy()
-    out = _gps_speed_at(stamp_s, gps, max_gap_s)
-    if big:
-        _SPEED_AT_CACHE.put(gps, key, src, out.copy())
-    return out
-
-
-_SPEED_AT_CACHE = RecordMemo()
-"""GpsData -> {max gap: (stamps and GPS arrays, speed)}: GPS speed at the IMU stamps, for
-the three places of the velocity that ask for it (the latest stamps asked for only)."""
+    return _gps_speed_at(stamp_s, gps, max_gap_s)
 
 
 def _gps_speed_at(stamp_s, gps: GpsData, max_gap_s: float) -> np.ndarray:

@@ -42,8 +42,10 @@ from ._acceleration import (
     forward_acceleration,
 )
 from ._dynamics import (
+    DynamicsChannels,
     DynamicsResult,
     DynamicsSettings,
+    dynamics_channels,
     dynamics_check,
 )
 from ._forward import (
@@ -79,5 +81,7 @@ __all__ = [
     "score_vs_gps",
     "estimate_gps_lag",
     "dynamics_check",
+    "DynamicsChannels",
+    "dynamics_channels",
     "forward_velocity_with_lever_arm",
 ]

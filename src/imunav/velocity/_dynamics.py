@@ -6,12 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._memo import RecordMemo
 from .._signals import _fill_nan, _lowpass, _median_dt
 from ..errors import InsufficientDataError
 from ..model import ImuData
 
-__all__ = ["DynamicsSettings", "DynamicsResult", "dynamics_check"]
+__all__ = ["DynamicsSettings", "DynamicsResult", "DynamicsChannels", "dynamics_channels",
+           "dynamics_check"]
 
 
 # --------------------------------------------------------------------------------------
@@ -73,6 +73,8 @@ def dynamics_check(
     imu: ImuData,
     v_forward: np.ndarray,
     settings: DynamicsSettings | None = None,
+    *,
+    channels: DynamicsChannels | None = None,
 ) -> DynamicsResult:
     """The lab's check of y''_obs = w X' + w' x_c, with x_c fitted by least squares.
 
@@ -80,7 +82,8 @@ def dynamics_check(
     ``y''_obs - w X' = w' x_c + c_y`` (and, with ``use_x_equation``,
     ``x''_obs - X'' = -w^2 x_c + c_x``); the uncertainty is the least-squares one scaled
     by the residual variance and inflated for the lag-1 autocorrelation of the residuals
-    (effective sample size ``n (1 - rho) / (1 + rho)``).
+    (effective sample size ``n (1 - rho) / (1 + rho)``). ``channels``: the IMU's
+    :func:`dynamics_channels` at ``settings.lowpass_hz`` when already computed.
     """
     s = settings or DynamicsSettings()
     t = np.asarray(imu.stamp_s, float)
@@ -92,7 +95,14 @@ def dynamics_check(
         raise InsufficientDataError(
             f"the dynamics check needs at least 20 IMU samples, got {n}; record longer"
         )
-    dt, w, ay, ax, wdot = _dynamics_imu(imu, s.lowpass_hz)
+    if channels is None:
+        channels = dynamics_channels(imu, s.lowpass_hz)
+    elif channels.lowpass_hz != s.lowpass_hz or channels.yaw_rate_rps.shape != (n,):
+        raise ValueError(f"the dynamics channels were low-passed at {channels.lowpass_hz} Hz "
+                         f"for {channels.yaw_rate_rps.shape[0]} samples; this check asks for "
+                         f"{s.lowpass_hz} Hz and {n} samples")
+    ch = channels
+    dt, w, ay, ax, wdot = ch.dt_s, ch.yaw_rate_rps, ch.acc_y_mps2, ch.acc_x_mps2, ch.yaw_accel_rps2
     vl = _lowpass(_fill_nan(t, v)[0], s.lowpass_hz, dt)
     wx = w * vl
     used = vl > s.min_speed_mps
@@ -111,7 +121,7 @@ def dynamics_check(
         sol, cov, rho = _fit_xy_equations(wd, d, w[used], ax[used] - np.gradient(vl, t)[used])
     return DynamicsResult(
         stamp_s=t,
-        yaw_rate_rps=w.copy(),  # the cached channels stay read-only
+        yaw_rate_rps=w.copy(),  # the channels stay read-only (shared by the passes)
         wx_mps2=wx,
         ay_obs_mps2=ay.copy(),
         used=used,
@@ -184,21 +194,28 @@ def _fit_xy_equations(wdot: np.ndarray, d: np.ndarray, w: np.ndarray, dx: np.nda
     return sol, _ls_cov(a_mat.T @ a_mat, sigma2, rho), rho
 
 
-_DYN_IMU_CACHE = RecordMemo()
-"""ImuData -> {lowpass_hz: (source arrays, (dt, w, ay, ax, wdot))}: the lever-arm
-iterations of :func:`forward_velocity_with_lever_arm` check the dynamics of the same IMU
-with a new velocity each time; its low-passed channels are computed once."""
+@dataclass(frozen=True, eq=False)
+class DynamicsChannels:
+    """The IMU channels of :func:`dynamics_check`, low-passed once: the lever-arm iteration
+    checks the same IMU with a new velocity each pass (:func:`dynamics_channels`)."""
+
+    lowpass_hz: float
+    """Cut-off of the zero-phase low-pass, Hz (``DynamicsSettings.lowpass_hz``)."""
+    dt_s: float
+    """Median sample interval, s."""
+    yaw_rate_rps: np.ndarray
+    """(N,) low-passed gyro z, rad/s."""
+    acc_y_mps2: np.ndarray
+    """(N,) low-passed lateral specific force, m/s^2 (body y)."""
+    acc_x_mps2: np.ndarray
+    """(N,) low-passed forward specific force, m/s^2 (body x)."""
+    yaw_accel_rps2: np.ndarray
+    """(N,) derivative of ``yaw_rate_rps``, rad/s^2."""
 
 
-def _dynamics_imu(imu: ImuData, lowpass_hz: float):
-    """(dt, w, ay, ax, wdot): the median sample interval, the low-passed yaw rate, lateral
-    and forward specific force and the yaw acceleration of :func:`dynamics_check`
-    (read-only, cached per recording)."""
-    key = float(lowpass_hz)
-    src = (imu.stamp_s, imu.acc_b, imu.gyro_b)
-    hit = _DYN_IMU_CACHE.get(imu, key, src)
-    if hit is not RecordMemo.MISSING:
-        return hit
+def dynamics_channels(imu: ImuData, lowpass_hz: float = 1.0) -> DynamicsChannels:
+    """The low-passed channels :func:`dynamics_check` compares (see
+    :class:`DynamicsChannels`)."""
     t = np.asarray(imu.stamp_s, float)
     dt = _median_dt(t)
     w = _lowpass(_fill_nan(t, np.asarray(imu.gyro_b[:, 2], float))[0], lowpass_hz, dt)
@@ -207,9 +224,7 @@ def _dynamics_imu(imu: ImuData, lowpass_hz: float):
     wdot = np.gradient(w, t)
     for a in (w, ay, ax, wdot):
         a.flags.writeable = False
-    out = (dt, w, ay, ax, wdot)
-    _DYN_IMU_CACHE.put(imu, key, src, out)
-    return out
+    return DynamicsChannels(float(lowpass_hz), dt, w, ay, ax, wdot)
 
 
 def _lstsq_tall(a_mat: np.ndarray, rhs: np.ndarray) -> np.ndarray:

@@ -12,9 +12,9 @@ from .._signals import _fill_nan, _median_dt
 from ..errors import InsufficientDataError
 from ..gpsvel import estimate_gps_latency
 from ..model import GpsData, ImuData
+from ..prepare import PreparedDrive, gps_pitch_reference, yaw_rate_squared
 from ..stationary import detect_stationary, gps_speed_at, stationary_periods
 from ..units import STANDARD_GRAVITY
-from ._acceleration import _yaw_rate_squared
 from ._bias import (
     _bias_gps_ls,
     _bias_interp,
@@ -23,7 +23,7 @@ from ._bias import (
     _hold_outside_gps,
     _integrate_with_resets,
 )
-from ._pitch import _gps_pitch_reference, _PitchModel
+from ._pitch import _PitchModel
 from ._score import score_vs_gps
 from ._settings import VelocityResult, VelocitySettings
 
@@ -34,6 +34,8 @@ def forward_velocity(
     imu: ImuData,
     gps: GpsData | None = None,
     settings: VelocitySettings | None = None,
+    *,
+    drive: PreparedDrive | None = None,
 ) -> VelocityResult:
     """Forward velocity at every IMU sample, adjusted to remove bias and gravity leak.
 
@@ -41,9 +43,14 @@ def forward_velocity(
     records the warning in the result) and falls back when a method cannot run: no stop
     for 'lab'/'interp' (gps_ls with GPS, else no bias removal), no usable GPS for
     'gps_ls' (interp), a recording shorter than ``min_duration_s``.
+
+    ``drive``: the :func:`imunav.prepare.prepare_drive` of ``imu`` and ``gps`` with these
+    settings' stops and GPS gap (:meth:`imunav.prepare.PrepareSettings.from_velocity`):
+    its time base, stops, GPS latency, GPS speed, pitch reference and w^2 are used instead
+    of computing them again. Without it they are computed here.
     """
     s = settings or VelocitySettings()
-    return _prepare(imu, gps, s).solve(s.lever_arm_m)
+    return _prepare(imu, gps, s, drive).solve(s.lever_arm_m)
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,8 +145,28 @@ class _Prepared:
         )
 
 
-def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepared:
-    """The lever-arm-independent part of :func:`forward_velocity` (see :class:`_Prepared`)."""
+def _check_drive(drive: PreparedDrive, imu: ImuData, gps: GpsData | None,
+                 s: VelocitySettings) -> None:
+    """A prepared drive of other records or settings would give a silently wrong answer."""
+    ps = drive.settings
+    if drive.imu is not imu or drive.gps is not (gps if gps is not None and len(gps) >= 2
+                                                 else None):
+        raise ValueError("the prepared drive belongs to other IMU/GPS records than the "
+                         "ones passed; prepare the drive of these records")
+    if ps.stationary != s.stationary or ps.gps_max_gap_s != s.gps_max_gap_s:
+        raise ValueError("the prepared drive was computed with other stop or GPS-gap "
+                         "settings than the velocity's; use PrepareSettings.from_velocity")
+    if s.gps_lag_s is not None and drive.has_gps and float(s.gps_lag_s) != drive.latency_s:
+        raise ValueError(f"the velocity asks for a GPS latency of {s.gps_lag_s} s, the "
+                         f"prepared drive used {drive.latency_s} s")
+
+
+def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
+             drive: PreparedDrive | None = None) -> _Prepared:
+    """The lever-arm-independent part of :func:`forward_velocity` (see :class:`_Prepared`);
+    the shared parts from ``drive`` when given."""
+    if drive is not None:
+        _check_drive(drive, imu, gps, s)
     t = np.asarray(imu.stamp_s, float)
     n = t.shape[0]
     if n < 10:
@@ -162,12 +189,21 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepare
     bad_acc = int((~np.isfinite(imu.acc_b[:, 0])).sum())
     if bad_acc:
         notes.append(f"{bad_acc} IMU samples without acc_x were interpolated")
-    dt = _median_dt(t)
-    ax, _ = _fill_nan(t, np.asarray(imu.acc_b[:, 0], float))
+    dt = _median_dt(t) if drive is None else drive.dt_s
+    ax = _fill_nan(t, np.asarray(imu.acc_b[:, 0], float))[0] if drive is None else drive.acc_x_mps2
 
     lag = 0.0
     lag_std = float("nan")
-    if gps is not None and len(gps) >= 2:
+    ref = None  # the GPS pitch reference, once
+    if drive is not None and drive.has_gps:
+        lag = drive.latency_s
+        if drive.latency is not None and s.gps_lag_s is None:
+            # the velocity was asked to estimate it (the drive did): its uncertainty, notes
+            lag_std = drive.latency.std_s
+            notes.extend(drive.latency.notes)
+        gps = drive.gps_on_imu_clock
+        ref = drive.pitch_reference
+    elif gps is not None and len(gps) >= 2:
         if s.gps_lag_s is None:
             # the shared estimate (speed and course signals), as the heading module's;
             # raw acc_x: the slowly varying bias and gravity leak drop out with the mean
@@ -185,13 +221,17 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepare
     sg = np.zeros(0)
     if gps is not None and len(gps) >= 2:
         tg = np.asarray(gps.stamp_s, float)
-        sg = gps_speed_at(tg, gps, max_gap_s=s.gps_max_gap_s)
+        sg = (gps_speed_at(tg, gps, max_gap_s=s.gps_max_gap_s) if drive is None
+              else drive.gps_speed_fix_mps)
         if np.isfinite(sg).sum() < 3:
             notes.append(f"GPS has only {int(np.isfinite(sg).sum())} usable speed values")
     have_gps = bool((np.isfinite(sg) & (tg >= t[0]) & (tg <= t[-1])).sum() >= 3)
 
-    still = detect_stationary(imu, gps=gps, settings=s.stationary)
-    starts, stops = stationary_periods(still)
+    if drive is None:
+        still = detect_stationary(imu, gps=gps, settings=s.stationary)
+        starts, stops = stationary_periods(still)
+    else:
+        still, starts, stops = drive.stops, drive.stop_starts, drive.stop_ends
 
     method = s.method
     if method == "auto":
@@ -222,9 +262,12 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepare
         if method == "gps_ls" and not s.gps_fit_scale:
             # coverage inside the GPS span (an IMU that starts earlier is not a gap)
             inside = (t >= tg[0]) & (t <= tg[-1])
-            sp_t = gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s)[inside]
+            sp_t = (gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s) if drive is None
+                    else drive.gps_speed_imu_mps)[inside]
             cover = float(np.isfinite(sp_t).mean()) if sp_t.size else 0.0
-            whole = _gps_pitch_reference(imu, gps, dt)[0] if cover > 0.97 else 0.0
+            if cover > 0.97 and ref is None:
+                ref = gps_pitch_reference(imu, gps, dt)
+            whole = ref.known_fraction if cover > 0.97 else 0.0
             if cover > 0.97 and whole >= 0.2:
                 psource = "gps"
             elif cover > 0.97:  # a short GPS span in a long IMU run (a few fixes)
@@ -233,9 +276,10 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings) -> _Prepare
             else:
                 notes.append(f"GPS speed covers only {100 * cover:.0f} % of the drive: no "
                              "GPS-aided pitch (pitch source 'none')")
-    pitch = _PitchModel.build(imu, psource, gps, still, s.pitch_tau_s, t, dt)
+    pitch = _PitchModel.build(imu, psource, gps, still, s.pitch_tau_s, t, dt, ref)
     return _Prepared(
-        s=s, t=t, dt=dt, ax=ax, w2=_yaw_rate_squared(imu, t, dt), still=still,
+        s=s, t=t, dt=dt, ax=ax, w2=yaw_rate_squared(imu, dt) if drive is None else drive.w2_rps2,
+        still=still,
         starts=starts, stops=stops, tg=tg, sg=sg, method=method, pitch=pitch,
         v_raw=cumulative_trapezoid(ax, t, initial=0.0), lag=lag, lag_std=lag_std,
         notes=tuple(notes),

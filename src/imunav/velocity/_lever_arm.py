@@ -7,7 +7,8 @@ import warnings
 import numpy as np
 
 from ..model import GpsData, ImuData
-from ._dynamics import DynamicsResult, DynamicsSettings, dynamics_check
+from ..prepare import PreparedDrive
+from ._dynamics import DynamicsResult, DynamicsSettings, dynamics_channels, dynamics_check
 from ._forward import _prepare
 from ._settings import VelocityResult, VelocitySettings
 
@@ -43,6 +44,7 @@ def forward_velocity_with_lever_arm(
     dynamics: DynamicsSettings | None = None,
     iterations: int = 4,
     tol_m: float = 0.005,
+    drive: PreparedDrive | None = None,
 ) -> tuple[VelocityResult, DynamicsResult]:
     """Forward velocity and lever arm together: alternate :func:`forward_velocity` (with
     the centripetal term of the current x_c removed) and :func:`dynamics_check` (x_c
@@ -51,11 +53,15 @@ def forward_velocity_with_lever_arm(
     Without the correction the centripetal -w^2 x_c in acc_x makes the integrated speed
     low after every turn, which in turn biases x_c low (on the simulated drive: 1.07 m
     for a true 1.2 m, velocity RMS 0.15 m/s; iterated: 1.21 m and 0.10 m/s).
+
+    ``drive``: the prepared drive of ``imu`` and ``gps`` (see :func:`forward_velocity`).
     """
     s = settings or VelocitySettings()
-    prep = _prepare(imu, gps, s)  # what does not depend on x_c, once
+    ds = dynamics or DynamicsSettings()
+    prep = _prepare(imu, gps, s, drive)  # what does not depend on x_c, once
+    channels = dynamics_channels(imu, ds.lowpass_hz)  # the IMU side of every check, once
     vel = prep.solve(s.lever_arm_m)
-    dyn = dynamics_check(imu, vel.v_mps, dynamics)
+    dyn = dynamics_check(imu, vel.v_mps, ds, channels=channels)
     x_c = s.lever_arm_m
     seen: list[tuple[float, float]] = []  # (x_c used, x_c fitted from that velocity)
     for _ in range(max(iterations, 0)):
@@ -67,5 +73,5 @@ def forward_velocity_with_lever_arm(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # already warned once
             vel = prep.solve(x_c)  # (its notes are the first pass's: none depends on x_c)
-        dyn = dynamics_check(imu, vel.v_mps, dynamics)
+        dyn = dynamics_check(imu, vel.v_mps, ds, channels=channels)
     return vel, dyn

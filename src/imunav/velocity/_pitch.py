@@ -1,4 +1,6 @@
-"""Pitch models for the gravity leak of the forward specific force: the unit's own pitch, the accelerometer/gyro complementary pitch and the GPS-aided reference."""
+"""Pitch models for the gravity leak of the forward specific force: the unit's own pitch, the
+accelerometer/gyro complementary pitch and the GPS-aided pitch (its reference from
+:func:`imunav.prepare.gps_pitch_reference`)."""
 
 from __future__ import annotations
 
@@ -7,11 +9,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
-from .._memo import RecordMemo
 from .._signals import _fill_nan, _lowpass, _median_dt
 from ..errors import InsufficientDataError
 from ..model import GpsData, ImuData
-from ..stationary import gps_speed_at, stationary_periods
+from ..prepare import PitchReference, gps_pitch_reference
+from ..stationary import stationary_periods
 from ._acceleration import forward_acceleration
 from ._bias import _period_means
 from ._settings import PitchSource
@@ -78,7 +80,10 @@ class _PitchModel:
 
     @staticmethod
     def build(imu: ImuData, source: str, gps: GpsData | None, stationary: np.ndarray | None,
-              tau_s: float, t: np.ndarray, dt: float) -> _PitchModel:
+              tau_s: float, t: np.ndarray, dt: float,
+              reference: PitchReference | None = None) -> _PitchModel:
+        """``reference``: the GPS pitch reference of ``gps`` when already computed (the
+        prepared drive's), for ``source='gps'``."""
         n = t.shape[0]
         has_ypr = imu.ypr is not None and np.isfinite(imu.ypr[:, 1]).mean() > 0.5
         if source == "auto":
@@ -95,7 +100,8 @@ class _PitchModel:
             return _PitchModel("ypr", fixed=p)
         still = np.zeros(n, bool) if stationary is None else np.asarray(stationary, bool)
         if source == "gps":
-            known_frac, a_ref, near = _gps_pitch_reference(imu, gps, dt)
+            ref = reference if reference is not None else gps_pitch_reference(imu, gps, dt)
+            known_frac, a_ref, near = ref.known_fraction, ref.acc_mps2, ref.near_gap
             if known_frac < 0.2:
                 raise InsufficientDataError(
                     "pitch source 'gps' needs GPS speed over much of the recording; use 'none'"
@@ -142,47 +148,3 @@ class _PitchModel:
         means = _period_means(pitch_acc, self.starts, self.stops)
         static = np.interp(t, self.mids, means)
         return static + self.gyro_part - float(np.median(means))
-
-
-_PITCH_REF_CACHE = RecordMemo()
-"""ImuData -> {(with GPS, dt): (the GPS record and source arrays, reference)}: the GPS
-acceleration reference of the 'gps' pitch, the same in every lever-arm iteration (for the
-latest GPS record asked with: the velocity's lag-shifted copies do not pile up)."""
-
-
-def _gps_pitch_reference(imu: ImuData, gps: GpsData | None, dt: float
-                         ) -> tuple[float, np.ndarray, np.ndarray]:
-    """(fraction of samples with GPS speed, the car's acceleration from the low-passed GPS
-    speed (N,), samples within 2 s of a GPS gap (N,) bool) for :func:`pitch_from_imu`
-    (read-only arrays, cached per recording and GPS)."""
-    use = gps is not None and len(gps) >= 3
-    src = (imu.stamp_s, *((gps, gps.stamp_s, gps.utm_e_m, gps.utm_n_m, gps.speed_mps)
-                          if use else ()))
-    key = (use, float(dt))  # the GPS record is among the sources: one entry, not one each
-    hit = _PITCH_REF_CACHE.get(imu, key, src)
-    if hit is not RecordMemo.MISSING:
-        return hit
-    t = np.asarray(imu.stamp_s, float)
-    n = t.shape[0]
-    sp = gps_speed_at(t, gps) if use else np.full(n, np.nan)
-    known = np.isfinite(sp)
-    frac = float(known.mean())
-    if frac < 0.2:
-        return frac, np.zeros(0), np.zeros(0, bool)  # the caller raises
-    a_ref = np.gradient(_lowpass(_fill_nan(t, sp)[0], 0.25, dt), t)
-    near = _dilate(~known, int(4.0 / dt) | 1)
-    a_ref.flags.writeable = False
-    near.flags.writeable = False
-    out = (frac, a_ref, near)
-    _PITCH_REF_CACHE.put(imu, key, src, out)
-    return out
-
-
-def _dilate(mask: np.ndarray, width: int) -> np.ndarray:
-    """(N,) bool: True within ``width // 2`` samples of a True of ``mask`` (``width`` odd);
-    = ``np.convolve(mask, np.ones(width), "same") > 0`` by a cumulative count, O(N)."""
-    n = mask.shape[0]
-    h = width // 2
-    c = np.concatenate([[0], np.cumsum(mask, dtype=np.int64)])
-    i = np.arange(n)
-    return c[np.minimum(i + h + 1, n)] - c[np.maximum(i - h, 0)] > 0
