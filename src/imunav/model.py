@@ -27,6 +27,7 @@ __all__ = [
     "ImuData",
     "GpsData",
     "StreamInfo",
+    "TopicInfo",
     "Recording",
     "estimate_rate",
     "find_gaps",
@@ -197,6 +198,27 @@ class StreamInfo:
         }
 
 
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag and what the importer did with it (nothing is dropped unsaid)."""
+
+    source: str
+    """Path of the bag."""
+    topic: str
+    msgtype: str
+    count: int
+    """Messages of the topic in the bag."""
+    use: str
+    """'imu', 'gps', 'magnetometer', 'complement' (raw strings or velocity filling what
+    the chosen stream lacks), 'unused' (a second stream of a kind) or 'skipped'."""
+    reason: str = ""
+    """Why, in a sentence (e.g. 'not a sensor stream: ROS log messages')."""
+
+    def to_json(self) -> dict:
+        return {"source": self.source, "topic": self.topic, "msgtype": self.msgtype,
+                "count": self.count, "use": self.use, "reason": self.reason}
+
+
 @dataclass(frozen=True, eq=False)
 class Recording:
     """One recording: at most one IMU stream and one GPS stream, on comparable clocks."""
@@ -206,6 +228,8 @@ class Recording:
     streams: tuple[StreamInfo, ...] = ()
     warnings: tuple[str, ...] = ()
     sources: tuple[str, ...] = ()
+    topics: tuple[TopicInfo, ...] = ()
+    """Every topic of the bags read, with what was done with it (empty for CSV / logs)."""
 
     def _found(self) -> str:
         if not self.streams:
@@ -275,9 +299,11 @@ def combine(recordings: list[Recording]) -> Recording:
     warnings: list[str] = []
     streams: list[StreamInfo] = []
     sources: list[str] = []
+    topics: list[TopicInfo] = []
     for rec in recordings:
         warnings.extend(rec.warnings)
         sources.extend(rec.sources)
+        topics.extend(rec.topics)
         for s in rec.streams:
             streams.append(s)
         if rec.imu is not None:
@@ -297,5 +323,6 @@ def combine(recordings: list[Recording]) -> Recording:
                     "the first one found is used"
                 )
     return Recording(
-        imu=imu, gps=gps, streams=tuple(streams), warnings=tuple(warnings), sources=tuple(sources)
+        imu=imu, gps=gps, streams=tuple(streams), warnings=tuple(warnings), sources=tuple(sources),
+        topics=tuple(topics),
     )

@@ -239,3 +239,86 @@ def recorder_bag(path: Path, seconds: int = 30, rate: float = 40.0, fmt: str = "
     ]
     write(path, fmt, [t for t in topics if raw or not t[0].endswith("/raw")])
     return path
+
+
+def record_a_topics(s, ros1: bool, stamp_ns: np.ndarray, seed: int = 7) -> list:
+    """What ``rosbag record -a`` (ROS 1) / ``ros2 bag record -a`` (ROS 2) records next to
+    the sensors, as (topic, msgtype, store, msgs, receive ns) over the span of ``stamp_ns``:
+    /rosout and /rosout_agg (rosgraph_msgs/Log with a ``string[] topics`` of varying length;
+    rcl_interfaces/msg/Log in ROS 2), /tf at 10 Hz (tf2_msgs/TFMessage, one or two
+    transforms), /tf_static once, /diagnostics at 1 Hz (diagnostic_msgs/DiagnosticArray with
+    key/value strings) and, in ROS 2, /parameter_events (rcl_interfaces/msg/ParameterEvent).
+    A log line may quote a raw sentence (a driver logging what it read): never a stream."""
+    rng = np.random.default_rng(seed)
+    if ros1 and "tf2_msgs/msg/TFMessage" not in s.fielddefs:
+        s.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
+                                      "tf2_msgs/msg/TFMessage"))
+    T = s.types
+    t0, t1 = int(stamp_ns[0]), int(stamp_ns[-1])
+    Time = T["builtin_interfaces/msg/Time"]
+
+    def tm(ns: int):
+        return Time(sec=ns // 10**9, nanosec=ns % 10**9)
+
+    # logs every ~0.7 s, some quoting sentences the drivers read
+    log_ns = np.arange(t0, t1, 700_000_000, dtype=np.int64) + 1_000
+    logs = []
+    for i, ns in enumerate(log_ns.tolist()):
+        text = ["node started", "reading $VNYMR,+010.000,-001.000,+000.500,0.2,0.0,-0.4,0.0,0.0,"
+                "-9.8,0.0,0.0,0.0*5E", "got $GPGGA,120000.000,4220.2260,N,07105.3700,W,1,08,1.2,"
+                "10.5,M,-33.8,M,,0000*4A", "latency high"][i % 4]
+        if ros1:
+            logs.append(T["rosgraph_msgs/msg/Log"](
+                header=header(s, True, ns, "", i), level=[1, 2, 4, 8][i % 4], name=f"/node_{i % 3}",
+                msg=text, file="driver.py", function="loop", line=10 + i,
+                topics=[f"/t{j}" for j in range(i % 4)]))
+        else:
+            logs.append(T["rcl_interfaces/msg/Log"](
+                stamp=tm(ns), level=[10, 20, 30, 40][i % 4], name=f"node_{i % 3}", msg=text,
+                file="driver.py", function="loop", line=10 + i))
+    log_type = "rosgraph_msgs/msg/Log" if ros1 else "rcl_interfaces/msg/Log"
+    V3, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+
+    def tfs(ns: int, k: int):
+        return T["tf2_msgs/msg/TFMessage"](transforms=[
+            T["geometry_msgs/msg/TransformStamped"](
+                header=header(s, ros1, ns, "odom" if j == 0 else "base_link"),
+                child_frame_id="base_link" if j == 0 else f"sensor_{j}",
+                transform=T["geometry_msgs/msg/Transform"](
+                    translation=V3(x=float(rng.normal()), y=float(rng.normal()), z=0.0),
+                    rotation=Q(x=0.0, y=0.0, z=0.0, w=1.0)))
+            for j in range(k)])
+
+    tf_ns = np.arange(t0, t1, 100_000_000, dtype=np.int64) + 2_000
+    tf = [tfs(ns, 1 + i % 2) for i, ns in enumerate(tf_ns.tolist())]
+    D, KV = T["diagnostic_msgs/msg/DiagnosticStatus"], T["diagnostic_msgs/msg/KeyValue"]
+    dg_ns = np.arange(t0, t1, 1_000_000_000, dtype=np.int64) + 3_000
+    diag = [T["diagnostic_msgs/msg/DiagnosticArray"](
+        header=header(s, ros1, ns, ""), status=[
+            D(level=b"\x00"[0] if not ros1 else 0, name=f"imu: rate{'!' * (i % 3)}",
+              message="ok", hardware_id="vn100",
+              values=[KV(key=f"k{j}", value=str(j * i)) for j in range(i % 3)])
+            for _ in range(1 + i % 2)])
+        for i, ns in enumerate(dg_ns.tolist())]
+    out = [
+        ("/rosout", log_type, s, logs, log_ns.tolist()),
+        ("/rosout_agg" if ros1 else "/rosout_agg", log_type, s, logs, (log_ns + 500).tolist()),
+        ("/tf", "tf2_msgs/msg/TFMessage", s, tf, tf_ns.tolist()),
+        ("/tf_static", "tf2_msgs/msg/TFMessage", s, [tfs(t0, 2)], [t0 + 10]),
+        ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", s, diag, dg_ns.tolist()),
+    ]
+    if not ros1:
+        P, PV = T["rcl_interfaces/msg/Parameter"], T["rcl_interfaces/msg/ParameterValue"]
+        ev_ns = [t0 + 5_000, t0 + 6_000, (t0 + t1) // 2]
+        events = [T["rcl_interfaces/msg/ParameterEvent"](
+            stamp=tm(ns), node=f"/driver_{i}",
+            new_parameters=[P(name=f"p{j}", value=PV(
+                type=4, bool_value=False, integer_value=0, double_value=0.0,
+                string_value=f"v{j}" * (j + 1), byte_array_value=np.zeros(0, np.uint8),
+                bool_array_value=np.zeros(0, bool), integer_array_value=np.zeros(0, np.int64),
+                double_array_value=np.zeros(j, np.float64), string_array_value=["a"] * j))
+                for j in range(i + 1)],
+            changed_parameters=[], deleted_parameters=[])
+            for i, ns in enumerate(ev_ns)]
+        out.append(("/parameter_events", "rcl_interfaces/msg/ParameterEvent", s, events, ev_ns))
+    return out

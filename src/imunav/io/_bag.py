@@ -60,6 +60,33 @@ class Topic:
     strings: list[str] = field(default_factory=list)
     kind: str | None = None
     """'imu', 'mag', 'gps' or None."""
+    use: str = ""
+    """What the import did with it (:attr:`imunav.model.TopicInfo.use`); '' until decided."""
+    reason: str = ""
+    """Why (a sentence), for ``imunav info``."""
+
+
+# Types that `rosbag record -a` / `ros2 bag record -a` record next to the sensors and that
+# never carry a sensor stream: named in `imunav info` as skipped, never decoded. (A log line
+# may quote a raw $GPGGA a driver read: it is still not the GPS stream.)
+_NOT_SENSOR = re.compile(
+    r"^(rosgraph_msgs/(msg/)?(Log|Clock|TopicStatistics)|rcl_interfaces/|tf2_msgs/|tf/(msg/)?tfMessage"
+    r"|diagnostic_msgs/|dynamic_reconfigure/|bond/|actionlib_msgs/|lifecycle_msgs/"
+    r"|statistics_msgs/|visualization_msgs/|type_description_interfaces/|action_msgs/)"
+)
+_NOT_SENSOR_WHAT = (("Log", "ROS log messages"), ("Clock", "the simulated clock"),
+                    ("tf", "coordinate frame transforms"), ("diagnostic", "diagnostics"),
+                    ("Parameter", "parameter events"), ("rcl_interfaces", "ROS 2 middleware"),
+                    ("", "ROS infrastructure"))
+
+
+def not_sensor_reason(msgtype: str) -> str | None:
+    """Why a type is never a sensor stream ('not a sensor stream: ROS log messages'), or
+    None for a type that may be one."""
+    if not _NOT_SENSOR.match(msgtype):
+        return None
+    what = next(w for k, w in _NOT_SENSOR_WHAT if k in msgtype)
+    return f"not a sensor stream: {what}"
 
 
 def _norm_topic(t: str | None) -> str | None:
@@ -122,11 +149,15 @@ def _typestore(path: Path, reader, is2: bool, options: ImportOptions):
     from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
     base = get_typestore(Stores.ROS2_HUMBLE if is2 else Stores.ROS1_NOETIC)
-    typs: dict = {}
+    per_conn: list[dict] = []
     missing: list = []
+    bad: dict[str, str] = {}
     for c in reader.connections:
         fmt = c.msgdef.format
+        if not_sensor_reason(c.msgtype) is not None:
+            continue  # never decoded: its definition does not matter
         try:
+            typs: dict = {}
             if fmt == MessageDefinitionFormat.MSG and c.msgdef.data:
                 typs.update(get_types_from_msg(c.msgdef.data, c.msgtype))
             elif fmt == MessageDefinitionFormat.IDL and c.msgdef.data:
@@ -137,32 +168,47 @@ def _typestore(path: Path, reader, is2: bool, options: ImportOptions):
                     typs.update(get_types_from_idl(idl))
             elif c.msgtype not in base.fielddefs:
                 missing.append(c)
-        except Exception as err:
-            raise FormatError(
-                f"{path}: the embedded definition of {c.msgtype} (topic {c.topic}) cannot be "
-                f"parsed ({err}); pass --msg-dir with its .msg files"
-            ) from err
+            per_conn.append(typs)
+        except Exception as err:  # one bad definition must not stop the other topics
+            bad[c.topic] = (f"its embedded definition of {c.msgtype} cannot be parsed "
+                            f"({type(err).__name__}: {err})")
+            missing.append(c)
     if options.msg_dir:
-        typs.update(_layouts.types_from_dir(Path(options.msg_dir), [c.msgtype for c in missing]))
+        per_conn.append(_layouts.types_from_dir(Path(options.msg_dir), [c.msgtype for c in missing]))
     store = get_typestore(Stores.ROS2_HUMBLE if is2 else Stores.ROS1_NOETIC)
-    store.register(typs)
-    return store, [c for c in missing if c.msgtype not in store.fielddefs]
+    for typs in per_conn:
+        try:
+            store.register(typs)
+        except Exception as err:  # e.g. two different definitions under one name
+            for name in typs:
+                for c in reader.connections:
+                    if c.msgtype == name and c.topic not in bad:
+                        bad[c.topic] = f"its definition of {name} conflicts with another ({err})"
+    return store, [c for c in missing if c.msgtype not in store.fielddefs], bad
 
 
-def _string_kinds(pay, fd: dict, msgtype: str, strings: list[str], cdr: bool) -> dict[str, str]:
-    """Which string fields hold raw sentences, from the first few messages."""
+def _string_kinds(pay, fd: dict, msgtype: str, strings: list[str], cdr: bool,
+                  deser) -> dict[str, str]:
+    """Which string fields hold raw sentences, from the first few messages: a field whose
+    strings mostly start with a ``$VNYMR`` / ``$..GGA`` / ``$..RMC`` sentence (a log line
+    that quotes one in its text is not a sentence stream)."""
     if not strings or len(pay) == 0:
         return {}
-    k = min(len(pay), 5)
+    k = min(len(pay), 8)
     first = concat_payloads([pay.raw(i) for i in range(k)])
-    cols = decode_bulk(first, fd, msgtype, cdr, want=set(strings).__contains__)
+    try:
+        cols = decode_bulk(first, fd, msgtype, cdr, want=set(strings).__contains__)
+    except BulkUnsupported:  # a layout the bulk decoder cannot walk: rosbags decodes these
+        cols = decode_slow([first.raw(i) for i in range(k)], deser, strings)
     out: dict[str, str] = {}
     for p in strings:
+        if p not in cols:
+            continue
         vals = cols[p].tolist() if isinstance(cols[p], StrColumn) else list(cols[p])
-        text = " ".join(vals)
-        if "$VNYMR" in text or "VNYMR," in text:
+        heads = [v.lstrip("\x00 \r\n")[:7] for v in vals]
+        if sum("VNYMR," in h for h in heads) * 2 > len(heads):
             out[p] = "vnymr"
-        elif any(s in text for s in ("GGA,", "RMC,")) and "$" in text:
+        elif sum(h.startswith("$") and h[3:6] in ("GGA", "RMC") for h in heads) * 2 > len(heads):
             out[p] = "gga"
     return out
 
@@ -172,7 +218,10 @@ def _decode(pay, fd: dict, msgtype: str, cdr: bool, want: set[str], deser) -> tu
         return decode_bulk(pay, fd, msgtype, cdr, want=want.__contains__), "bulk"
     except BulkUnsupported:
         raws = [pay.raw(i) for i in range(len(pay))]
-        return decode_slow(raws, deser, sorted(want)), "rosbags"
+        try:
+            return decode_slow(raws, deser, sorted(want)), "rosbags"
+        except Exception as err:  # a message rosbags cannot decode: find which ones
+            raise LayoutMismatch(f"rosbags: {type(err).__name__}: {err}") from err
 
 
 def _stamp_candidates(paths: list[tuple[str, str]]) -> list[tuple[str, str]]:
@@ -273,7 +322,7 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
             "before the damage were read"
         )
     try:
-        store, missing = _typestore(path, reader, is2, options)
+        store, missing, bad_defs = _typestore(path, reader, is2, options)
         fd = store.fielddefs
         topics: dict[str, Topic] = {}
         for c in reader.connections:
@@ -320,7 +369,11 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
 
     unknown = []
     for t in topics.values():
-        if t.msgtype not in fd:
+        why = not_sensor_reason(t.msgtype)
+        if why is not None:
+            t.use, t.reason = "skipped", why
+            continue
+        if t.msgtype not in fd or t.topic in bad_defs:
             t.kind = None
             unknown.append(t)
             continue
@@ -330,11 +383,11 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
         pay = payloads[t.topic]
         found = _layouts.guess_layout(pay, t.msgtype, is2)
         if found is None:
+            t.use = "skipped"
+            t.reason = (f"{bad_defs.get(t.topic, 'no definition in the bag')} and no known "
+                        "layout decodes every byte of it; pass --msg-dir with its .msg files")
             if len(pay):
-                warnings.append(
-                    f"{src}: topic {t.topic} has type {t.msgtype} without a definition in the "
-                    "bag and no known layout decodes it; pass --msg-dir with its .msg files"
-                )
+                warnings.append(f"{src}: topic {t.topic} ({t.msgtype}): {t.reason}")
             continue
         fd = {**fd, **found[0]}
         warnings.append(f"{src}: {t.topic}: {found[1]}")
@@ -342,11 +395,18 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
 
     imu_t = _norm_topic(options.imu_topic)
     gps_t = _norm_topic(options.gps_topic)
+    deser_fn = store.deserialize_cdr if is2 else store.deserialize_ros1
     for t in topics.values():
         if not t.paths:
             continue
         pay = payloads[t.topic]
-        rk = _string_kinds(pay, fd, t.msgtype, t.strings, is2)
+        try:
+            rk = _string_kinds(pay, fd, t.msgtype, t.strings, is2,
+                               lambda b, m=t.msgtype: deser_fn(b, m))
+        except Exception as err:  # its first messages do not decode: not a usable stream
+            t.use, t.reason = "skipped", (f"its first messages do not decode as {t.msgtype} "
+                                          f"({type(err).__name__}: {err})")
+            continue
         for p, k in rk.items():
             t.roles.setdefault(k, p)
         t.kind = _kind(t.roles, rk)
@@ -388,9 +448,9 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
             f"{src}: no IMU or GPS stream found; topics: {_topic_list(topics)}"
         )
     streams, imu, gps = [], None, None
-    deser_fn = store.deserialize_cdr if is2 else store.deserialize_ros1
     if imu_topic is not None:
         t = imu_topic
+        t.use = "imu"
         want = {p for r, p in t.roles.items() if r not in ("gga",)}
         stamp_pairs = _stamp_candidates(t.paths)
         want |= {p for pair in stamp_pairs for p in pair}
@@ -417,7 +477,7 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
             mags = [m for m in topics.values() if m.kind == "mag" and len(payloads[m.topic])]
             if mags:
                 raw = _pair_mag(raw, mags[0], payloads[mags[0].topic], stamps[mags[0].topic],
-                                fd, is2, options)
+                                fd, is2, options, deser_fn, src)
         if _absent_ypr(raw.ypr) or not np.isfinite(raw.mag).any():
             raw = _fill_from_strings(raw, t, "vnymr", topics, payloads, stamps, fd, is2,
                                      deser_fn, options, src)
@@ -426,6 +486,7 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
         warnings.extend(w)
     if gps_topic is not None:
         t = gps_topic
+        t.use = "gps"
         want = set(t.roles.values())
         cols_by_path, how, pay, recv, bad = _decode_or_skip(
             payloads[t.topic], stamps[t.topic], fd, t, is2, want,
@@ -456,7 +517,26 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
         streams.append(info)
         warnings.extend(w)
     return Recording(imu=imu, gps=gps, streams=tuple(streams), warnings=tuple(warnings),
-                     sources=(src,))
+                     sources=(src,), topics=_topic_infos(src, topics, payloads))
+
+
+def _topic_infos(src: str, topics: dict[str, Topic], payloads: dict[str, Payloads]) -> tuple:
+    """What was done with every topic (:class:`imunav.model.TopicInfo`)."""
+    from ..model import TopicInfo
+
+    out = []
+    for t in topics.values():
+        use, reason = t.use, t.reason
+        if not use:
+            if t.kind in ("imu", "gps", "mag"):
+                use, reason = "unused", f"another {t.kind.upper()} topic was chosen"
+            elif not len(payloads[t.topic]):
+                use, reason = "skipped", "no messages"
+            else:
+                use, reason = "skipped", "not a sensor stream: no IMU, magnetometer, GPS or raw sentence fields"
+        out.append(TopicInfo(source=src, topic=t.topic, msgtype=t.msgtype,
+                             count=len(payloads[t.topic]), use=use, reason=reason))
+    return tuple(out)
 
 
 def _plain_mcap_files(path: Path) -> list[Path]:
@@ -613,9 +693,17 @@ class _LazyStrings:
         return iter(self.col.lines())
 
 
-def _pair_mag(raw, mag_t: Topic, pay, recv: list, fd: dict, is2: bool, options: ImportOptions):
+def _pair_mag(raw, mag_t: Topic, pay, recv: list, fd: dict, is2: bool, options: ImportOptions,
+              deser, src: str):
     want = {p for r, p in mag_t.roles.items() if r.startswith("mag_") or r.startswith("stamp")}
-    cols_by_path = decode_bulk(pay, fd, mag_t.msgtype, is2, want=want.__contains__)
+    try:
+        cols_by_path, _, _, recv, _ = _decode_or_skip(
+            pay, np.asarray(recv, dtype=np.int64), fd, mag_t, is2, want,
+            lambda b, m=mag_t.msgtype: deser(b, m), options, src)
+    except FormatError as err:
+        mag_t.use, mag_t.reason = "skipped", f"its messages do not decode ({err})"
+        return raw  # the IMU stands without its magnetometer
+    mag_t.use, mag_t.reason = "magnetometer", f"paired by time with {raw.topic}"
     cols = {r: cols_by_path[p] for r, p in mag_t.roles.items() if p in cols_by_path}
     mag = np.column_stack([np.asarray(cols[f"mag_{a}"], float) for a in "xyz"])
     hdr, _ = column_stamp(cols)
@@ -652,6 +740,7 @@ def _fill_from_velocity(raw, topics: dict[str, Topic], payloads: dict, stamps: d
             lambda b, m=o.msgtype: deser(b, m), options, src)
     except FormatError:
         return raw  # a complement: the fixes stand without it
+    o.use, o.reason = "complement", f"speed and course over ground for {raw.topic}"
     cols = {r: cols_by_path[p] for r, p in o.roles.items() if p in cols_by_path}
     hdr, _ = column_stamp(cols)
     t_vel, _, _ = choose_clock(hdr, np.asarray(recv, dtype=np.int64), options.clock)
@@ -744,6 +833,7 @@ def _fill_from_strings(raw, chosen: Topic, role: str, topics: dict[str, Topic],
             filled.append(name)
         n_ok = int(np.count_nonzero(keep))
     if filled:
+        o.use, o.reason = "complement", f"{', '.join(filled)} for {chosen.topic}"
         raw.inferences.append(
             f"{', '.join(filled)} from the raw strings on {o.topic} ({n_ok} valid), paired by "
             f"time within {tol:.3g} s (the fields of {chosen.topic} lack them)")

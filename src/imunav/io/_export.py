@@ -30,6 +30,7 @@ def info_json(rec: Recording) -> dict:
         "sources": list(rec.sources),
         "streams": [s.to_json() for s in rec.streams],
         "warnings": list(rec.warnings),
+        "topics": [t.to_json() for t in rec.topics],
     }
 
 
@@ -57,6 +58,11 @@ def info_text(rec: Recording) -> str:
             lines.append("     skipped/flagged: " + ", ".join(f"{k} {v}" for k, v in s.skipped.items()))
     if not rec.streams:
         lines.append("no IMU or GPS stream")
+    if rec.topics:
+        lines.append("topics:")
+        for t in rec.topics:
+            lines.append(f"     {t.topic}  {t.msgtype}  {t.count} msgs: {t.use}"
+                         + (f" ({t.reason})" if t.reason else ""))
     for w in rec.warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)

@@ -696,4 +696,5 @@ def concat_streams(a: Recording, b: Recording) -> Recording | None:
         )
         streams[streams.index(sa)] = info
     return Recording(imu=imu, gps=gps, streams=tuple(streams),
-                     warnings=a.warnings + b.warnings, sources=a.sources + b.sources)
+                     warnings=a.warnings + b.warnings, sources=a.sources + b.sources,
+                     topics=a.topics + b.topics)
