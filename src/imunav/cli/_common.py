@@ -33,6 +33,12 @@ def add_import_args(p: argparse.ArgumentParser) -> None:
                    help="column spec for header-less CSV, e.g. 'stamp_sec=0,stamp_nsec=1,mag_x=47'")
     g.add_argument("--on-error", choices=_choices("on_error"), default="skip",
                    help="bad records: skip and count them (default) or stop at the first")
+    g.add_argument("--timezone", default=None,
+                   help="time zone of date-time text in tables (MATLAB, pandas), e.g. "
+                        "America/New_York or -04:00 (default: inferred from another clock)")
+    g.add_argument("--lon-sign", choices=_choices("lon_sign"), default="auto",
+                   help="GPS longitude sign: auto checks it against the raw sentences, UTM zone "
+                        "and magnetometer and fixes a lost sign (default); keep; east; west")
 
 
 def import_options(args: argparse.Namespace):
@@ -48,6 +54,8 @@ def import_options(args: argparse.Namespace):
         msg_dir=args.msg_dir,
         columns=args.columns,
         on_error=args.on_error,
+        timezone=getattr(args, "timezone", None),
+        lon_sign=getattr(args, "lon_sign", "auto"),
     )
 
 

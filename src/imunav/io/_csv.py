@@ -324,7 +324,11 @@ def read_csv_text(text: str, source: str, options: ImportOptions = DEFAULT_OPTIO
                 f"{source}: no IMU (acc/gyro/mag) or GPS (latitude/longitude) columns among "
                 f"{', '.join(names[:30])}; pass --columns"
             )
+        dt_col = _datetime_column(names, data, sentence_col)
+        if dt_col is not None:  # date-time text (MATLAB, pandas): not a numeric stamp
+            roles = {r: j for r, j in roles.items() if j != dt_col}
     else:
+        dt_col = None
         is_imu = any(r.startswith(("acc", "gyro", "mag", "vnymr")) for r in roles)
         is_gps = not is_imu
         if "vnymr" in roles:
@@ -336,8 +340,12 @@ def read_csv_text(text: str, source: str, options: ImportOptions = DEFAULT_OPTIO
     n = len(data)
     cols: dict[str, np.ndarray] = {}
     bad_values = 0
+    band = None
     for role, j in roles.items():
         if role in ("vnymr", "gga"):
+            continue
+        if role == "utm_band":  # a letter: text
+            band = (pad.column(j) if isinstance(pad, _Flat) else list(map(itemgetter(j), pad)))
             continue
         if j >= width:
             raise FormatError(f"{source}: column {j} ({role}) is beyond the {width} columns")
@@ -365,10 +373,24 @@ def read_csv_text(text: str, source: str, options: ImportOptions = DEFAULT_OPTIO
         file_stamp = ns_to_s(hdr_ns)
         if "stamp_s" in cols and how == "float seconds":
             file_stamp = cols["stamp_s"]  # as written: no round trip through ns
-        elif "stamp_s" in cols and cols["stamp_s"].dtype.kind == "f":
+        elif "stamp_s" in cols and cols["stamp_s"].dtype.kind == "f" and how.startswith("float"):
             f, _ = stamp_scale(cols["stamp_s"])
             file_stamp = cols["stamp_s"] * f
         inferences.append(f"stamps from the {how} column(s)")
+    extra_warnings: list[str] = []
+    if dt_col is not None:
+        cells = pad.column(dt_col) if isinstance(pad, _Flat) else list(map(itemgetter(dt_col), pad))
+        gga_utc = None
+        if not is_imu and sentences is not None:
+            from ._assemble import parse_gga_lines
+
+            g = parse_gga_lines(sentences)
+            gga_utc = None if g is None else g["utc_s"]
+        assert names is not None
+        file_stamp, notes, warns = _datetime_stamps(
+            cells, names[dt_col], file_stamp, gga_utc, options, source)
+        inferences.extend(notes)
+        extra_warnings.extend(warns)
     inferences.insert(0, f"{'IMU' if is_imu else 'GPS'} CSV ({layout})")
     skipped = {"unparsable_values": bad_values} if bad_values else {}
     if is_imu:
@@ -388,11 +410,114 @@ def read_csv_text(text: str, source: str, options: ImportOptions = DEFAULT_OPTIO
             raise FormatError(f"{source}: no stamp column found; pass --columns with stamp_s=INDEX")
         raw.inferences[:0] = inferences
         raw.skipped.update(skipped)
+        raw.warnings.extend(extra_warnings)
         imu, info, warnings = build_imu(raw, options)
         return Recording(imu=imu, gps=None, streams=(info,), warnings=tuple(warnings), sources=(source,))
     raw_g = gps_from_columns(cols, n, source=source, topic=None, msgtype=f"csv: {layout}", gga=sentences)
     raw_g.file_stamp_s = file_stamp
     raw_g.inferences[:0] = inferences
     raw_g.skipped.update(skipped)
+    raw_g.warnings.extend(extra_warnings)
+    if "utm_zone" in cols or band is not None:
+        raw_g.utm_zone_stated = cols.get("utm_zone")
+        raw_g.utm_band_stated = band
     gps, info, warnings = build_gps(raw_g, options)
     return Recording(imu=None, gps=gps, streams=(info,), warnings=tuple(warnings), sources=(source,))
+
+
+# ------------------------------------------------------------------------ date-time text
+
+_DT_NAMES = ("time", "date", "datetime", "date_time", "timestamp", "stamp", "time_local",
+             "localtime", "local_time", "rostime", "ros_time", "")
+
+
+def _datetime_column(names: list[str], data, sentence_col: int | None) -> int | None:
+    """The column holding date-time text (MATLAB's ``time``, pandas' index), or None."""
+    from ._datetime import looks_like_datetime
+    from ._names import normalise
+
+    probe = data[0]
+    order = sorted(range(min(len(names), len(probe))),
+                   key=lambda j: normalise(names[j]) not in _DT_NAMES)
+    for j in order:
+        if j == sentence_col or _is_num(probe[j]) or not probe[j].strip():
+            continue
+        cells = data.column(j)[:50] if isinstance(data, _Flat) else [r[j] for r in data[:50] if len(r) > j]
+        if looks_like_datetime(cells):
+            return j
+    return None
+
+
+def _datetime_stamps(cells: list[str], name: str, other_s: np.ndarray | None,
+                     gga_utc_s: np.ndarray | None, options: ImportOptions, source: str
+                     ) -> tuple[np.ndarray | None, list[str], list[str]]:
+    """(stamps UNIX s, inferences, warnings) of a table with a date-time text column.
+
+    Epoch stamps in another column stay the clock (the text only tells its time zone);
+    UTC seconds of day (a GPS header) are dated by the text; otherwise the text is the
+    clock, converted to UTC with the zone given, stated in the text, or inferred from
+    the seconds of day of the raw GGA sentences; failing all, taken as UTC with a warning.
+    """
+    from ._datetime import (
+        date_seconds_of_day,
+        format_offset,
+        infer_utc_offset,
+        parse_datetimes,
+        utc_offset_s,
+    )
+    from ._streams import _describe_stamps
+
+    local, stated, bad = parse_datetimes(cells)
+    notes: list[str] = []
+    warns: list[str] = []
+    if bad:
+        warns.append(f"{source}: {bad} cells of the date-time column '{name}' are not date-time text")
+    kind = "none"
+    if other_s is not None and np.isfinite(other_s).any():
+        ok, why = _describe_stamps(other_s)
+        fin = other_s[np.isfinite(other_s)]
+        if ok:
+            kind = "epoch"
+        elif "seconds of day" in why and np.any(fin != 0):
+            kind = "sod"
+    inferred, how = None, ""
+    if kind == "epoch":
+        inferred, _ = infer_utc_offset(local, other_s, of_day=False)  # type: ignore[arg-type]
+        how = "the epoch header stamps"
+    elif kind == "sod":
+        inferred, _ = infer_utc_offset(local, other_s, of_day=True)  # type: ignore[arg-type]
+        how = "the header's UTC seconds of day"
+    elif gga_utc_s is not None and np.isfinite(gga_utc_s).any():
+        inferred, _ = infer_utc_offset(local, gga_utc_s, of_day=True)
+        how = "the raw GGA sentences' UTC times"
+    if options.timezone:
+        offset = utc_offset_s(options.timezone, local)
+        zone = f"{options.timezone} (--timezone)"
+        fin = offset[np.isfinite(offset)]
+        if inferred is not None and fin.size and abs(float(np.median(fin)) - inferred) > 60:
+            warns.append(f"{source}: --timezone {options.timezone} ({format_offset(float(np.median(fin)))}) "
+                         f"disagrees with {how}, which give {format_offset(inferred)} for the "
+                         f"'{name}' column")
+    elif stated is not None:
+        offset, zone = stated, f"{format_offset(float(stated[0]))} (stated in the text)"
+    elif inferred is not None:
+        offset = np.full(local.shape, inferred)
+        zone = f"{format_offset(inferred)} (inferred from {how}; override with --timezone)"
+    else:
+        offset = np.zeros(local.shape)
+        zone = "UTC (assumed)"
+        if kind != "epoch":
+            warns.append(f"{source}: the date-time column '{name}' does not say its time zone and "
+                         "nothing in the file tells it: taken as UTC; pass --timezone (e.g. "
+                         "America/New_York) if it is local time")
+    utc = local - offset
+    if kind == "epoch":
+        notes.append(f"the date-time column '{name}' is local time {zone}; the epoch stamps "
+                     "are the clock")
+        return other_s, notes, warns
+    if kind == "sod":
+        notes.append(f"the header stamps are UTC seconds of day, dated with the date-time column "
+                     f"'{name}' in {zone}")
+        return date_seconds_of_day(other_s, utc), notes, warns  # type: ignore[arg-type]
+    notes.append(f"stamps from the date-time column '{name}' in {zone}")
+    return utc, notes, warns

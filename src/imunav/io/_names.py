@@ -17,7 +17,7 @@ COLUMN_ROLES = (
     "acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z", "mag_x", "mag_y", "mag_z",
     "yaw", "pitch", "roll", "quat_x", "quat_y", "quat_z", "quat_w", "vnymr",
     "lat", "lon", "alt", "hdop", "fix_quality", "num_sats", "utm_e", "utm_n", "gga",
-    "speed", "course_deg",
+    "speed", "course_deg", "utm_zone", "utm_band",
 )
 """Roles a ``--columns`` spec may name (``role=index``)."""
 
@@ -58,13 +58,15 @@ def _axis_role(n: str) -> tuple[str, str] | None:
         if "orientation" in base or "quat" in base:
             return "quat", axis
         return None
-    if ("angular_velocity" in base or "gyr" in base or "angular_rate" in base
+    if ("angular_velocity" in base or "angularvelocity" in base or "gyr" in base or "angular_rate" in base
             or "angularrate" in base or base.endswith(("ang_vel", "angvel", "omega"))
             or base in ("w", "g")):
         return "gyro", axis
-    if "magnetic_field" in base or re.search(r"(^|_)mag", base) or base == "m":
+    if ("magnetic_field" in base or "magneticfield" in base or re.search(r"(^|_)mag", base)
+            or base == "m"):
         return "mag", axis
-    if "linear_acceleration" in base or re.search(r"(^|_)acc", base) or base == "a":
+    if ("linear_acceleration" in base or "linearacceleration" in base
+            or re.search(r"(^|_)acc", base) or base == "a"):
         return "acc", axis
     return None
 
@@ -102,9 +104,11 @@ def match_stamp(names: Sequence[str]) -> dict[str, int]:
         role = None
         if n in ("time", "%time") and raw.strip().startswith("%"):
             role = "stamp_ns"
-        elif re.search(r"(^|_)(header_)?(stamp|time)_(sec|secs)$", n) or n in ("sec", "secs"):
+        elif (re.search(r"(^|_)(header_?)?(stamp|time)_?(sec|secs)$", n) and not n.endswith("timesec")
+              or n in ("sec", "secs")):
             role = "stamp_sec"
-        elif re.search(r"(^|_)(header_)?(stamp|time)_(nsec|nsecs|nanosec)$", n) or n in ("nsec", "nsecs", "nanosec"):
+        elif (re.search(r"(^|_)(header_?)?(stamp|time)_?(nsec|nsecs|nanosec)$", n)
+              or n in ("nsec", "nsecs", "nanosec")):
             role = "stamp_nsec"
         elif re.search(r"header_stamp$", n) and raw.strip().lower().startswith("field."):
             role = "stamp_ns"
@@ -133,6 +137,8 @@ _GPS_PATTERNS: tuple[tuple[str, str], ...] = (
     ("utm_n", r"(^|_)(utm_northing|northing|utm_n)(_m)?$"),
     ("speed", r"(^|_)(speed|ground_speed|speed_over_ground|sog)$"),
     ("course_deg", r"(^|_)(course|course_over_ground|cog|track)$"),
+    ("utm_zone", r"(^|_)(utm_)?zone(_number)?$"),
+    ("utm_band", r"(^|_)(utm_)?(letter|band|zone_letter)$"),
 )
 
 

@@ -124,6 +124,10 @@ class RawGps:
     lat_hemisphere: np.ndarray | None = None
     utc_s: np.ndarray | None = None
     """(M,) float64 GPS UTC seconds of day, when known."""
+    utm_zone_stated: np.ndarray | None = None
+    """(M,) float64: the UTM zone number the file records (hemisphere evidence), or None."""
+    utm_band_stated: list[str] | None = None
+    """(M,) the UTM latitude band letters the file records, or None."""
     merged: np.ndarray | None = None
     """(M,) bool or None: True for records folded into another (the RMC of a GGA's
     second); dropped, not counted as skipped (the data is kept in the other record)."""

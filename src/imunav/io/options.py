@@ -12,7 +12,9 @@ _MAG = Literal["auto", "gauss", "tesla", "milligauss", "microtesla", "nanotesla"
 _ANG = Literal["auto", "deg", "rad"]
 _CLOCK = Literal["auto", "header", "receive"]
 _ONERR = Literal["skip", "raise"]
-_CHOICES = {"mag_units": _MAG, "angle_units": _ANG, "clock": _CLOCK, "on_error": _ONERR}
+_LONSIGN = Literal["auto", "keep", "east", "west"]
+_CHOICES = {"mag_units": _MAG, "angle_units": _ANG, "clock": _CLOCK, "on_error": _ONERR,
+            "lon_sign": _LONSIGN}
 
 
 def allowed_values(name: str) -> tuple[str, ...]:
@@ -43,6 +45,13 @@ class ImportOptions:
     """Column spec for header-less CSV files: ``name=index,...``."""
     on_error: _ONERR = "skip"
     """Bad records: skip and count (default), or raise at the first."""
+    timezone: str | None = None
+    """Time zone of date-time text in tables (an IANA name such as ``America/New_York``,
+    ``UTC`` or ``-04:00``); None infers it from another clock in the file."""
+    lon_sign: _LONSIGN = "auto"
+    """The GPS longitude's sign: auto checks it against the evidence (raw sentences' E/W,
+    stated UTM zone, the magnetometer against WMM) and fixes a lost sign with a warning;
+    keep leaves it as recorded; east / west force it (positive / negative)."""
     imu_rate_hz: float = 40.0
     """Sample rate assumed for ``$VNYMR`` logs without stamps (the VN-100's default), Hz."""
 
@@ -54,6 +63,12 @@ class ImportOptions:
             if value not in allowed_values(name):
                 raise FormatError(f"ImportOptions.{name}={value!r}: use one of "
                                   + ", ".join(allowed_values(name)))
+        if self.timezone is not None:
+            import numpy as np
+
+            from ._datetime import utc_offset_s
+
+            utc_offset_s(self.timezone, np.zeros(1))  # FormatError naming --timezone
         if not (self.imu_rate_hz > 0):
             raise FormatError(f"ImportOptions.imu_rate_hz={self.imu_rate_hz!r}: must be > 0")
 
