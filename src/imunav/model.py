@@ -179,6 +179,9 @@ class StreamInfo:
     """(start stamp_s, length s) of every gap longer than 3 sample periods."""
     skipped: dict[str, int] = field(default_factory=dict)
     """Records skipped, by reason -> count. Nothing is skipped silently."""
+    lon_evidence: tuple = ()
+    """GPS only: the :class:`imunav.hemisphere.Evidence` on the longitude's sign, about the
+    data as imported (the stated UTM zone, raw sentences, recorded UTM fields)."""
 
     def to_json(self) -> dict:
         return {

@@ -115,13 +115,16 @@ def load(
         FormatError: a missing, unreadable or corrupt file (the message names it).
         StreamNotFoundError: a bag with neither an IMU nor a GPS stream.
     """
+    from ._lonsign import with_imu
+
     if isinstance(paths, (str, PathLike)):
-        return load_one(paths, options)
+        return with_imu(load_one(paths, options), options.lon_sign)
     paths = list(paths)
     if not paths:
         raise FormatError("no input file given")
     recs = [load_one(p, options) for p in paths]
-    return recs[0] if len(recs) == 1 else combine(_join_splits(recs))
+    rec = recs[0] if len(recs) == 1 else combine(_join_splits(recs))
+    return with_imu(rec, options.lon_sign)
 
 
 def _join_splits(recs: list[Recording]) -> list[Recording]:

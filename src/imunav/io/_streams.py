@@ -8,7 +8,7 @@ sort, drop duplicates, count what was wrong and return the SI records with their
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -537,7 +537,10 @@ def build_gps(raw: RawGps, options: ImportOptions) -> tuple[GpsData, StreamInfo,
 
     lat = np.asarray(raw.lat_deg, float).copy()
     lon = np.asarray(raw.lon_deg, float).copy()
-    # positions: sign of the longitude / latitude against the raw sentence's hemisphere
+    # the latitude: fix by fix where the raw sentence's N/S disagrees; the longitude: fix
+    # by fix where some sentences disagree, all at once by the weighed evidence
+    from ._lonsign import at_import, inference_lines, relative
+
     for arr, hemi, name, letters in (
         (lon, raw.lon_hemisphere, "longitude", "W/E"),
         (lat, raw.lat_hemisphere, "latitude", "S/N"),
@@ -545,14 +548,22 @@ def build_gps(raw: RawGps, options: ImportOptions) -> tuple[GpsData, StreamInfo,
         if hemi is None:
             continue
         wrong = (hemi != 0) & np.isfinite(arr) & (arr != 0) & (np.sign(arr) != hemi)
+        right = (hemi != 0) & np.isfinite(arr) & (arr != 0) & (np.sign(arr) == hemi)
         nw = int(wrong.sum())
-        if nw:
+        if nw and (name == "latitude" or right.any()):
             arr[wrong] = -arr[wrong]
             warnings.append(
                 f"{label}: {nw} fixes had a {name} whose sign disagrees with the raw "
                 f"sentence's {letters} hemisphere; the sign was corrected"
             )
             inferences.append(f"{name} sign corrected from the raw sentence on {nw} fixes")
+    lon, lon_dec, _ = at_import(lat, lon, lon_hemisphere=raw.lon_hemisphere, utm_e=raw.utm_e_m,
+                                utm_n=raw.utm_n_m, zone=raw.utm_zone_stated,
+                                band=raw.utm_band_stated, option=options.lon_sign)
+    lon_evidence = relative(lon_dec)
+    inferences.extend(inference_lines(lon_evidence))
+    if lon_dec.reason and lon_dec.status != "kept":
+        warnings.append(f"{label}: {lon_dec.reason}")
     nofix = ~(np.isfinite(lat) & np.isfinite(lon)) | ((lat == 0) & (lon == 0))
     nofix |= (np.abs(lat) > 90) | (np.abs(lon) > 180)
     if raw.merged is not None:
@@ -570,33 +581,20 @@ def build_gps(raw: RawGps, options: ImportOptions) -> tuple[GpsData, StreamInfo,
     lat, lon = lat[keep], lon[keep]
     e, n, zone, band = latlon_to_utm(lat, lon)
     if raw.utm_e_m is not None and raw.utm_n_m is not None and keep.size:
+        from ._lonsign import utm_fields_evidence
+
         re_, rn = np.asarray(raw.utm_e_m, float)[keep], np.asarray(raw.utm_n_m, float)[keep]
-        fin = np.isfinite(re_) & np.isfinite(rn) & (re_ != 0)
-        if fin.any():
-            d = np.hypot(re_[fin] - e[fin], rn[fin] - n[fin])
-            dmed = float(np.median(d))
-            if dmed > 10.0:
-                # is it the lost longitude sign? (UTM computed from the true position)
-                e2, n2, _, _ = latlon_to_utm(lat, -lon)
-                d2 = float(np.median(np.hypot(re_[fin] - e2[fin], rn[fin] - n2[fin])))
-                if d2 < 10.0:
-                    lon = -lon
-                    e, n, zone, band = latlon_to_utm(lat, lon)
-                    warnings.append(
-                        f"{label}: the recorded UTM coordinates match the opposite longitude "
-                        "sign; the longitude sign was corrected"
-                    )
-                    inferences.append("longitude sign corrected from the recorded UTM fields")
-                else:
-                    warnings.append(
-                        f"{label}: the recorded UTM fields disagree with latitude/longitude by "
-                        f"{dmed:.3g} m (median); UTM recomputed from latitude/longitude"
-                    )
-            else:
-                inferences.append(
-                    f"recorded UTM fields agree with latitude/longitude ({dmed:.2g} m median); "
-                    "UTM recomputed from latitude/longitude"
-                )
+        ev, dmed = utm_fields_evidence(lat, lon, re_, rn)
+        if dmed is not None and dmed > 10.0 and not ev:
+            warnings.append(
+                f"{label}: the recorded UTM fields disagree with latitude/longitude by "
+                f"{dmed:.3g} m (median); UTM recomputed from latitude/longitude"
+            )
+        elif dmed is not None and dmed <= 10.0:
+            inferences.append(
+                f"recorded UTM fields agree with latitude/longitude ({dmed:.2g} m median); "
+                "UTM recomputed from latitude/longitude"
+            )
 
     def pick(a: np.ndarray | None) -> np.ndarray | None:
         return None if a is None else np.ascontiguousarray(a[keep])
@@ -618,7 +616,8 @@ def build_gps(raw: RawGps, options: ImportOptions) -> tuple[GpsData, StreamInfo,
         header_stamp_ns=pick(raw.header_ns),
         receive_stamp_ns=pick(raw.receive_ns),
     )
-    info = _stream_info("gps", raw, gps.stamp_s, clock, reason, inferences, skipped)
+    info = replace(_stream_info("gps", raw, gps.stamp_s, clock, reason, inferences, skipped),
+                   lon_evidence=lon_evidence)
     return gps, info, warnings
 
 
