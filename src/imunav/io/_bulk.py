@@ -15,7 +15,7 @@ that does not consume every byte of every payload is rejected (:class:`LayoutMis
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,7 +30,7 @@ __all__ = [
     "map_file",
     "scan_file",
     "scan_chunk",
-    "time_sorted_payloads",
+    "grouped_messages",
     "concat_payloads",
     "decode_bulk",
     "decode_slow",
@@ -147,16 +147,36 @@ def join_buffers(bufs: Sequence[np.ndarray], used: Sequence[int]) -> tuple[np.nd
     return np.concatenate([bufs[i] for i in used]), base
 
 
-def time_sorted_payloads(buf: np.ndarray, parts: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]
-                         ) -> tuple[Payloads, np.ndarray]:
-    """(payloads, log times ns) of (log time, start, length) runs into ``buf``, joined and
-    sorted by time (stable: equal times keep the file order)."""
-    if not parts:
-        z = np.zeros(0, np.int64)
-        return Payloads(buf=buf, start=z, length=z.copy()), z.copy()
-    t, q, n = (np.concatenate([p[k] for p in parts]) for k in range(3))
-    order = np.argsort(t, kind="stable")
-    return Payloads(buf=buf, start=q[order], length=n[order]), t[order]
+def grouped_messages(bufs: Sequence[np.ndarray], parts: Sequence[tuple[int, object]],
+                     group_of: Mapping[int, Hashable]) -> dict[Hashable, tuple[Payloads, np.ndarray]]:
+    """group -> (payloads, log times ns) sorted by time (stable: equal times keep the file
+    order), from the messages that record walks found in the buffers ``bufs``.
+
+    ``parts`` are (buffer number, walk) with the walk's (M,) int64 arrays ``ch`` (channel or
+    connection id), ``t`` (log time ns), ``q`` and ``n`` (payload start in its buffer and
+    length); ``group_of`` maps each id to its group (topic, channel); other ids are dropped.
+    Whole-array work: one concatenation, one mask and one sort per group.
+    """
+    parts = [(bi, w) for bi, w in parts if w.ch.size]
+    joined, base = join_buffers(bufs, sorted({bi for bi, _ in parts}))
+    z = np.zeros(0, np.int64)
+    if parts:
+        ch = np.concatenate([w.ch for _, w in parts])
+        t = np.concatenate([w.t for _, w in parts])
+        q = np.concatenate([w.q + base[bi] for bi, w in parts])
+        n = np.concatenate([w.n for _, w in parts])
+    else:
+        ch = t = q = n = z
+    ids: dict[Hashable, list[int]] = {}
+    for cid, g in group_of.items():
+        ids.setdefault(g, []).append(cid)
+    out: dict[Hashable, tuple[Payloads, np.ndarray]] = {}
+    for g, members in ids.items():
+        sel = ch == members[0] if len(members) == 1 else np.isin(ch, members)
+        tg = t[sel]
+        order = np.argsort(tg, kind="stable")
+        out[g] = Payloads(buf=joined, start=q[sel][order], length=n[sel][order]), tg[order]
+    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,9 +1,10 @@
 """Raw message payloads of MCAP files without a Python object per message.
 
 rosbags yields one ``(connection, time, bytes)`` tuple per message through a heap merge
-(~270,000 messages/s). Here runs of equal-length message records (fixed-size messages)
-are located with one vectorised probe each, and the payloads stay where they are: the returned :class:`~._bulk.Payloads`
-point into the file's bytes (uncompressed chunks) or into the decompressed chunks, so
+(~270,000 messages/s). Here one compiled walk per file or decompressed chunk
+(:func:`~._scankernels.walk_mcap`) locates every message record, whatever the messages'
+sizes and the channels' interleaving, and the payloads stay where they are: the returned
+:class:`~._bulk.Payloads` point into the file's bytes (uncompressed chunks) or into the decompressed chunks, so
 that :func:`~._bulk.decode_bulk` can gather fields straight from them.
 
 Spec: https://mcap.dev/spec (records: opcode u8, length u64, content; Message =
@@ -18,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._bulk import Payloads, join_buffers, scan_chunk, scan_file, time_sorted_payloads
+from ._bulk import Payloads, grouped_messages, scan_chunk, scan_file
+from ._scankernels import WALK_BAD, WALK_CUT, WALK_CUT_HEADER, Walk, walk_mcap
 
 __all__ = ["McapChannel", "read_mcap_payloads"]
 
@@ -39,15 +41,6 @@ class McapChannel:
     payloads: Payloads
     log_time_ns: np.ndarray
     """(N,) int64 log (receive) time of each message, ns."""
-
-
-def _u16(a: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    return a[pos].astype(np.int64) | (a[pos + 1].astype(np.int64) << 8)
-
-
-def _u64(a: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    idx = pos[:, None] + np.arange(8, dtype=np.int64)
-    return a[idx].view("<i8")[:, 0]
 
 
 def _string(data: bytes, off: int) -> tuple[str, int]:
@@ -81,46 +74,18 @@ class _Scanner:
         self.schemas: dict[int, tuple[str, str, str]] = {}
         self.channels: dict[int, tuple[str, int]] = {}
         self.bufs: list[np.ndarray] = []
-        self.msg_parts: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.parts: list[tuple[int, Walk]] = []
+        """(buffer number, the messages a walk found in it)."""
         self.error: str | None = None
 
     def records(self, raw: bytes, arr: np.ndarray, start: int, end: int, top: bool, bi: int) -> None:
-        """Walk the records in ``arr[start:end]`` (buffer number ``bi``, bytes ``raw``).
-
-        Runs of message records of one length (fixed-size messages) are located with one
-        vectorised probe; other records are stepped through one at a time.
-        """
-        p = start
-        probe = 64
-        slow = 0  # records left to step one by one after a probe found a short run
+        """The records in ``arr[start:end]`` (buffer number ``bi``, bytes ``raw``): the
+        messages located by one compiled walk (:func:`~._scankernels.walk_mcap`), the
+        schema, channel and chunk records it lists read here."""
+        w = walk_mcap(arr, start, end, top)
+        self.parts.append((bi, w))
         unpack = struct.unpack_from
-        while p < end:
-            if p + 9 > end:
-                self.error = f"a record header at byte {p} is cut"
-                return
-            op = raw[p]
-            (ln,) = unpack("<Q", raw, p + 1)
-            if p + 9 + ln > end:
-                self.error = f"the record at byte {p} is cut ({end - p - 9} of {ln} bytes)"
-                return
-            if op == OP_MESSAGE:
-                step = 9 + ln
-                run = 1
-                if slow == 0 and (end - p) // step > 1:
-                    k = min((end - p) // step, probe)
-                    cand = p + step * np.arange(k, dtype=np.int64)
-                    good = (arr[cand] == OP_MESSAGE) & (_u64(arr, cand + 1) == ln)
-                    run = k if good.all() else max(int(np.argmin(good)), 1)
-                    if run == k:
-                        probe = min(probe * 4, 1 << 16)
-                    elif run < 8:
-                        probe, slow = 64, 256
-                q = p + 9 + step * np.arange(run, dtype=np.int64)
-                self.msg_parts.append((bi, _u16(arr, q), _u64(arr, q + 6), q + 22,
-                                       (run, ln - 22)))
-                slow = max(slow - 1, 0)
-                p += run * step
-                continue
+        for op, p, ln in zip(w.op.tolist(), w.pos.tolist(), w.length.tolist(), strict=True):
             c0 = p + 9
             if op == OP_SCHEMA:
                 sid = unpack("<H", raw, c0)[0]
@@ -139,32 +104,30 @@ class _Scanner:
                 body0 = off + 8
                 if body0 + clen > c0 + ln:
                     self.error = f"the chunk at byte {p} is corrupt"
+                elif not self.error:
+                    scan_chunk(self, raw, arr, body0, body0 + clen, bi, p,
+                               None if kind == "" else _decompress, kind, usize)
+                if self.error:  # nothing after the damage: drop the later top-level messages
+                    keep = w.q < p
+                    self.parts[self.parts.index((bi, w))] = (bi, w.head(int(keep.sum())))
                     return
-                scan_chunk(self, raw, arr, body0, body0 + clen, bi, p,
-                           None if kind == "" else _decompress, kind, usize)
-                if self.error:
-                    return
-            elif op in (OP_DATA_END, OP_FOOTER) and top:
-                return
-            p += 9 + ln
+        p = w.stop
+        if w.status == WALK_CUT_HEADER:
+            self.error = f"a record header at byte {p} is cut"
+        elif w.status == WALK_CUT:
+            (ln,) = unpack("<Q", raw, p + 1)
+            self.error = f"the record at byte {p} is cut ({end - p - 9} of {ln} bytes)"
+        elif w.status == WALK_BAD:
+            self.error = f"the message record at byte {p} is shorter than its fixed fields"
 
 
 def read_mcap_payloads(path: Path) -> tuple[dict[int, McapChannel], str | None]:
     """Every channel's payloads and log times, and the damage found (None if intact)."""
     sc = scan_file(path, MAGIC, _Scanner(), "not an MCAP file")
-    joined, base = join_buffers(sc.bufs, sorted({p[0] for p in sc.msg_parts}))
-    by_ch: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
-    for bi, ch, t, q, (run, size) in sc.msg_parts:
-        n = np.full(run, size, np.int64)
-        if ch.size and ch[0] == ch[-1] and bool(np.all(ch == ch[0])):
-            by_ch.setdefault(int(ch[0]), []).append((t, q + base[bi], n))
-            continue
-        for c in np.unique(ch).tolist():
-            sel = ch == c
-            by_ch.setdefault(int(c), []).append((t[sel], q[sel] + base[bi], n[sel]))
+    by_ch = grouped_messages(sc.bufs, sc.parts, {cid: cid for cid in sc.channels})
     out: dict[int, McapChannel] = {}
     for cid, (topic, sid) in sc.channels.items():
-        payloads, log_time = time_sorted_payloads(joined, by_ch.get(cid, []))
+        payloads, log_time = by_ch[cid]
         name, enc, data = sc.schemas.get(sid, ("", "", ""))
         out[cid] = McapChannel(
             topic=topic,
