@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._scankernels import gather_fields, gather_rows, readonly
+
 __all__ = [
     "BulkUnsupported",
     "LayoutMismatch",
@@ -225,34 +227,19 @@ Column = np.ndarray | StrColumn
 def _gather(buf: np.ndarray, pos: np.ndarray, dtype: str, size: int, count: int = 1) -> np.ndarray:
     """Values of ``dtype`` at byte positions ``pos``: (N,) or (N, count).
 
-    Messages of one layout stored back to back put a field at positions with a constant
-    stride; each such run is copied through one typed strided view of the buffer (no
-    index array). Irregular positions fall back to a fancy index of the bytes.
+    One compiled copy of ``size * count`` bytes per position (:func:`~._scankernels.
+    gather_rows`): positions of messages of different sizes, or of interleaved topics,
+    have no common stride for a strided view, and a fancy index of the bytes builds an
+    (N, width) index array first.
     """
     width = size * count
     n = pos.shape[0]
     out = np.empty((n, count), dtype=dtype)
     if n:
-        d = np.diff(pos)
-        chg = np.flatnonzero(d[1:] != d[:-1]) + 1 if n > 2 else np.zeros(0, np.int64)
-        if chg.size > n // 16 + 8:
-            raw = buf[pos[:, None] + np.arange(width, dtype=np.int64)]
-            out[:] = raw.view(dtype)
-        else:
-            i = 0
-            while i < n:
-                k = int(np.searchsorted(chg, i, side="right"))
-                j = int(chg[k]) if k < chg.size else n - 1  # elements i..j share stride d[i]
-                stride = int(d[i]) if i < n - 1 else width
-                if stride <= 0:
-                    raw = buf[pos[i : j + 1, None] + np.arange(width, dtype=np.int64)]
-                    out[i : j + 1] = raw.view(dtype)
-                else:
-                    out[i : j + 1] = np.ndarray(
-                        shape=(j - i + 1, count), dtype=dtype, buffer=buf,
-                        offset=int(pos[i]), strides=(stride, size),
-                    )
-                i = j + 1
+        if int(pos.min()) < 0 or int(pos.max()) + width > buf.shape[0]:
+            raise LayoutMismatch("a field lies outside the payload buffer")
+        gather_rows(readonly(buf), np.ascontiguousarray(pos, dtype=np.int64),
+                    out.view(np.uint8).reshape(n, width))
     return out[:, 0] if count == 1 else out
 
 
@@ -311,44 +298,60 @@ class _Walker:
         self.min_size = int(self.size.min())
         self.want = want
         self.out: dict[str, Column] = {}
-        self._segments: list[tuple[int, int, int]] | None = None
+        self.pending: list[tuple[Rel, str, int, int, list[tuple[str, int | None]]]] = []
+        """Wanted fields not gathered yet: (rel, dtype, size, count, [(path, column)])."""
 
     # -- positions
-    def segments(self) -> list[tuple[int, int, int]] | None:
-        """Runs (first, last, stride) of constant stride in ``base``; None if too ragged."""
-        if self._segments is None:
-            base = self.base
-            n = base.shape[0]
-            d = np.diff(base)
-            chg = np.flatnonzero(d[1:] != d[:-1]) + 1 if n > 2 else np.zeros(0, np.int64)
-            if chg.size > n // 16 + 8 or (d.size and d.min() <= 0):
-                self._segments = []
-            else:
-                segs = []
-                i = 0
-                bounds = chg.tolist()
-                k = 0
-                while i < n:
-                    while k < len(bounds) and bounds[k] <= i:
-                        k += 1
-                    j = bounds[k] if k < len(bounds) else n - 1
-                    segs.append((i, j, int(d[i]) if i < n - 1 else 1))
-                    i = j + 1
-                self._segments = segs
-        return self._segments or None
-
     def gather(self, rel: Rel, dt: str, size: int, count: int = 1) -> np.ndarray:
-        if isinstance(rel, np.ndarray):
-            return _gather(self.buf, self.base + rel, dt, size, count)
-        segs = self.segments()
-        if segs is None:
-            return _gather(self.buf, self.base + rel, dt, size, count)
-        out = np.empty((self.base.shape[0], count), dtype=dt)
-        base = self.base
-        for i, j, stride in segs:
-            out[i : j + 1] = np.ndarray(shape=(j - i + 1, count), dtype=dt, buffer=self.buf,
-                                        offset=int(base[i]) + rel, strides=(stride, size))
-        return out[:, 0] if count == 1 else out
+        """The values now (string lengths and sequence counts, which the walk needs)."""
+        return _gather(self.buf, self.base + rel, dt, size, count)
+
+    def take(self, rel: Rel, dt: str, size: int, count: int, keys: list[tuple[str, int | None]]
+             ) -> None:
+        """A wanted field (or run of fields: ``keys`` (path, column)) gathered later by
+        :meth:`flush`, together with every other wanted field."""
+        self.pending.append((rel, dt, size, count, keys))
+
+    def flush(self) -> None:
+        """Gather every pending field in one compiled pass over the messages
+        (:func:`~._scankernels.gather_fields`): each message's bytes are read once, in
+        file order, instead of once per field (each pass a cache miss per message)."""
+        if not self.pending:
+            return
+        n = self.base.shape[0]
+        j = len(self.pending)
+        relc = np.zeros(j, np.int64)
+        reli = np.full(j, -1, np.int64)
+        widths = np.array([size * count for _, _, size, count, _ in self.pending], np.int64)
+        offs = np.zeros(j, np.int64)
+        np.cumsum(widths[:-1], out=offs[1:])
+        rels = [r for r, *_ in self.pending if isinstance(r, np.ndarray)]
+        rel_rows = np.empty((len(rels), n), np.int64)
+        k = 0
+        bmin, bmax = (int(self.base.min()), int(self.base.max())) if n else (0, 0)
+        inside = True
+        for i, (rel, *_rest) in enumerate(self.pending):
+            w = int(widths[i])
+            if isinstance(rel, np.ndarray):
+                rel_rows[k] = rel
+                reli[i] = k
+                k += 1
+                pos = self.base + rel
+                inside &= bool(n == 0 or (pos.min() >= 0 and (pos + w).max() <= self.buf.shape[0]))
+            else:
+                relc[i] = rel
+                inside &= n == 0 or (bmin + rel >= 0 and bmax + rel + w <= self.buf.shape[0])
+        if not inside:
+            raise LayoutMismatch("a field lies outside the payload buffer")
+        raw = np.empty((n, int(widths.sum())), np.uint8)
+        gather_fields(readonly(self.buf), np.ascontiguousarray(self.base, dtype=np.int64),
+                      relc, reli, rel_rows, widths, offs, raw)
+        for i, (_, dt, size, count, keys) in enumerate(self.pending):
+            o = int(offs[i])
+            vals = np.ascontiguousarray(raw[:, o : o + size * count]).view(dt)
+            for path, c in keys:
+                self.out[path] = vals[:, c] if c is not None else (vals[:, 0] if count == 1 else vals)
+        self.pending.clear()
 
     def check(self, rel: Rel, nbytes: int | np.ndarray) -> None:
         if isinstance(rel, int) and isinstance(nbytes, int):
@@ -385,9 +388,7 @@ class _Walker:
                 rel = self.align(rel, size)
                 k = j - i + 1
                 self.check(rel, size * k)
-                block = self.gather(rel, dt, size, k)
-                for c in range(k):
-                    self.out[f"{prefix}{fields[i + c][0]}"] = block[:, c]
+                self.take(rel, dt, size, k, [(f"{prefix}{fields[i + c][0]}", c) for c in range(k)])
                 rel = rel + size * k
                 i = j + 1
                 continue
@@ -407,7 +408,7 @@ class _Walker:
             rel = self.align(rel, size)
             self.check(rel, size)
             if self.want(path):
-                self.out[path] = self.gather(rel, dt, size)
+                self.take(rel, dt, size, 1, [(path, None)])
             return rel + size
         if kind == _NAME:
             return self.struct(detail, rel, path + ".")
@@ -427,14 +428,14 @@ class _Walker:
                 rel = self.align(rel, size)
                 self.check(rel, size * n)
                 if self.want(path):
-                    self.out[path] = self.gather(rel, dt, size, n)
+                    self.take(rel, dt, size, n, [(path, None)])
                 return rel + size * n
             if isinstance(count, int):
                 if count > 0:
                     rel = self.align(rel, size)
                     self.check(rel, count * size)
                     if self.want(path):
-                        self.out[path] = self.gather(rel, dt, size, count)
+                        self.take(rel, dt, size, count, [(path, None)])
                 return rel + count * size
             if self.cdr and size > 1:
                 rel = np.where(count > 0, self.align(rel, size), rel)
@@ -508,6 +509,7 @@ def decode_bulk(
     if not np.all(ok):
         bad = int(np.count_nonzero(~np.broadcast_to(ok, size.shape)))
         raise LayoutMismatch(f"{bad} of {n} payloads are not of this layout")
+    w.flush()
     return w.out
 
 

@@ -1,5 +1,6 @@
-"""Compiled (numba) record walks of MCAP and ROS 1 bag buffers: one pass over a whole
-file or decompressed chunk, whatever the records' sizes and the topics' interleaving.
+"""Compiled (numba) kernels of the bag readers: record walks of MCAP and ROS 1 buffers
+(one pass over a whole file or decompressed chunk, whatever the records' sizes and the
+topics' interleaving) and the byte gather of the bulk decoder (:func:`gather_rows`).
 
 Each walk steps from record to record by the length each record declares and writes, for
 every message record, its channel / connection id, its log (receive) time in ns, and the
@@ -33,6 +34,9 @@ __all__ = [
     "Walk",
     "walk_mcap",
     "walk_ros1",
+    "gather_rows",
+    "gather_fields",
+    "readonly",
 ]
 
 WALK_OK, WALK_END, WALK_CUT_HEADER, WALK_CUT, WALK_BAD = 0, 1, 2, 3, 4
@@ -181,10 +185,48 @@ def _run(kernel, buf: np.ndarray, *args) -> Walk:
 def walk_mcap(buf: np.ndarray, start: int, end: int, top: bool) -> Walk:
     """The records of ``buf[start:end]`` (uint8) of an MCAP file (``top``: the file's data
     section, which ends at Data End) or of a decompressed chunk (``top`` False)."""
-    return _run(_mcap, buf, np.int64(start), np.int64(end), bool(top), _MCAP_KEEP)
+    return _run(_mcap, readonly(buf), np.int64(start), np.int64(end), bool(top), _MCAP_KEEP)
 
 
 def walk_ros1(buf: np.ndarray, start: int, end: int) -> Walk:
     """The records of ``buf[start:end]`` (uint8) of a ROS 1 bag or decompressed chunk; a
     record cut by the end is the last of the kept records (with status WALK_CUT)."""
-    return _run(_ros1, buf, np.int64(start), np.int64(end), _ROS1_KEEP)
+    return _run(_ros1, readonly(buf), np.int64(start), np.int64(end), _ROS1_KEEP)
+
+
+@njit(cache=True)
+def gather_rows(buf, pos, out):  # pragma: no cover - compiled
+    """``out[i, :] = buf[pos[i] : pos[i] + out.shape[1]]`` for every i (bounds checked by
+    the caller); ``buf`` read-only (:func:`readonly`) so that one specialisation serves."""
+    w = out.shape[1]
+    for i in range(pos.shape[0]):
+        p = pos[i]
+        for k in range(w):
+            out[i, k] = buf[p + k]
+
+
+@njit(cache=True)
+def gather_fields(buf, base, relc, reli, rels, widths, offs, out):  # pragma: no cover
+    """For every message i and field j: ``widths[j]`` bytes from ``buf[base[i] + rel]``
+    (``rel`` = ``relc[j]``, or ``rels[reli[j], i]`` when ``reli[j] >= 0``: a position that
+    differs between messages) to ``out[i, offs[j]:]``; bounds checked by the caller. One
+    pass in message order, so each message's bytes are fetched from memory once."""
+    nf = relc.shape[0]
+    for i in range(base.shape[0]):
+        b = base[i]
+        for j in range(nf):
+            r = relc[j] if reli[j] < 0 else rels[reli[j], i]
+            p = b + r
+            o = offs[j]
+            for k in range(widths[j]):
+                out[i, o + k] = buf[p + k]
+
+
+def readonly(buf: np.ndarray) -> np.ndarray:
+    """A read-only view of a uint8 buffer (no copy): file bytes, decompressed chunks and
+    joined buffers then share one compiled specialisation of the kernels."""
+    if not buf.flags.writeable:
+        return buf
+    v = buf.view()
+    v.flags.writeable = False
+    return v
