@@ -232,6 +232,14 @@ class Analysis:
     """Net heading change of the circles run from the integrated gyro z, degrees."""
     warnings: tuple[str, ...] = ()
     """Everything the user should know that is not an error (one sentence each)."""
+    quality: Any = None
+    """:class:`imunav.quality.DriveQuality`: every stage's self-checks (ok / doubtful /
+    failed with the reason) and the overall status."""
+    velocity_choice: Any = None
+    """:class:`imunav.selection.VelocityChoice` of an 'auto' velocity (None when the
+    method was given or without GPS)."""
+    velocity_heldout_rms_mps: float = float("nan")
+    """RMS of the velocity on GPS fixes held out of its fit, m/s (NaN when not scored)."""
     seconds: float = 0.0
     """Wall time of :func:`analyze`, s."""
     import_seconds: float = float("nan")
@@ -559,14 +567,32 @@ class AhrsHeading:
     """Steps not fully used, by reason (see :class:`imunav.ahrs.AhrsResult`)."""
 
 
-def _stage_velocity(driving: Recording, settings: AnalyzeSettings, latency_s: float | None):
-    """(VelocityResult, DynamicsResult): the velocity and the lever arm iterated together,
-    as ``imunav velocity`` / ``imunav deadreckon`` do, with the pipeline's GPS latency."""
+def _stage_velocity(driving: Recording, settings: AnalyzeSettings, latency_s: float | None,
+                    mean_speed_mps: float = float("nan")):
+    """(VelocityResult, DynamicsResult, VelocityChoice or None, held-out RMS m/s): the
+    velocity and the lever arm iterated together, as ``imunav velocity`` / ``imunav
+    deadreckon`` do, with the pipeline's GPS latency; 'auto' chosen by
+    :func:`imunav.selection.choose_velocity`."""
     fv = _need("velocity", "forward_velocity_with_lever_arm")
     vs = settings.velocity or _need("velocity", "VelocitySettings")()
     if latency_s is not None and _has_gps(driving):
         vs = replace(vs, gps_lag_s=float(latency_s))
-    return fv(driving.require_imu(), driving.gps if _has_gps(driving) else None, vs)
+    imu, gps = driving.require_imu(), driving.gps if _has_gps(driving) else None
+    # 'auto': the method and pitch by their held-out score on this drive's GPS
+    choice = None
+    if vs.method == "auto" and vs.pitch_source == "auto" and gps is not None:
+        from .selection import choose_velocity
+
+        choice = choose_velocity(imu, gps, vs, mean_speed_mps=mean_speed_mps)
+        vs = replace(vs, method=choice.method, pitch_source=choice.pitch_source)
+    vel, dyn = fv(imu, gps, vs)
+    heldout = choice.heldout_rms_mps if choice is not None else float("nan")
+    if choice is None and gps is not None and vel.method == "gps_ls":
+        from .selection import heldout_rms_mps  # a forced GPS fit: its honest score too
+
+        heldout = heldout_rms_mps(imu, gps, replace(vs, method=vel.method,
+                                                    pitch_source=vel.pitch_source), vel)
+    return vel, dyn, choice, heldout
 
 
 def _has_gps(rec: Recording) -> bool:
@@ -808,8 +834,9 @@ def _analyze(circles: Recording, driving: Recording, settings: AnalyzeSettings |
     else:
         stages.append(StageStatus("ahrs", "skipped", "not asked for"))
         results["ahrs"] = {}
-    vd = run("velocity", lambda: _stage_velocity(driving, s, lat_s))
-    vel, dyn0 = vd if vd is not None else (None, None)
+    mean_speed = moving_mean_speed_mps(gv.speed_mps) if gv is not None else float("nan")
+    vd = run("velocity", lambda: _stage_velocity(driving, s, lat_s, mean_speed))
+    vel, dyn0, vchoice, v_heldout = vd if vd is not None else (None, None, None, float("nan"))
     if vel is not None:
         warns.extend(f"velocity: {w}" for w in getattr(vel, "warnings", ()))
     dyn = run("dynamics", lambda: _stage_dynamics(driving, vel, dyn0))
@@ -822,6 +849,13 @@ def _analyze(circles: Recording, driving: Recording, settings: AnalyzeSettings |
         stages.append(StageStatus("truth", "skipped", "real data: no truth"))
     else:
         run("truth", lambda: None)
+    from .quality import assess
+
+    quality = assess(
+        calibration=cal, field_mismatch=mismatch, heading=results["heading"],
+        heading_key=s.deadreckon_heading, velocity=vel, velocity_heldout_rms_mps=v_heldout,
+        velocity_choice_note=vchoice.note if vchoice is not None else "",
+        mean_speed_mps=mean_speed, dynamics=dyn, deadreckon=dr_cmp)
     return Analysis(
         circles=circles, driving=driving, settings=s, stages=tuple(stages), calibration=cal,
         declination_rad=float(decl_rad), declination_source=decl_src, gps_vel=gv,
@@ -833,6 +867,7 @@ def _analyze(circles: Recording, driving: Recording, settings: AnalyzeSettings |
         gps_latency_source=lat_src if _has_gps(driving) else "no GPS",
         deadreckon_heading=s.deadreckon_heading if dr is not None else "",
         field_mismatch=mismatch, field_radius_ratio=float(ratio),
+        quality=quality, velocity_choice=vchoice, velocity_heldout_rms_mps=float(v_heldout),
         seconds=time.perf_counter() - t_start,
     )
 

@@ -622,6 +622,8 @@ def build_report(a: Any, m: dict) -> tuple[ReportDoc, dict[str, bytes]]:
                if s.state in ("missing", "failed")]
     if getattr(a, "field_mismatch", ""):
         notices.insert(0, a.field_mismatch)
+    if getattr(a, "quality", None) is not None:  # the self-checks' banner, worst first
+        notices[:0] = a.quality.banner_lines()
     if not has_gps:
         notices.append("The driving run has no GPS: heading, velocity and trajectory are not "
                        "compared with GPS in this report.")

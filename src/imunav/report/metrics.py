@@ -198,7 +198,11 @@ def _velocity(a: Any) -> dict:
         "mean_bias_mps2": float(np.nanmean(v.bias_mps2)),
         "in_sample": v.method == "gps_ls",
         "warnings": list(v.warnings),
+        "heldout_rms_vs_gps_mps": getattr(a, "velocity_heldout_rms_mps", float("nan")),
     }
+    choice = getattr(a, "velocity_choice", None)
+    if choice is not None:
+        out["choice"] = choice.to_json()
     if a.gps_vel is not None:
         sp = np.asarray(a.gps_vel.speed_mps, float)
         vi = np.interp(a.gps_vel.stamp_s, v.stamp_s, v.v_mps, left=np.nan, right=np.nan)
@@ -434,6 +438,8 @@ def collect_metrics(a: Any) -> dict:
         except Exception as err:  # noqa: BLE001 - a result of an unexpected shape
             m[key] = {}
             errors[key] = f"{type(err).__name__}: {err}"
+    if getattr(a, "quality", None) is not None:
+        m["quality"] = a.quality.to_json()  # status ok/doubtful/failed, per stage
     if errors:
         m["metric_errors"] = errors
     return _clean(m)
@@ -444,6 +450,12 @@ def summary_lines(a: Any, m: dict) -> list[str]:
     lines = [f"imunav analyze: {len(a.stages)} stages, analysis {a.seconds:.1f} s"]
     if getattr(a, "field_mismatch", ""):
         lines.append(f"!!! {a.field_mismatch}")
+    q = getattr(a, "quality", None)
+    if q is not None:
+        lines.append(f"quality: {q.status}" + (" (self-checks of every result against its own "
+                                                "data; see metrics.json quality)"
+                                                if q.status != "ok" else ""))
+        lines.extend(f"  ! {line}" for line in q.banner_lines())
     bad = [s for s in a.stages if s.state in ("missing", "failed")]
     for s in bad:
         lines.append(f"  ! {s.key}: {s.state}: {s.message}")
@@ -472,8 +484,13 @@ def summary_lines(a: Any, m: dict) -> list[str]:
         lines.append(f"forward velocity ({v['method']}): no GPS in the driving run: no "
                      "comparison")
     elif v:
-        lines.append(f"forward velocity ({v['method']}): RMS vs GPS {fmt(v['rms_vs_gps_mps'])} "
-                     f"m/s (raw integral {fmt(v['raw_rms_vs_gps_mps'])} m/s)")
+        held = (f", {fmt(v['heldout_rms_vs_gps_mps'])} m/s on held-out fixes"
+                if v.get("heldout_rms_vs_gps_mps") is not None else "")
+        lines.append(f"forward velocity ({v['method']}, pitch {v['pitch_source']}): RMS vs GPS "
+                     f"{fmt(v['rms_vs_gps_mps'])} m/s{held} (raw integral "
+                     f"{fmt(v['raw_rms_vs_gps_mps'])} m/s)")
+        if v.get("choice"):
+            lines.append(f"  chosen: {v['choice']['note']}")
     d = m.get("dynamics") or {}
     if d:
         lines.append(f"dynamics: corr(w X', y''_obs) {fmt(d['correlation'], '.3f')}, "

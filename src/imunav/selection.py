@@ -1,0 +1,184 @@
+"""Automatic choices made by a score the data gives, not by a fixed rule.
+
+:func:`choose_velocity` picks the forward-velocity method and pitch source of
+``VelocitySettings(method="auto", pitch_source="auto")``: every candidate is fitted with
+the GPS fixes of one parity (even or odd fix index) left out and scored on the fixes it
+did not see (two folds; every fix is predicted once, from its neighbours one second
+away, so no stretch of the drive loses its GPS, the stop detection and the GPS-aided
+pitch keep working, and the score still cannot be won by fitting the GPS's own noise).
+A candidate whose score, in-sample or held out, is implausible against the drive's
+speed (:func:`imunav.quality.check_velocity`) is not chosen; the lowest held-out RMS of
+the rest is. When none is plausible the best is kept and the velocity stage is flagged
+failed. Without GPS there is nothing to score: 'interp' (the stops alone), and the
+analysis says so.
+
+On the Ruggles drive the held-out RMS is 0.57 m/s for ``gps_ls`` with the unit's own
+pitch against 0.85 m/s for the GPS-aided pitch (which follows the GPS speed's noise:
+0.38 m/s in-sample) and 1.5 m/s for ``interp``; on the simulated drive the GPS-aided
+pitch wins (0.16 m/s).
+
+Cost: three velocity fits per candidate (all GPS, and the two folds); the lever arm is
+iterated only for the chosen one.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from .model import GpsData, ImuData
+from .quality import QualityLimits, check_velocity
+
+__all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_rms_mps",
+           "choose_velocity"]
+
+
+@dataclass(frozen=True)
+class VelocityCandidate:
+    """One (method, pitch source) tried by :func:`choose_velocity`, and its scores."""
+
+    method: str
+    """'gps_ls', 'interp' or 'lab'."""
+    pitch_source: str
+    """'gps', 'ypr', 'acc' or 'none'."""
+    rms_in_sample_mps: float
+    """RMS against the GPS speed with every fix in the fit, m/s."""
+    rms_heldout_mps: float
+    """RMS on the fixes held out of the fit (two folds of alternate fixes), m/s."""
+    level: str
+    """'ok', 'doubtful' or 'failed' (:func:`imunav.quality.check_velocity`)."""
+    reason: str = ""
+    """Why it is not ok, or why it could not run."""
+
+    def to_json(self) -> dict:
+        def f(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {"method": self.method, "pitch_source": self.pitch_source,
+                "rms_in_sample_mps": f(self.rms_in_sample_mps),
+                "rms_heldout_mps": f(self.rms_heldout_mps), "level": self.level,
+                "reason": self.reason}
+
+
+@dataclass(frozen=True)
+class VelocityChoice:
+    """What :func:`choose_velocity` chose, and why."""
+
+    method: str
+    pitch_source: str
+    candidates: tuple[VelocityCandidate, ...]
+    """Every candidate tried, in the order tried."""
+    note: str
+    """One sentence: the rule and the winner's score."""
+    plausible: bool
+    """False when no candidate passed the plausibility checks (the best was kept)."""
+
+    @property
+    def heldout_rms_mps(self) -> float:
+        """Held-out RMS of the chosen candidate, m/s (NaN without GPS)."""
+        for c in self.candidates:
+            if (c.method, c.pitch_source) == (self.method, self.pitch_source):
+                return c.rms_heldout_mps
+        return float("nan")
+
+    def to_json(self) -> dict:
+        return {"method": self.method, "pitch_source": self.pitch_source, "note": self.note,
+                "plausible": self.plausible,
+                "candidates": [c.to_json() for c in self.candidates]}
+
+
+def velocity_candidates(imu: ImuData) -> tuple[tuple[str, str], ...]:
+    """(method, pitch source) pairs worth trying on this IMU: ``gps_ls`` with the
+    GPS-aided pitch, the unit's own pitch (when recorded), the IMU-only pitch and none;
+    ``interp`` and ``lab`` without pitch (their best on the Ruggles drive)."""
+    out = [("gps_ls", "gps")]
+    if imu.ypr is not None and np.isfinite(imu.ypr[:, 1]).mean() > 0.5:
+        out.append(("gps_ls", "ypr"))
+    out += [("gps_ls", "acc"), ("gps_ls", "none"), ("interp", "none"), ("lab", "none")]
+    return tuple(out)
+
+
+def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> float:
+    """RMS of the forward velocity of ``settings`` on GPS fixes held out of its fit, m/s:
+    two folds of alternate fixes, each predicted by the fit on the others. ``full`` is
+    the fit with every fix (its lag-corrected GPS speed is the reference)."""
+    from .velocity import forward_velocity
+
+    lag = float(settings.gps_lag_s or 0.0)
+    fold = np.arange(len(gps)) % 2
+    # the reference: the full fit's GPS speed at its (lag-corrected) fix times
+    t_ref = np.asarray(full.gps_stamp_s, float)
+    v_ref = np.asarray(full.gps_speed_mps, float)
+    t_fix = np.asarray(gps.stamp_s, float) - lag
+    sq, n = 0.0, 0
+    for k in (0, 1):
+        res = forward_velocity(imu, gps.select(np.flatnonzero(fold != k)), settings)
+        held = np.isin(t_ref, t_fix[fold == k])
+        ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
+        if not ok.any():
+            continue
+        d = np.interp(t_ref[ok], res.stamp_s, res.v_mps) - v_ref[ok]
+        sq += float(d @ d)
+        n += int(ok.sum())
+    return math.sqrt(sq / n) if n else float("nan")
+
+
+def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
+                    mean_speed_mps: float, limits: QualityLimits | None = None
+                    ) -> VelocityChoice:
+    """The method and pitch source for the forward velocity (see the module docstring).
+
+    ``settings``: the :class:`imunav.velocity.VelocitySettings` the candidates start from
+    (its ``gps_lag_s`` should be set: the latency is then not re-estimated for each fit;
+    the lever arm of the settings is used throughout). ``mean_speed_mps``: the drive's
+    moving mean GPS speed, for the plausibility limits.
+    """
+    from .errors import ImunavError
+    from .velocity import forward_velocity
+
+    if gps is None or len(gps) < 6:
+        return VelocityChoice("interp", "none", (), "no GPS to score the candidates: "
+                              "'interp' (bias from the stops), pitch none", True)
+    base = replace(settings, gps_fit_scale=False)
+    cands: list[VelocityCandidate] = []
+    for method, pitch in velocity_candidates(imu):
+        s = replace(base, method=method, pitch_source=pitch)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # the chosen one warns later
+                full = forward_velocity(imu, gps, s)
+                if (full.method, full.pitch_source) != (method, pitch):
+                    cands.append(VelocityCandidate(
+                        method, pitch, float("nan"), float("nan"), "failed",
+                        f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
+                    continue
+                held = heldout_rms_mps(imu, gps, s, full)
+        except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
+            cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
+                                           "failed", f"cannot run here: {err}"))
+            continue
+        q = check_velocity(full, mean_speed_mps, heldout_rms_mps=held, limits=limits)
+        cands.append(VelocityCandidate(method, pitch, float(full.score.rms_mps), held,
+                                       q.level, q.reason))
+    scored = [c for c in cands if math.isfinite(c.rms_heldout_mps)]
+    if not scored:
+        return VelocityChoice("interp", "none", tuple(cands),
+                              "no candidate could be scored against GPS: 'interp'", False)
+    good = [c for c in scored if c.level == "ok"] or [c for c in scored
+                                                        if c.level == "doubtful"]
+    pool = good or scored
+    best = min(pool, key=lambda c: c.rms_heldout_mps)
+    rejected = [c for c in cands if c.level == "failed"]
+    note = (f"{best.method} with pitch {best.pitch_source} chosen by the lowest RMS on "
+            f"GPS fixes held out of the fit ({best.rms_heldout_mps:.2f} m/s; in-sample "
+            f"{best.rms_in_sample_mps:.2f} m/s) among {len(scored)} candidates")
+    if rejected:
+        note += "; not chosen as implausible: " + ", ".join(
+            f"{c.method}/{c.pitch_source}" + (f" ({c.rms_heldout_mps:.1f} m/s held out)"
+                                              if math.isfinite(c.rms_heldout_mps) else "")
+            for c in rejected)
+    return VelocityChoice(best.method, best.pitch_source, tuple(cands), note, bool(good))
