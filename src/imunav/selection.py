@@ -1,21 +1,22 @@
 """Automatic choices made by a score the data gives, not by a fixed rule.
 
 :func:`choose_velocity` picks the forward-velocity method and pitch source of
-``VelocitySettings(method="auto", pitch_source="auto")``: every candidate is fitted with
-the GPS fixes of one parity (even or odd fix index) left out and scored on the fixes it
-did not see (two folds; every fix is predicted once, from its neighbours one second
-away, so no stretch of the drive loses its GPS, the stop detection and the GPS-aided
-pitch keep working, and the score still cannot be won by fitting the GPS's own noise).
-A candidate whose score, in-sample or held out, is implausible against the drive's
-speed (:func:`imunav.quality.check_velocity`) is not chosen; the lowest held-out RMS of
-the rest is. When none is plausible the best is kept and the velocity stage is flagged
-failed. Without GPS there is nothing to score: 'interp' (the stops alone), and the
-analysis says so.
+``VelocitySettings(method="auto", pitch_source="auto")``: every candidate is fitted
+twice with every other GPS fix left out (:func:`heldout_folds`) and scored on the fixes
+it did not see: each fix is predicted from its neighbours one second away, so no
+stretch of the drive loses its GPS (the stop detection and the GPS-aided pitch keep
+working) while the held-out speed never entered the fit. A candidate whose score,
+in-sample or held out, is implausible against the drive's speed
+(:func:`imunav.quality.check_velocity`) is not chosen; the lowest held-out RMS of the
+rest is. When none is plausible the best is kept and the velocity stage is flagged
+failed. Without GPS there is nothing to score: 'interp' (the stops alone), said so.
 
-On the Ruggles drive the held-out RMS is 0.57 m/s for ``gps_ls`` with the unit's own
-pitch against 0.85 m/s for the GPS-aided pitch (which follows the GPS speed's noise:
-0.38 m/s in-sample) and 1.5 m/s for ``interp``; on the simulated drive the GPS-aided
-pitch wins (0.16 m/s).
+On the Ruggles drive the held-out RMS is 0.39 m/s for ``gps_ls`` with the GPS-aided
+pitch (0.38 in-sample), 0.61 with the unit's own pitch, 1.1 without pitch and 1.6 m/s for
+``interp``; on the simulated drive 0.19, 0.72, 0.29 and 0.40. (Folds of alternate fixes
+regardless of gaps and repeated fixes, tried first, opened gaps of 3-4 s around the
+Ruggles puck's 83 repeated fixes, where the GPS-aided pitch switches off: 0.85 m/s for it
+there, a score of the folds, not of the method.)
 
 Cost: three velocity fits per candidate (all GPS, and the two folds); the lever arm is
 iterated only for the chosen one.
@@ -33,7 +34,8 @@ import numpy as np
 from .model import GpsData, ImuData
 from .quality import QualityLimits, check_velocity
 
-__all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_rms_mps",
+__all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_folds",
+           "heldout_rms_mps",
            "choose_velocity"]
 
 
@@ -102,14 +104,38 @@ def velocity_candidates(imu: ImuData) -> tuple[tuple[str, str], ...]:
     return tuple(out)
 
 
+def heldout_folds(gps: GpsData, *, max_spacing_s: float = 1.5) -> np.ndarray:
+    """(M,) int: the fold (0 or 1) each GPS fix is held out in, -1 for fixes never held out.
+
+    A fix may be held out only when it and both neighbours moved (not a repeat of the fix
+    before) and both neighbours are within ``max_spacing_s``: removing it then opens a gap
+    of two fix periods at most, which the GPS speed interpolation bridges (a longer gap
+    switches the GPS-aided pitch off there, and the score would judge the gap instead of
+    the method). Eligible fixes alternate between the folds, so no fold holds two
+    neighbours. Vectorised (cumulative count)."""
+    tg = np.asarray(gps.stamp_s, float)
+    m = tg.shape[0]
+    e, n = np.asarray(gps.utm_e_m, float), np.asarray(gps.utm_n_m, float)
+    rep = np.zeros(m, bool)
+    rep[1:] = (np.diff(e) == 0) & (np.diff(n) == 0)
+    close = np.diff(tg) < max_spacing_s
+    ok = ~rep & np.isfinite(e) & np.isfinite(n)
+    ok[1:] &= close & ~rep[:-1]
+    ok[:-1] &= close & ~rep[1:]
+    if m:
+        ok[0] = ok[-1] = False
+    return np.where(ok, np.cumsum(ok) % 2, -1)
+
+
 def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> float:
     """RMS of the forward velocity of ``settings`` on GPS fixes held out of its fit, m/s:
-    two folds of alternate fixes, each predicted by the fit on the others. ``full`` is
+    two folds of alternate fixes (:func:`heldout_folds`), each predicted by the fit on the
+    others. ``full`` is
     the fit with every fix (its lag-corrected GPS speed is the reference)."""
     from .velocity import forward_velocity
 
     lag = float(settings.gps_lag_s or 0.0)
-    fold = np.arange(len(gps)) % 2
+    fold = heldout_folds(gps)
     # the reference: the full fit's GPS speed at its (lag-corrected) fix times
     t_ref = np.asarray(full.gps_stamp_s, float)
     v_ref = np.asarray(full.gps_speed_mps, float)
