@@ -26,6 +26,7 @@ __all__ = ["main", "entry", "check_output_path"]
 _COMMANDS = (
     "demo",
     "analyze",
+    "batch",
     "info",
     "export",
     "simulate",

@@ -12,7 +12,7 @@ from ..io.options import allowed_values
 from ._common import add_import_args, import_options
 from ._options import BadOption, check_options, number_in
 
-__all__ = ["register", "run", "add_analysis_args", "settings_from_args", "number_in",
+__all__ = ["register", "run", "execute", "add_analysis_args", "settings_from_args", "number_in",
            "check_options", "BadOption"]
 
 
@@ -125,17 +125,18 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    t_start = time.perf_counter()
-    from ..analyze import analyze, load_runs, summary_text, write_outputs
-    from ._progress import StageProgress
+def execute(args: argparse.Namespace, prog=None):
+    """Import, analyse and write exactly as ``imunav analyze`` does with these parsed
+    arguments; returns (:class:`~imunav.analyze.Analysis`, :class:`~imunav.analyze.OutputFiles`).
+    ``imunav batch`` runs each manifest entry through this, so a batch run is this command."""
+    from ..analyze import analyze, load_runs, write_outputs
 
     settings = settings_from_args(args)
     opts = import_options(args)
     copts = replace(opts, mag_units=args.circles_mag_units) if args.circles_mag_units else None
     dopts = replace(opts, mag_units=args.driving_mag_units) if args.driving_mag_units else None
-    prog = StageProgress.from_args(args)
-    prog.note("importing the two runs")
+    if prog is not None:
+        prog.note("importing the two runs")
     t_imp = time.perf_counter()
     circles, driving = load_runs(args.circles, args.driving, opts, circles_options=copts,
                                  driving_options=dopts)
@@ -143,6 +144,16 @@ def run(args: argparse.Namespace) -> int:
     a = replace(analyze(circles, driving, settings, progress=prog), import_seconds=t_imp)
     files = write_outputs(a, args.out, figures=not args.no_figures,
                           report=not args.no_report, progress=prog)
+    return a, files
+
+
+def run(args: argparse.Namespace) -> int:
+    t_start = time.perf_counter()
+    from ..analyze import summary_text
+    from ._progress import StageProgress
+
+    prog = StageProgress.from_args(args)
+    a, files = execute(args, prog)
     prog.done("analysis written")
     if not args.quiet:
         print(summary_text(a, files, wall_s=time.perf_counter() - t_start), file=sys.stdout)
