@@ -14,12 +14,14 @@ DRIVING_S = 100.0
 RATE_HZ = 20.0
 
 GOOD = (
-    # name, seed, format, mounting yaw deg, lever arm m
-    ("mcap-s1", 1, "mcap", 1.5, 1.2),
-    ("ros1-s2", 2, "ros1", -4.0, 0.6),
-    ("csv-s3", 3, "csv", 8.0, 1.8),
-    ("db3-s4", 4, "db3", 0.0, 1.0),
+    # name, seed, format, mounting yaw deg, lever arm m, magnetometer units in the bag
+    ("mcap-s1", 1, "mcap", 1.5, 1.2, "tesla"),
+    ("ros1-s2", 2, "ros1", -4.0, 0.6, "gauss"),
+    ("csv-s3", 3, "csv", 8.0, 1.8, "tesla"),
+    ("db3-s4", 4, "db3", 0.0, 1.0, "gauss"),
 )
+"""Good runs: different seeds, formats (ROS 2 mcap and sqlite3 bags, a ROS 1 bag, the
+team CSV layout), mountings and magnetometer units."""
 
 
 def _params(yaw_deg: float, lever_m: float) -> sim.SimParams:
@@ -30,22 +32,22 @@ def _files(paths: list[Path]) -> list[str]:
     return [str(p) for p in paths if p.name not in ("truth.json", "truth.csv")]
 
 
-def write_good(root: Path, name: str, seed: int, fmt: str, yaw_deg: float, lever_m: float
-               ) -> tuple[list[str], list[str]]:
+def write_good(root: Path, name: str, seed: int, fmt: str, yaw_deg: float, lever_m: float,
+               mag_units: str = "tesla") -> tuple[list[str], list[str]]:
     p = _params(yaw_deg, lever_m)
     c = sim.simulate("circles", seed=seed, rate_hz=RATE_HZ, duration_s=CIRCLES_S, params=p)
     d = sim.simulate("driving", seed=seed + 100, rate_hz=RATE_HZ, duration_s=DRIVING_S,
                      params=p)
-    cf = _files(sim.write_run(c, root / name / "circles", [fmt]))
-    df = _files(sim.write_run(d, root / name / "driving", [fmt]))
+    cf = _files(sim.write_run(c, root / name / "circles", [fmt], mag_units=mag_units))
+    df = _files(sim.write_run(d, root / name / "driving", [fmt], mag_units=mag_units))
     return cf, df
 
 
 def write_cohort(root: Path, good=GOOD) -> tuple[Path, dict[str, tuple[list[str], list[str]]]]:
     """A manifest CSV under ``root`` and {name: (circles files, driving files)}."""
     runs: dict[str, tuple[list[str], list[str]]] = {}
-    for name, seed, fmt, yaw, lever in good:
-        runs[name] = write_good(root, name, seed, fmt, yaw, lever)
+    for name, *how in good:
+        runs[name] = write_good(root, name, *how)
     # a missing driving file
     c1, _ = runs[good[0][0]]
     runs["missing-file"] = (c1, [str(root / "nowhere" / "driving.bag")])

@@ -48,8 +48,7 @@ class Discovery:
 
 
 def _tokens(text: str) -> list[str]:
-    return [t for t in re.split(r"[^a-z0-9]+|(?<=[a-z])(?=[0-9])|(?<=[0-9])(?=[a-z])",
-                                text.lower()) if t]
+    return [t for t in re.split(r"[^a-z0-9]+", text.lower()) if t]
 
 
 def _role(parts: list[str]) -> str | None:
