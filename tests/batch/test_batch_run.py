@@ -69,19 +69,26 @@ class _Killer(threading.Thread):
 
 
 @pytest.fixture(scope="module")
-def batch(tmp_path_factory):
+def client():
+    """A local cluster of 2 worker processes (one thread each), as imunav batch makes."""
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None)
+    with cluster, distributed.Client(cluster) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def batch(tmp_path_factory, client):
     root = tmp_path_factory.mktemp("batch")
     manifest, runs = write_cohort(root / "data")
     out = root / "out"
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None)
-    with cluster, distributed.Client(cluster) as client:
-        killer = _Killer(client, out / "runs")
-        killer.start()
-        table = run(manifest, out, client=client)
-        killer.stop.set()
-        killer.join()
-        n_workers_after = len(client.scheduler_info()["workers"])
+    killer = _Killer(client, out / "runs")
+    killer.start()
+    table = run(manifest, out, client=client)
+    killer.stop.set()
+    killer.join()
+    client.wait_for_workers(2, timeout=60)
+    n_workers_after = len(client.scheduler_info()["workers"])
     return {"root": root, "manifest": manifest, "runs": runs, "out": out, "table": table,
             "killed": killer.killed, "n_workers_after": n_workers_after}
 
@@ -157,7 +164,8 @@ def test_summary_files_hold_the_table(batch):
         assert (r[col] == "" and v != v) or float(r[col]) == v  # exact round trip
 
 
-def test_second_invocation_recomputes_nothing_and_a_changed_input_is_redone(batch, capsys):
+def test_second_invocation_recomputes_nothing_and_a_changed_input_is_redone(batch, client,
+                                                                           capsys):
     out = batch["out"]
     mtimes = {p: p.stat().st_mtime_ns for p in (out / "runs").rglob("*") if p.is_file()}
     assert main(["batch", str(batch["manifest"]), "-o", str(out), "--workers", "2"]) == 0
@@ -175,9 +183,60 @@ def test_second_invocation_recomputes_nothing_and_a_changed_input_is_redone(batc
     text = imu.read_text()
     imu.write_text(text.replace("\n", "\n", 1) + "\n")  # same data, one more blank line
     try:
-        assert main(["batch", str(batch["manifest"]), "-o", str(out), "--workers", "2"]) == 0
-        rows = _rows(pq.read_table(out / "summary.parquet"))
+        rows = _rows(run(batch["manifest"], out, client=client))
         assert [n for n, r in rows.items() if not r["reused"]] == ["csv-s3"]
         assert rows["csv-s3"]["status"] == "ok"
     finally:
         imu.write_text(text)
+
+
+COHORT_SCRIPT = """(() => {
+  const order = () => Array.from(document.querySelectorAll('#runs tbody tr'))
+                           .map(r => r.dataset.run);
+  const heads = Array.from(document.querySelectorAll('#runs th'));
+  const th = heads.find(h => h.title === 'heading.acf.rms_vs_gps_course_deg');
+  const before = order();
+  th.click(); const asc = order();
+  th.click(); const desc = order();
+  return JSON.stringify({
+    before, asc, desc,
+    links: Array.from(document.querySelectorAll('#runs a')).map(a => a.getAttribute('href')),
+    dists: document.querySelectorAll('.dist svg circle').length,
+    figures: document.querySelectorAll('.dist figure').length,
+    groups: Array.from(document.querySelectorAll('#failures h3')).map(h => h.textContent),
+    doubtful: Array.from(document.querySelectorAll('#doubtful li')).map(l => l.textContent),
+    width: document.querySelector('#runs').getBoundingClientRect().width,
+  });
+})()"""
+
+
+def test_cohort_html_in_chromium(batch, artifacts_dir):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "report"))
+    from _chromium_cdp import check_page, find_chromium
+
+    chromium = find_chromium()
+    if chromium is None:
+        pytest.skip("chromium is not installed (apt-get install -y chromium); the cohort "
+                    "page's browser check needs it")
+    page_path = batch["out"] / "cohort.html"
+    page = check_page(page_path, chromium=chromium, script=COHORT_SCRIPT)
+    (artifacts_dir / "cohort.png").write_bytes(page.screenshot_png)
+    assert page.console_errors == []
+    assert [u for u in page.requests if u != page_path.resolve().as_uri()] == []
+    r = page.script_result
+    rows = _rows(batch["table"])
+    assert r["before"] == list(rows)
+    acf = {n: v["heading.acf.rms_vs_gps_course_deg"] for n, v in rows.items()}
+    have = sorted((n for n in acf if acf[n] == acf[n]), key=lambda n: acf[n])
+    missing = [n for n in rows if acf[n] != acf[n]]
+    assert r["asc"] == have + missing  # sorted numerically, runs without a value last
+    assert r["desc"] == have[::-1] + missing
+    assert len(r["links"]) == sum(bool(v["report"]) for v in rows.values()) >= len(GOOD)
+    for href in r["links"]:
+        assert (batch["out"] / href).is_file()
+    assert r["figures"] >= 6 and r["dists"] >= 6 * len(GOOD)
+    assert len(r["groups"]) == 2 and all(g.startswith("1 ") for g in r["groups"])
+    assert any("truncated-bag" in d and "truncated" in d for d in r["doubtful"])
+    assert r["width"] > 600

@@ -47,6 +47,8 @@ class PageCheck:
     body_height: float
     screenshot_png: bytes = b""
     events: list[dict] = field(default_factory=list)
+    script_result: object = None
+    """The JSON value of ``check_page(script=...)``, evaluated after the probe."""
 
 
 class _Pipe:
@@ -118,7 +120,7 @@ _PROBE = """(() => {
 
 
 def check_page(html_path: Path, *, chromium: str, width: int = 1100,
-               timeout: float = 60.0) -> PageCheck:
+               timeout: float = 60.0, script: str | None = None) -> PageCheck:
     """Open ``html_path`` in headless Chromium; report images, console errors, requests,
     and a full-page screenshot."""
     with tempfile.TemporaryDirectory(prefix="imunav-chromium-") as profile:
@@ -158,6 +160,11 @@ def check_page(html_path: Path, *, chromium: str, width: int = 1100,
             res = pipe.send("Runtime.evaluate", {"expression": _PROBE, "returnByValue": True},
                             session=sid)
             probe = json.loads(res["result"]["value"])
+            extra = None
+            if script is not None:  # a page-specific check (clicks, reads back the DOM)
+                r = pipe.send("Runtime.evaluate", {"expression": script, "returnByValue": True},
+                              session=sid)
+                extra = json.loads(r["result"]["value"])
             height = int(min(max(probe["height"], 900), 16000))
             pipe.send("Emulation.setDeviceMetricsOverride",
                       {"width": width, "height": height, "deviceScaleFactor": 1,
@@ -186,7 +193,7 @@ def check_page(html_path: Path, *, chromium: str, width: int = 1100,
             return PageCheck(images=probe["imgs"], missing_blocks=probe["missing"],
                              console_errors=errors, requests=requests, title=probe["title"],
                              body_height=probe["height"], screenshot_png=png,
-                             events=pipe.events)
+                             events=pipe.events, script_result=extra)
         finally:
             os.close(w_to_child)
             os.close(r_from_child)

@@ -81,7 +81,7 @@ def _fmt(v: Any) -> str:
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
-        return f"{v:.3g}" if abs(v) < 1e-2 and v != 0 else f"{v:.2f}"
+        return f"{v:.1f}" if abs(v) >= 100 else f"{v:.3g}"
     return str(v)
 
 

@@ -239,7 +239,7 @@ def _connect(client: Any, scheduler: str | None, workers: int) -> Iterator[Any]:
         return
     if scheduler:
         try:
-            c = distributed.Client(scheduler, timeout="20s")
+            c = distributed.Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as err:
             raise ImunavError(f"--scheduler {scheduler}: cannot connect ({err}); start "
                               "`dask scheduler` there (and `dask worker ADDRESS`) or check "
