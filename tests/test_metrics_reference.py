@@ -2,10 +2,14 @@
 against numbers recorded once from an earlier version.
 
 The reference (``tests/data/metrics_reference.json``: derived numbers only, never the
-recording) was produced by commit 31a636d, the code before the pipeline was restructured
-(issue 13), with ``imunav demo`` and ``imunav analyze`` of the Ruggles circles bag and
-driving CSV + GPS bag. Every field is compared on its own, numbers to 1e-9 relative, and a
-failure lists each field that moved with both values.
+recording) comes from the code before the pipeline was restructured (issue 13), with
+``imunav demo`` and ``imunav analyze`` of the Ruggles circles bag and driving CSV + GPS
+bag: first commit 31a636d (the restructured code gave its numbers, every field), then
+main at 3fc7574 (31a636d plus the quality checks, the velocity's held-out choice and the
+import's inference texts, merged in parallel: only new fields and one inference sentence
+differ from 31a636d), which the restructured code merged with main reproduces. Every
+field is compared on its own, numbers to 1e-9 relative, and a failure lists each field
+that moved with both values.
 
 When a change of behaviour is intended (a new automatic choice, a new field), regenerate
 the reference in one place and say why in the commit::

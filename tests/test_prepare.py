@@ -120,17 +120,30 @@ class _no_check:
 def test_a_drive_of_other_records_or_settings_is_refused(run):
     imu, gps = run.recording.imu, run.recording.gps
     drive = prepare_drive(imu, gps)
-    other = _shifted(gps, 0.0)  # equal numbers, another record
-    with pytest.raises(ValueError, match="other IMU/GPS records"):
-        forward_velocity(imu, other, drive=drive)
-    with pytest.raises(ValueError, match="other IMU/GPS records"):
-        forward_velocity(imu, None, drive=drive)
+    with pytest.raises(ValueError, match="another IMU record"):
+        forward_velocity(replace(imu, acc_b=imu.acc_b.copy()), gps, drive=drive)
     tight = VelocitySettings(stationary=StationarySettings(gyro_abs_max_rps=0.01))
     with pytest.raises(ValueError, match="stop or GPS-gap"):
         forward_velocity(imu, gps, tight, drive=drive)
     with pytest.raises(ValueError, match="latency"):
         forward_velocity(imu, gps, VelocitySettings(gps_lag_s=drive.latency_s + 0.1),
                          drive=drive)
+
+
+@pytest.mark.parametrize("fixes", ["subset", "none"])
+def test_other_gps_fixes_use_only_the_drives_imu_answers(run, fixes):
+    """A velocity with other GPS fixes than the drive's (a held-out fold, none): the
+    drive's IMU answers, its own GPS answers: the same numbers as without the drive."""
+    imu, gps = run.recording.imu, run.recording.gps
+    vs = VelocitySettings(gps_lag_s=0.2)
+    drive = prepare_drive(imu, gps, PrepareSettings.from_velocity(vs))
+    other = gps.select(np.arange(0, len(gps), 2)) if fixes == "subset" else None
+    with _no_check():
+        a = forward_velocity(imu, other, vs, drive=drive)
+        b = forward_velocity(imu, other, vs)
+    np.testing.assert_array_equal(a.v_mps, b.v_mps)
+    np.testing.assert_array_equal(a.stationary, b.stationary)
+    assert a.method == b.method and a.pitch_source == b.pitch_source
 
 
 def test_dynamics_channels_computed_once_give_the_same_check(run):

@@ -59,6 +59,8 @@ from .magmodel import earth_field
 from .model import ImuData, Recording
 from .noise import ImuNoise, NavigationBudget, datasheet_noise, navigation_budget
 from .prepare import PreparedDrive, PrepareSettings, prepare_recording
+from .quality import DriveQuality, assess
+from .selection import VelocityChoice, choose_velocity, heldout_rms_mps
 from .units import GAUSS_PER_TESLA
 from .velocity import (
     DynamicsResult,
@@ -258,6 +260,14 @@ class Analysis:
     """Net heading change of the circles run from the integrated gyro z, degrees."""
     warnings: tuple[str, ...] = ()
     """Everything the user should know that is not an error (one sentence each)."""
+    quality: DriveQuality | None = None
+    """:class:`imunav.quality.DriveQuality`: every stage's self-checks (ok / doubtful /
+    failed with the reason) and the overall status."""
+    velocity_choice: VelocityChoice | None = None
+    """:class:`imunav.selection.VelocityChoice` of an 'auto' velocity (None when the
+    method was given or without GPS)."""
+    velocity_heldout_rms_mps: float = float("nan")
+    """RMS of the velocity on GPS fixes held out of its fit, m/s (NaN when not scored)."""
     seconds: float = 0.0
     """Wall time of :func:`analyze`, s."""
     import_seconds: float = float("nan")
@@ -565,16 +575,38 @@ class AhrsHeading:
     """Steps not fully used, by reason (see :class:`imunav.ahrs.AhrsResult`)."""
 
 
-def _stage_velocity(driving: Recording, settings: AnalyzeSettings, drive: PreparedDrive | None
-                    ) -> tuple[VelocityResult, DynamicsResult]:
-    """The velocity and the lever arm iterated together, as ``imunav velocity`` /
-    ``imunav deadreckon`` do, on the prepared drive (its GPS latency, stops, ...)."""
+def _stage_velocity(settings: AnalyzeSettings, drive: PreparedDrive | None
+                    ) -> tuple[VelocityResult, DynamicsResult, VelocityChoice | None, float]:
+    """(velocity, dynamics, 'auto' choice or None, held-out RMS m/s): the velocity and the
+    lever arm iterated together, as ``imunav velocity`` / ``imunav deadreckon`` do, on the
+    prepared drive (its GPS latency, stops, ...); 'auto' chosen by
+    :func:`imunav.selection.choose_velocity`."""
     if drive is None:
         raise StageSkipped("needs the prepared drive (stage gps), which failed")
     vs = _velocity_settings(settings)
-    if drive.has_gps:
+    imu, gps = drive.imu, drive.gps
+    if gps is not None:
         vs = replace(vs, gps_lag_s=drive.latency_s)
-    return forward_velocity_with_lever_arm(drive.imu, drive.gps, vs, drive=drive)
+    # 'auto': the method and pitch by their held-out score on this drive's GPS
+    choice = None
+    if vs.method == "auto" and vs.pitch_source == "auto" and gps is not None:
+        choice = choose_velocity(imu, gps, vs, mean_speed_mps=_mean_speed(drive), drive=drive)
+        vs = replace(vs, method=choice.method, pitch_source=choice.pitch_source)
+    vel, dyn = forward_velocity_with_lever_arm(imu, gps, vs, drive=drive)
+    heldout = choice.heldout_rms_mps if choice is not None else float("nan")
+    if choice is None and gps is not None and vel.method == "gps_ls":
+        # a forced GPS fit: its honest score too
+        heldout = heldout_rms_mps(imu, gps, replace(vs, method=vel.method,
+                                                    pitch_source=vel.pitch_source), vel,
+                                  drive=drive)
+    return vel, dyn, choice, heldout
+
+
+def _mean_speed(drive: PreparedDrive | None) -> float:
+    """The drive's moving mean GPS speed, m/s (NaN without GPS)."""
+    if drive is None or drive.gps_vel is None:
+        return float("nan")
+    return moving_mean_speed_mps(drive.gps_vel.speed_mps)
 
 
 def _has_gps(rec: Recording) -> bool:
@@ -772,8 +804,10 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
 
     velocity: VelocityResult | None = None
     dynamics0: DynamicsResult | None = None
+    vchoice: VelocityChoice | None = None
+    v_heldout = float("nan")
     with stages.run("velocity"):
-        velocity, dynamics0 = _stage_velocity(driving, s, drive)
+        velocity, dynamics0, vchoice, v_heldout = _stage_velocity(s, drive)
     if velocity is not None:
         warns.extend(f"velocity: {w}" for w in velocity.warnings)
 
@@ -798,6 +832,11 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         with stages.run("truth"):
             pass  # compared with the outputs by the report (imunav.report.metrics)
 
+    quality = assess(
+        calibration=cal, field_mismatch=mismatch, heading=heading,
+        heading_key=s.deadreckon_heading, velocity=velocity, velocity_heldout_rms_mps=v_heldout,
+        velocity_choice_note=vchoice.note if vchoice is not None else "",
+        mean_speed_mps=_mean_speed(drive), dynamics=dynamics, deadreckon=deadreckon)
     has_gps = drive is not None and drive.has_gps
     return Analysis(
         circles=circles, driving=driving, settings=s, stages=tuple(stages.statuses),
@@ -812,6 +851,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         gps_latency_source=drive.latency_source if has_gps else "no GPS",
         deadreckon_heading=s.deadreckon_heading if track is not None else "",
         field_mismatch=mismatch, field_radius_ratio=float(ratio),
+        quality=quality, velocity_choice=vchoice, velocity_heldout_rms_mps=float(v_heldout),
         seconds=time.perf_counter() - t_start,
     )
 

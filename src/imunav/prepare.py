@@ -102,6 +102,10 @@ class PreparedDrive:
     w2_rps2: np.ndarray
     """(N,) squared yaw rate w^2 (gyro z low-passed at 2 Hz), (rad/s)^2: the centripetal
     term ``-w^2 x_c`` of an IMU ``x_c`` ahead of the rotation centre."""
+    imu_stop_test: np.ndarray
+    """(N,) bool, the IMU-only stop test before short runs are dropped
+    (:func:`imunav.stationary.imu_stop_test`): the start of every stop mask of this IMU,
+    also one with other GPS fixes (the velocity's held-out folds)."""
     stops_imu: np.ndarray
     """(N,) bool, stops from the IMU alone (the fair dead reckoning's zero-velocity
     updates may not use GPS)."""
@@ -218,7 +222,8 @@ def prepare_drive(imu: ImuData, gps: GpsData | None = None,
     starts, ends = stationary_periods(stops)
     drive = PreparedDrive(
         imu=imu, gps=gps if gps_clock is not None else None, settings=s, t_s=t, dt_s=dt,
-        acc_x_mps2=ax, w2_rps2=yaw_rate_squared(imu, dt), stops_imu=stops_imu, stops=stops,
+        acc_x_mps2=ax, w2_rps2=yaw_rate_squared(imu, dt), imu_stop_test=imu_test,
+        stops_imu=stops_imu, stops=stops,
         stop_starts=starts, stop_ends=ends, **extra)
     _read_only(drive)
     return drive
@@ -234,7 +239,8 @@ def _read_only(drive: PreparedDrive) -> None:
     """Freeze the arrays computed here (not the record's own: ``t_s`` and, without NaN,
     ``acc_x_mps2`` are the IMU record's arrays, left as they are)."""
     ref = drive.pitch_reference
-    arrays = [drive.w2_rps2, drive.stops_imu, drive.stops, drive.stop_starts,
+    arrays = [drive.w2_rps2, drive.imu_stop_test, drive.stops_imu, drive.stops,
+              drive.stop_starts,
               drive.stop_ends, drive.gps_speed_fix_mps, drive.gps_speed_imu_mps]
     if not np.shares_memory(drive.acc_x_mps2, drive.imu.acc_b):
         arrays.append(drive.acc_x_mps2)

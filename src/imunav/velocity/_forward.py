@@ -44,10 +44,12 @@ def forward_velocity(
     for 'lab'/'interp' (gps_ls with GPS, else no bias removal), no usable GPS for
     'gps_ls' (interp), a recording shorter than ``min_duration_s``.
 
-    ``drive``: the :func:`imunav.prepare.prepare_drive` of ``imu`` and ``gps`` with these
-    settings' stops and GPS gap (:meth:`imunav.prepare.PrepareSettings.from_velocity`):
-    its time base, stops, GPS latency, GPS speed, pitch reference and w^2 are used instead
-    of computing them again. Without it they are computed here.
+    ``drive``: the :func:`imunav.prepare.prepare_drive` of ``imu`` with these settings'
+    stops and GPS gap (:meth:`imunav.prepare.PrepareSettings.from_velocity`): its IMU
+    answers (time base, stop test, w^2) are used instead of computing them again, and its
+    GPS answers (latency, stops, GPS speed, pitch reference) too when ``gps`` is the
+    drive's GPS record (another one, e.g. a subset of the fixes, gets its own). Without
+    it everything is computed here.
     """
     s = settings or VelocitySettings()
     return _prepare(imu, gps, s, drive).solve(s.lever_arm_m)
@@ -146,27 +148,32 @@ class _Prepared:
 
 
 def _check_drive(drive: PreparedDrive, imu: ImuData, gps: GpsData | None,
-                 s: VelocitySettings) -> None:
-    """A prepared drive of other records or settings would give a silently wrong answer."""
+                 s: VelocitySettings) -> bool:
+    """Whether ``drive``'s GPS answers apply too (``gps`` is the drive's GPS record); its
+    IMU answers must (a prepared drive of another IMU or other stop settings would give
+    a silently wrong answer: ValueError)."""
     ps = drive.settings
-    if drive.imu is not imu or drive.gps is not (gps if gps is not None and len(gps) >= 2
-                                                 else None):
-        raise ValueError("the prepared drive belongs to other IMU/GPS records than the "
-                         "ones passed; prepare the drive of these records")
+    if drive.imu is not imu:
+        raise ValueError("the prepared drive belongs to another IMU record than the one "
+                         "passed; prepare the drive of this record")
     if ps.stationary != s.stationary or ps.gps_max_gap_s != s.gps_max_gap_s:
         raise ValueError("the prepared drive was computed with other stop or GPS-gap "
                          "settings than the velocity's; use PrepareSettings.from_velocity")
-    if s.gps_lag_s is not None and drive.has_gps and float(s.gps_lag_s) != drive.latency_s:
+    same_gps = drive.gps is (gps if gps is not None and len(gps) >= 2 else None)
+    if same_gps and s.gps_lag_s is not None and drive.has_gps \
+            and float(s.gps_lag_s) != drive.latency_s:
         raise ValueError(f"the velocity asks for a GPS latency of {s.gps_lag_s} s, the "
                          f"prepared drive used {drive.latency_s} s")
+    return same_gps
 
 
 def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
              drive: PreparedDrive | None = None) -> _Prepared:
     """The lever-arm-independent part of :func:`forward_velocity` (see :class:`_Prepared`);
     the shared parts from ``drive`` when given."""
-    if drive is not None:
-        _check_drive(drive, imu, gps, s)
+    own = drive  # the drive whose GPS answers apply (None: compute them here)
+    if drive is not None and not _check_drive(drive, imu, gps, s):
+        own = None
     t = np.asarray(imu.stamp_s, float)
     n = t.shape[0]
     if n < 10:
@@ -195,14 +202,14 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
     lag = 0.0
     lag_std = float("nan")
     ref = None  # the GPS pitch reference, once
-    if drive is not None and drive.has_gps:
-        lag = drive.latency_s
-        if drive.latency is not None and s.gps_lag_s is None:
+    if own is not None and own.has_gps:
+        lag = own.latency_s
+        if own.latency is not None and s.gps_lag_s is None:
             # the velocity was asked to estimate it (the drive did): its uncertainty, notes
-            lag_std = drive.latency.std_s
-            notes.extend(drive.latency.notes)
-        gps = drive.gps_on_imu_clock
-        ref = drive.pitch_reference
+            lag_std = own.latency.std_s
+            notes.extend(own.latency.notes)
+        gps = own.gps_on_imu_clock
+        ref = own.pitch_reference
     elif gps is not None and len(gps) >= 2:
         if s.gps_lag_s is None:
             # the shared estimate (speed and course signals), as the heading module's;
@@ -221,17 +228,18 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
     sg = np.zeros(0)
     if gps is not None and len(gps) >= 2:
         tg = np.asarray(gps.stamp_s, float)
-        sg = (gps_speed_at(tg, gps, max_gap_s=s.gps_max_gap_s) if drive is None
-              else drive.gps_speed_fix_mps)
+        sg = (gps_speed_at(tg, gps, max_gap_s=s.gps_max_gap_s) if own is None
+              else own.gps_speed_fix_mps)
         if np.isfinite(sg).sum() < 3:
             notes.append(f"GPS has only {int(np.isfinite(sg).sum())} usable speed values")
     have_gps = bool((np.isfinite(sg) & (tg >= t[0]) & (tg <= t[-1])).sum() >= 3)
 
-    if drive is None:
-        still = detect_stationary(imu, gps=gps, settings=s.stationary)
-        starts, stops = stationary_periods(still)
+    if own is not None:
+        still, starts, stops = own.stops, own.stop_starts, own.stop_ends
     else:
-        still, starts, stops = drive.stops, drive.stop_starts, drive.stop_ends
+        still = detect_stationary(imu, gps=gps, settings=s.stationary,
+                                  imu_test=drive.imu_stop_test if drive is not None else None)
+        starts, stops = stationary_periods(still)
 
     method = s.method
     if method == "auto":
@@ -262,8 +270,8 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
         if method == "gps_ls" and not s.gps_fit_scale:
             # coverage inside the GPS span (an IMU that starts earlier is not a gap)
             inside = (t >= tg[0]) & (t <= tg[-1])
-            sp_t = (gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s) if drive is None
-                    else drive.gps_speed_imu_mps)[inside]
+            sp_t = (gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s) if own is None
+                    else own.gps_speed_imu_mps)[inside]
             cover = float(np.isfinite(sp_t).mean()) if sp_t.size else 0.0
             if cover > 0.97 and ref is None:
                 ref = gps_pitch_reference(imu, gps, dt)
