@@ -89,8 +89,9 @@ def with_imu(rec: Recording, option: str) -> Recording:
     if gps is None or imu is None or len(gps) < 5 or len(imu) < 10 or option in ("keep",):
         return rec
     try:
-        ev_imu = imu_evidence(imu.stamp_s, imu.acc_b, imu.gyro_b, imu.mag_b, gps.stamp_s,
-                              gps.lat_deg, gps.lon_deg)
+        with np.errstate(all="ignore"):  # garbage samples make NaN / inf: not telling
+            ev_imu = imu_evidence(imu.stamp_s, imu.acc_b, imu.gyro_b, imu.mag_b, gps.stamp_s,
+                                  gps.lat_deg, gps.lon_deg)
     except (ValueError, FloatingPointError, IndexError):  # too little to tell
         return rec
     if not ev_imu:

@@ -283,7 +283,8 @@ def infer_mag_scale(
     if known is not None:
         return _MAG_UNITS[known], file_unit or known, (
             f"magnetometer recorded in {file_unit or known} (stated by {stated_by})")
-    norm = np.linalg.norm(mag, axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):  # a garbage value is inf: dropped
+        norm = np.linalg.norm(mag, axis=1)
     norm = norm[np.isfinite(norm) & (norm > 0)]
     if norm.size == 0:
         return 1.0, None, "no magnetometer values"
