@@ -116,7 +116,8 @@ def imu_from_columns(
             [np.asarray(cols[k], float) if k in cols else np.full(n, np.nan) for k in ("yaw", "pitch", "roll")]
         )
     elif quat is not None and not _absent(quat):
-        norm = np.linalg.norm(quat, axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):  # garbage values: inf, not 1
+            norm = np.linalg.norm(quat, axis=1)
         if np.nanmedian(np.abs(norm - 1.0)) < 1e-3:
             ypr = quat_to_ypr(quat)
             ypr_units = "rad"
