@@ -382,10 +382,15 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
     for t in unknown:
         pay = payloads[t.topic]
         found = _layouts.guess_layout(pay, t.msgtype, is2)
+        if found is None and t.topic not in bad_defs:
+            found = _layouts.infer_gps_layout(pay, t.msgtype, is2, stamps[t.topic])
         if found is None:
             t.use = "skipped"
-            t.reason = (f"{bad_defs.get(t.topic, 'no definition in the bag')} and no known "
-                        "layout decodes every byte of it; pass --msg-dir with its .msg files")
+            name = t.msgtype.rsplit("/", 1)[-1]
+            t.reason = (f"{bad_defs.get(t.topic, 'no definition in the bag')}, no known layout "
+                        "decodes every byte of it and no GPS fields could be inferred; pass "
+                        f"--msg-dir with a folder holding {name}.msg (the definition of "
+                        f"{t.msgtype})")
             if len(pay):
                 warnings.append(f"{src}: topic {t.topic} ({t.msgtype}): {t.reason}")
             continue
@@ -442,7 +447,8 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
             raise FormatError(
                 f"{src}: no IMU or GPS stream found; types without definitions: "
                 + ", ".join(f"{t.topic} ({t.msgtype})" for t in unknown)
-                + "; pass --msg-dir with their .msg files"
+                + "; pass --msg-dir with a folder holding "
+                + ", ".join(sorted({t.msgtype.rsplit('/', 1)[-1] + '.msg' for t in unknown}))
             )
         raise StreamNotFoundError(
             f"{src}: no IMU or GPS stream found; topics: {_topic_list(topics)}"
