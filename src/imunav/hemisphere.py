@@ -222,6 +222,10 @@ def imu_evidence(
     tg, lat, lon = tg[okg], lat[okg], lon[okg]
     if t.size < 10 or tg.size < 5:
         return out
+    # a car turns and tilts slowly: 50 Hz carries all of it (a 400 Hz run is cut 8-fold)
+    dt0 = float(np.median(np.diff(t[:1000])))
+    stride = max(1, int((1.0 / dt0) // 50.0)) if dt0 > 0 else 1
+    t, acc_b, gyro_b, mag_b = t[::stride], acc_b[::stride], gyro_b[::stride], mag_b[::stride]
     inside = (tg >= t[0]) & (tg <= t[-1])
     tg, lat, lon = tg[inside], lat[inside], lon[inside]
     la0, lo0 = float(np.median(lat)) if lat.size else 0.0, float(np.median(lon)) if lon.size else 0.0
