@@ -534,7 +534,10 @@ def _topic_infos(src: str, topics: dict[str, Topic], payloads: dict[str, Payload
     for t in topics.values():
         use, reason = t.use, t.reason
         if not use:
-            if t.kind in ("imu", "gps", "mag"):
+            if t.kind in ("imu", "gps") and not _structured(t, t.kind):
+                use, reason = "unused", ("raw sentences of the device: the chosen topic's "
+                                         "fields carry what they hold")
+            elif t.kind in ("imu", "gps", "mag"):
                 use, reason = "unused", f"another {t.kind.upper()} topic was chosen"
             elif not len(payloads[t.topic]):
                 use, reason = "skipped", "no messages"
