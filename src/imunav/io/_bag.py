@@ -34,6 +34,7 @@ from ._bulk import (
     decode_slow,
     leaf_paths,
 )
+from ._db3fast import read_db3_rows as _read_db3
 from ._names import match_gps, match_imu
 from ._streams import build_gps, build_imu, pair_by_time
 from .options import DEFAULT_OPTIONS, ImportOptions
@@ -252,6 +253,8 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
         elif path.suffix == ".bag" and path.is_file():
             fast = _FastRos1(path, warnings)
             reader, is2 = fast, False
+        elif (fast := _FastDb3.open(_plain_db3_files(path))) is not None:
+            reader, is2 = fast, True
         else:
             reader, is2 = _open(path)
     except FormatError as err:
@@ -486,32 +489,6 @@ def _plain_db3_files(path: Path) -> list[Path]:
     return sorted(path.glob("*.db3"))
 
 
-def _read_db3(files: list[Path]) -> dict[str, tuple[Payloads, np.ndarray]]:
-    """topic -> (payloads, receive ns) from the messages tables, one query per file."""
-    import sqlite3
-
-    per: dict[str, tuple[list, list]] = {}
-    for f in files:
-        try:
-            try:  # read-only, still honouring a write-ahead log left by the recorder
-                con = sqlite3.connect(f"file:{f}?mode=ro", uri=True)
-                con.execute("SELECT 1 FROM messages LIMIT 1").fetchall()
-            except sqlite3.Error:  # e.g. a read-only folder where no -shm can be made
-                con = sqlite3.connect(f"file:{f}?mode=ro&immutable=1", uri=True)
-            try:
-                names = dict(con.execute("SELECT id, name FROM topics").fetchall())
-                rows = con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp")
-                for tid, ts, data in rows:
-                    lst = per.setdefault(names.get(tid, ""), ([], []))
-                    lst[0].append(data)
-                    lst[1].append(ts)
-            finally:
-                con.close()
-        except sqlite3.Error as err:
-            raise FormatError(f"{f}: cannot read the sqlite3 bag ({err})") from err
-    return {t: (concat_payloads(d), np.asarray(ts, dtype=np.int64)) for t, (d, ts) in per.items()}
-
-
 class _FastRos1:
     """The connections and payloads of a ROS 1 bag, read by :mod:`._ros1fast`."""
 
@@ -533,6 +510,44 @@ class _FastRos1:
         self.connections = conns
         empty = (concat_payloads([]), np.zeros(0, np.int64))
         self.payloads = {c.topic: got.get(c.topic, empty) for c in conns}
+
+    def close(self) -> None:
+        pass
+
+
+class _FastDb3:
+    """The connections and payloads of plain sqlite3 bag files, read by :mod:`._db3fast`
+    (None from :meth:`open` when a file needs the sqlite3 module)."""
+
+    def __init__(self, connections: list, payloads: dict[str, tuple[Payloads, np.ndarray]]) -> None:
+        self.connections = connections
+        self.payloads = payloads
+
+    @classmethod
+    def open(cls, files: list[Path]) -> _FastDb3 | None:
+        if not files:
+            return None
+        from rosbags.interfaces import MessageDefinitionFormat
+
+        from ._db3fast import read_db3_payloads
+        from ._salvage import _Conn, _MsgDef
+
+        fmts = {"ros2msg": MessageDefinitionFormat.MSG, "ros2idl": MessageDefinitionFormat.IDL}
+        conns: list = []
+        parts: dict[str, list] = {}
+        for f in files:
+            got = read_db3_payloads(f)
+            if got is None:
+                return None
+            pays, topics = got
+            for t in topics:
+                if t.name not in parts:
+                    fmt = fmts.get(t.encoding, MessageDefinitionFormat.NONE)
+                    conns.append(_Conn(t.id, t.name, t.msgtype, _MsgDef(fmt, t.msgdef)))
+                parts.setdefault(t.name, []).append(pays[t.name])
+        if not conns:
+            return None
+        return cls(conns, {t: _merge(lst) for t, lst in parts.items()})
 
     def close(self) -> None:
         pass
