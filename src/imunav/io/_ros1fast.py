@@ -124,7 +124,7 @@ def read_ros1_payloads(path: Path) -> tuple[dict[str, tuple[Payloads, np.ndarray
     out = grouped_messages(sc.bufs, sc.parts, sc.topics)
     from rosbags.interfaces import MessageDefinitionFormat
 
-    from ._salvage import _Conn, _MsgDef
+    from ._connection import _Conn, _MsgDef
 
     conns = []
     seen: set[str] = set()
