@@ -120,7 +120,7 @@ def _quality_verdict(q: Any) -> tuple[str | None, list[str]]:
     for k, v in q.items():  # per-stage verdicts: {"heading": {"state": "doubtful", ...}}
         if isinstance(v, Mapping):
             st, why = _quality_verdict(v)
-            if st in ("doubtful", "failed"):
+            if st in ("doubtful", "failed") or (st is None and why):
                 reasons.extend(f"{k}: {w}" for w in (why or [st]))
     return status, list(dict.fromkeys(reasons))
 
