@@ -72,7 +72,7 @@ class _Killer(threading.Thread):
 def client():
     """A local cluster of 2 worker processes (one thread each), as imunav batch makes."""
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None)
+                                       host="127.0.0.1", dashboard_address=":0")
     with cluster, distributed.Client(cluster) as c:
         yield c
 

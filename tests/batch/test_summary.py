@@ -46,11 +46,16 @@ def test_key_numbers_read_new_blocks_generically():
 
 def test_assess_uses_the_quality_block_when_present():
     assert assess(_metrics()) == ("ok", ())
-    st, why = assess(_metrics(quality={"overall": "doubtful",
-                                       "stages": {"heading": {"status": "doubtful",
-                                                              "reason": "gyro bias drifts"}}}))
-    assert st == "doubtful" and any("gyro bias drifts" in w for w in why)
-    assert assess(_metrics(quality={"overall": "failed", "reason": "no circle"}))[0] == "failed"
+    # the layout imunav.quality writes: status, and a level and reason per stage
+    st, why = assess(_metrics(quality={"status": "doubtful", "stages": {
+        "heading": {"level": "doubtful", "reason": "gyro bias drifts", "flags": []},
+        "velocity": {"level": "ok", "reason": "", "flags": []}}}))
+    assert (st, why) == ("doubtful", ("heading: gyro bias drifts",))
+    assert assess(_metrics(quality={"status": "failed", "reason": "no circle"})) == (
+        "failed", ("no circle",))
+    # the worse of the quality verdict and the run's own flags
+    st, why = assess(_metrics(quality={"status": "ok", "stages": {}}, warnings=["cut bag"]))
+    assert (st, why) == ("doubtful", ("warning: cut bag",))
     # without one: the run's own flags
     st, why = assess(_metrics(warnings=["3 bad records skipped"]))
     assert st == "doubtful" and why == ("warning: 3 bad records skipped",)

@@ -249,9 +249,11 @@ def _connect(client: Any, scheduler: str | None, workers: int) -> Iterator[Any]:
         return
     if workers < 1:
         raise ImunavError(f"--workers {workers}: give at least 1 worker process")
+    # dashboard ':0': the scheduler's HTTP server (health, metrics) takes a free port; with
+    # None it still takes 8787 and warns when another cluster on the machine has it
     cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
                                        processes=True, host="127.0.0.1",
-                                       dashboard_address=None, silence_logs=logging.ERROR)
+                                       dashboard_address=":0", silence_logs=logging.ERROR)
     with cluster, distributed.Client(cluster) as c:
         yield c
 

@@ -6,10 +6,9 @@ The numbers are read from ``metrics.json`` generically, by dotted path patterns
 table without a change here. Column names are the dotted paths, so each carries the
 unit its ``metrics.json`` key carries (``..._deg``, ``..._mps``, ``..._m``, ``..._s``).
 
-A run's status (:func:`assess`): ``metrics["quality"]``'s overall verdict when the
-analysis gives one; otherwise ``doubtful`` when its own checks flag it (a stage that
-failed, a calibration that does not match the drive, import or stage warnings) and
-``ok`` when nothing does.
+A run's status (:func:`assess`): the worse of ``metrics["quality"]``'s overall verdict
+(when the analysis gives one) and the run's own flags (``doubtful`` for a stage that
+failed, a calibration that does not match the drive, import or stage warnings).
 """
 
 from __future__ import annotations
@@ -106,7 +105,7 @@ def _quality_verdict(q: Any) -> tuple[str | None, list[str]]:
         return (q if q in _STATUSES else None), []
     if not isinstance(q, Mapping):
         return None, []
-    status = next((q[k] for k in ("overall", "status", "state")
+    status = next((q[k] for k in ("overall", "status", "state", "level")
                    if isinstance(q.get(k), str) and q[k] in _STATUSES), None)
     if status is None and isinstance(q.get("overall"), Mapping):
         return _quality_verdict(q["overall"])
@@ -121,15 +120,17 @@ def _quality_verdict(q: Any) -> tuple[str | None, list[str]]:
         if isinstance(v, Mapping):
             st, why = _quality_verdict(v)
             if st in ("doubtful", "failed") or (st is None and why):
-                reasons.extend(f"{k}: {w}" for w in (why or [st]))
+                head = "" if k == "stages" else f"{k}: "
+                reasons.extend(f"{head}{w}" for w in (why or [st]))
     return status, list(dict.fromkeys(reasons))
 
 
 def assess(metrics: Mapping[str, Any]) -> tuple[str, tuple[str, ...]]:
-    """(status, reasons) of an analysed run from its ``metrics.json``."""
-    status, reasons = _quality_verdict(metrics.get("quality"))
-    if status is not None:
-        return status, tuple(reasons)
+    """(status, reasons) of an analysed run from its ``metrics.json``: the worse of the
+    analysis' own verdict (``metrics["quality"]``, when it has one) and the run's flags
+    (a stage that failed, a calibration that does not match the drive, warnings such as
+    a salvaged truncated bag), with the reasons of both."""
+    q_status, q_why = _quality_verdict(metrics.get("quality"))
     why: list[str] = []
     for key, st in (metrics.get("stages") or {}).items():
         if isinstance(st, Mapping) and st.get("state") == "failed":
@@ -139,7 +140,11 @@ def assess(metrics: Mapping[str, Any]) -> tuple[str, tuple[str, ...]]:
         why.append(str(fm.get("message") or "the circles run's calibration does not match "
                                              "the driving run"))
     why.extend(f"warning: {w}" for w in metrics.get("warnings") or ())
-    return ("doubtful" if why else "ok"), tuple(dict.fromkeys(why))
+    own = "doubtful" if why else "ok"
+    status = max(q_status or "ok", own, key=_STATUSES.index)
+    if status == "failed" and not q_why:
+        q_why = ["the analysis' quality checks failed it"]
+    return status, tuple(dict.fromkeys([*q_why, *why]))
 
 
 _PATHISH = re.compile(r"(?:[A-Za-z]:)?(?:[\w.+-]*[/\\])+[\w.+-]*|\b[\w-]+\.(?:bag|mcap|db3|csv|log|txt|yaml|json)\b")
