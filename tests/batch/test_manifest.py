@@ -33,7 +33,8 @@ def test_csv_manifest_resolves_paths_and_splits_files(tmp_path):
     t1 = m.runs[0]
     assert t1.circles == (str(tmp_path / "c/imu.bag"),)
     assert t1.driving == (str(tmp_path / "d/imu.csv"), str(tmp_path / "d/gps.bag"))
-    assert t1.options == ("--mag-units", "gauss", "--msg-dir", "my msgs")
+    # a path option's value is made absolute like the files (workers may run elsewhere)
+    assert t1.options == ("--mag-units", "gauss", "--msg-dir", str(tmp_path / "my msgs"))
     assert m.runs[1].circles == ("/abs/c.bag",) and m.runs[1].options == ()
 
 
@@ -61,6 +62,15 @@ def test_toml_manifest_same_fields(tmp_path):
 def test_csv_manifest_errors_name_the_line(text, needle):
     with pytest.raises(ManifestError, match=needle):
         parse_manifest_csv(text, source="m.csv")
+
+
+def test_path_options_made_absolute():
+    from imunav.batch.manifest import absolute_path_options
+
+    got = absolute_path_options(["--msg-dir", "m", "--allan=a.json", "--model", "2d",
+                                 "--msg-dir", "/abs"], "/base")
+    assert got == ("--msg-dir", "/base/m", "--allan=/base/a.json", "--model", "2d",
+                   "--msg-dir", "/abs")
 
 
 def test_toml_errors():

@@ -33,10 +33,17 @@ __all__ = [
     "parse_manifest_toml",
     "manifest_csv_text",
     "RESERVED_OPTIONS",
+    "PATH_OPTIONS",
+    "absolute_path_options",
 ]
 
 RESERVED_OPTIONS = ("-o", "--out", "--circles", "--driving")
 """``imunav analyze`` options a manifest may not set: batch chooses them per run."""
+
+PATH_OPTIONS = ("--msg-dir", "--allan")
+"""``imunav analyze`` options whose value is a path: made absolute (relative to the
+manifest's folder, or to the current folder on the command line), because the workers
+that read them may run elsewhere."""
 
 _NAME_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]{0,99}$")
 
@@ -100,7 +107,25 @@ def _files(value: object, base: Path | None, where: str, key: str) -> tuple[str,
     return tuple(out)
 
 
-def _options(value: object, where: str) -> tuple[str, ...]:
+def absolute_path_options(tokens: Sequence[str], base: str | Path) -> tuple[str, ...]:
+    """``tokens`` with the values of :data:`PATH_OPTIONS` made absolute against ``base``
+    (``--msg-dir DIR`` and ``--msg-dir=DIR`` alike)."""
+    out: list[str] = []
+    after = False
+    for t in tokens:
+        flag, eq, val = t.partition("=")
+        if after:
+            out.append(str(Path(base) / Path(t).expanduser()))
+            after = False
+        elif flag in PATH_OPTIONS and eq:
+            out.append(f"{flag}={Path(base) / Path(val).expanduser()}")
+        else:
+            out.append(t)
+            after = t in PATH_OPTIONS
+    return tuple(out)
+
+
+def _options(value: object, where: str, base: Path | None) -> tuple[str, ...]:
     if value is None or value == "":
         return ()
     if isinstance(value, str):
@@ -116,7 +141,7 @@ def _options(value: object, where: str) -> tuple[str, ...]:
     if bad:
         raise ManifestError(f"{where}: options may not set {', '.join(bad)} (batch sets the "
                             "files and OUT/runs/NAME itself)")
-    return tuple(toks)
+    return absolute_path_options(toks, base) if base is not None else tuple(toks)
 
 
 def _spec(fields: dict, base: Path | None, where: str) -> RunSpec:
@@ -134,7 +159,7 @@ def _spec(fields: dict, base: Path | None, where: str) -> RunSpec:
     return RunSpec(name=name,
                    circles=_files(fields["circles"], base, where, "circles"),
                    driving=_files(fields["driving"], base, where, "driving"),
-                   options=_options(fields.get("options"), where))
+                   options=_options(fields.get("options"), where, base))
 
 
 def parse_manifest_csv(text: str, *, base_dir: str | Path | None = None,

@@ -127,7 +127,10 @@ def run(args: argparse.Namespace) -> int:
 
     tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
     show = _progress_printer(not args.quiet and (args.progress or tty))
-    table = run_batch(args.manifest, args.out, options=analyze_tokens(args),
+    from ..batch.manifest import absolute_path_options
+
+    options = absolute_path_options(analyze_tokens(args), Path.cwd())
+    table = run_batch(args.manifest, args.out, options=options,
                       workers=int(args.workers), scheduler=args.scheduler, progress=show,
                       force=args.force)
     status = table.column("status").to_pylist()
