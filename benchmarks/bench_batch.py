@@ -16,8 +16,9 @@ Timed, each on the same manifest into a fresh OUT:
   scheduling and transfers, the first-task numba load in every worker, and the summary
   and cohort page.
 
-Overhead per task = (batch wall on 1 worker - direct wall) / N. Runs per minute =
-N / wall * 60. The machine may be shared: the CPU seconds of this process (direct) and
+Overhead per task = (batch wall on 1 worker - direct wall) / N, and, less exposed to a
+busy machine, the worker time outside ``analyze_run`` per task = (wall x workers - the
+tasks' own ``analyze_run`` seconds) / N. Runs per minute = N / wall * 60. The machine may be shared: the CPU seconds of this process (direct) and
 the load average are printed next to the walls. ``--quick``: 4 drives of 10 minutes.
 """
 
@@ -99,11 +100,16 @@ def main() -> int:
                 table = run(manifest, root / f"batch{w}", client=client)
                 wall = time.perf_counter() - t0
             status = table.column("status").to_pylist()
+            inside = float(sum(table.column("seconds").to_pylist()))
             walls[w] = wall
             print(f"batch, {w} worker(s): {wall:.1f} s wall, {n / wall * 60:.2f} runs/min "
                   f"(cluster start-up {start:.1f} s not included; "
                   f"{status.count('ok')} ok, {status.count('doubtful')} doubtful, "
                   f"{status.count('failed')} failed); {_load()}")
+            print(f"  time of a worker outside analyze_run, per task: "
+                  f"{(wall * w - inside) / n:.2f} s (hashing, scheduling, transfers, the "
+                  f"worker's first numba load, summary and cohort page; analyze_run itself "
+                  f"{inside / n:.1f} s per run in the workers)")
         if 1 in walls:
             print(f"overhead per task (1 worker vs direct): {(walls[1] - direct) / n:+.2f} s "
                   f"({(walls[1] / direct - 1) * 100:+.1f} %)")

@@ -84,13 +84,14 @@ def batch(tmp_path_factory, client):
     out = root / "out"
     killer = _Killer(client, out / "runs")
     killer.start()
-    table = run(manifest, out, client=client)
+    seen = []
+    table = run(manifest, out, client=client, progress=seen.append)
     killer.stop.set()
     killer.join()
     client.wait_for_workers(2, timeout=60)
     n_workers_after = len(client.scheduler_info()["workers"])
     return {"root": root, "manifest": manifest, "runs": runs, "out": out, "table": table,
-            "killed": killer.killed, "n_workers_after": n_workers_after}
+            "killed": killer.killed, "n_workers_after": n_workers_after, "progress": seen}
 
 
 def _same(a, b) -> bool:
@@ -118,6 +119,17 @@ def test_every_run_is_a_row_and_a_killed_worker_loses_nothing(batch):
     # the run on the killed worker was redone elsewhere and is complete
     killed = rows[batch["killed"]]
     assert killed["status"] != "failed" or "worker" not in killed["error"]
+
+
+def test_progress_counts_and_eta(batch):
+    seen = batch["progress"]
+    n = len(batch["runs"])
+    assert [p.done for p in seen] == list(range(1, n + 1))
+    assert all(p.total == n for p in seen)
+    last = seen[-1]
+    assert (last.ok, last.doubtful, last.failed, last.reused) == (len(GOOD), 1, 2, 0)
+    assert all(p.eta_s >= 0 for p in seen) and seen[-1].eta_s == 0
+    assert {p.last for p in seen} == set(batch["runs"])
 
 
 def test_good_runs_equal_imunav_analyze(batch, tmp_path):
@@ -168,8 +180,11 @@ def test_second_invocation_recomputes_nothing_and_a_changed_input_is_redone(batc
                                                                            capsys):
     out = batch["out"]
     mtimes = {p: p.stat().st_mtime_ns for p in (out / "runs").rglob("*") if p.is_file()}
-    assert main(["batch", str(batch["manifest"]), "-o", str(out), "--workers", "2"]) == 0
-    assert "(7 reused unchanged)" in capsys.readouterr().out
+    assert main(["batch", str(batch["manifest"]), "-o", str(out), "--workers", "2",
+                 "--progress"]) == 0
+    printed = capsys.readouterr()
+    assert "(7 reused unchanged)" in printed.out
+    assert "[7/7]" in printed.err and "7 reused" in printed.err
     table = pq.read_table(out / "summary.parquet")
     assert all(table.column("reused").to_pylist())
     after = {p: p.stat().st_mtime_ns for p in (out / "runs").rglob("*") if p.is_file()}
