@@ -53,9 +53,13 @@ def test_assess_uses_the_quality_block_when_present():
     assert (st, why) == ("doubtful", ("heading: gyro bias drifts",))
     assert assess(_metrics(quality={"status": "failed", "reason": "no circle"})) == (
         "failed", ("no circle",))
-    # the worse of the quality verdict and the run's own flags
-    st, why = assess(_metrics(quality={"status": "ok", "stages": {}}, warnings=["cut bag"]))
+    # the quality verdict, made doubtful by the importer's warnings it does not check...
+    st, why = assess(_metrics(quality={"status": "ok", "stages": {}}, warnings=["cut bag"],
+                              inputs={"driving": {"warnings": ["cut bag"]}}))
     assert (st, why) == ("doubtful", ("warning: cut bag",))
+    # ... but not by the analysis' notes, which it has judged
+    assert assess(_metrics(quality={"status": "ok", "stages": {}},
+                           warnings=["velocity: 8 s after the last fix"])) == ("ok", ())
     # without one: the run's own flags
     st, why = assess(_metrics(warnings=["3 bad records skipped"]))
     assert st == "doubtful" and why == ("warning: 3 bad records skipped",)

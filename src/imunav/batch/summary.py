@@ -6,9 +6,10 @@ The numbers are read from ``metrics.json`` generically, by dotted path patterns
 table without a change here. Column names are the dotted paths, so each carries the
 unit its ``metrics.json`` key carries (``..._deg``, ``..._mps``, ``..._m``, ``..._s``).
 
-A run's status (:func:`assess`): the worse of ``metrics["quality"]``'s overall verdict
-(when the analysis gives one) and the run's own flags (``doubtful`` for a stage that
-failed, a calibration that does not match the drive, import or stage warnings).
+A run's status (:func:`assess`): ``metrics["quality"]``'s overall verdict (when the
+analysis gives one), made at least ``doubtful`` by what those checks do not see (a
+stage that failed, a calibration that does not match the drive, the importer's warnings
+about damaged files).
 """
 
 from __future__ import annotations
@@ -126,10 +127,13 @@ def _quality_verdict(q: Any) -> tuple[str | None, list[str]]:
 
 
 def assess(metrics: Mapping[str, Any]) -> tuple[str, tuple[str, ...]]:
-    """(status, reasons) of an analysed run from its ``metrics.json``: the worse of the
-    analysis' own verdict (``metrics["quality"]``, when it has one) and the run's flags
-    (a stage that failed, a calibration that does not match the drive, warnings such as
-    a salvaged truncated bag), with the reasons of both."""
+    """(status, reasons) of an analysed run from its ``metrics.json``.
+
+    With the analysis' own verdict (``metrics["quality"]``): that verdict, made at least
+    ``doubtful`` by what its checks of the results do not see: a stage that failed, a
+    calibration that does not match the drive, and the importer's warnings about the
+    files (a damaged bag salvaged up to the damage, skipped records). Without one (an
+    older analysis): ``doubtful`` for any of these and for any analysis warning."""
     q_status, q_why = _quality_verdict(metrics.get("quality"))
     why: list[str] = []
     for key, st in (metrics.get("stages") or {}).items():
@@ -139,7 +143,13 @@ def assess(metrics: Mapping[str, Any]) -> tuple[str, tuple[str, ...]]:
     if fm.get("matches") is False:
         why.append(str(fm.get("message") or "the circles run's calibration does not match "
                                              "the driving run"))
-    why.extend(f"warning: {w}" for w in metrics.get("warnings") or ())
+    if q_status is None:
+        warns = list(metrics.get("warnings") or ())
+    else:
+        inputs = metrics.get("inputs") or {}
+        warns = [w for run in ("circles", "driving")
+                 for w in (inputs.get(run) or {}).get("warnings") or ()]
+    why.extend(f"warning: {w}" for w in warns)
     own = "doubtful" if why else "ok"
     status = max(q_status or "ok", own, key=_STATUSES.index)
     if status == "failed" and not q_why:

@@ -142,4 +142,11 @@ def run(args: argparse.Namespace) -> int:
               f"({reused} reused unchanged)\n"
               f"summary: {out / 'summary.csv'}, {out / 'summary.parquet'}\n"
               f"cohort report: {out / 'cohort.html'}")
+        names = table.column("name").to_pylist()
+        errors = table.column("error").to_pylist()
+        bad = [(n, e) for n, s, e in zip(names, status, errors, strict=True) if s == "failed"]
+        for n, e in bad[:10]:
+            print(f"  failed: {n}: {e}")
+        if len(bad) > 10:
+            print(f"  ... and {len(bad) - 10} more failed runs (see the cohort report)")
     return 0
