@@ -435,8 +435,12 @@ def test_3d_calibration_tilted_drive_with_vertical_disturbances():
     acc = r.inv().apply(np.array([0.0, 0.0, -9.81]))
     imu = ImuData(stamp_s=t, acc_b=acc, gyro_b=imu0.gyro_b, mag_b=mag)
     st_ = HeadingSettings(declination_deg=0.0, cutoff_hz=0.02)
-    flat = estimate_headings(imu, None, cal, st_)
+    flat = estimate_headings(imu, None, cal, replace(st_, tilt_compensate=False))
     res = estimate_headings(imu, None, cal, replace(st_, tilt_compensate=True))
+    # the default ('auto') sees the tilt from the data (gyro consistency), without GPS
+    auto = estimate_headings(imu, None, cal, st_)
+    assert any(n.startswith("tilt compensation: acc (auto") for n in auto.notes)
+    np.testing.assert_allclose(auto.yaw_mag, res.yaw_mag, atol=1e-9)
     # levelling matters with tilt and a 66-degree dip
     clean = np.ones(t.size, bool)
     for s0 in np.linspace(30, 360, 8):

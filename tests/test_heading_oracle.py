@@ -901,11 +901,12 @@ def sim_runs():
     return drive, cal2, cal3
 
 
-PIPELINE = HeadingSettings(declination_deg=-14.1, gps_latency_s=-0.05)  # as analyze() calls it
+PIPELINE = HeadingSettings(declination_deg=-14.1, gps_latency_s=-0.05,
+                           tilt_compensate=False)  # as analyze() calls it
 
 CASES = {
     "pipeline": PIPELINE,
-    "defaults": HeadingSettings(),
+    "defaults": HeadingSettings(tilt_compensate=False),  # the old code has no auto
     "auto_cutoff": replace(PIPELINE, cutoff_hz="auto"),
     "butter_zero_phase": replace(PIPELINE, filter_kind="butter", filter_order=3),
     "butter_causal": replace(PIPELINE, filter_kind="butter", zero_phase=False),
@@ -957,15 +958,17 @@ def test_estimate_headings_equals_old_with_nan_gaps(sim_runs, with_gps):
     drive, cal2, _ = sim_runs
     imu = _holed(drive)
     gps = drive.gps if with_gps else None
-    for s in (PIPELINE, replace(PIPELINE, filter_kind="butter"), HeadingSettings()):
+    for s in (PIPELINE, replace(PIPELINE, filter_kind="butter"),
+              HeadingSettings(tilt_compensate=False)):
         _same_result(new.estimate_headings(imu, gps, cal2, s),
                      estimate_headings(imu, gps, cal2, s))
 
 
 def test_estimate_headings_equals_old_without_calibration(sim_runs):
     drive, _, _ = sim_runs
-    _same_result(new.estimate_headings(drive.imu, None, None),
-                 estimate_headings(drive.imu, None, None))
+    fixed = HeadingSettings(tilt_compensate=False)  # the old code has no auto
+    _same_result(new.estimate_headings(drive.imu, None, None, fixed),
+                 estimate_headings(drive.imu, None, None, fixed))
 
 
 def test_pieces_equal_old_on_random_data():
@@ -1216,8 +1219,9 @@ def test_wrap_bit_for_bit_on_large_and_adversarial_values():
             np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
 
 
-@pytest.mark.parametrize("settings", [HeadingSettings(),
-                                      HeadingSettings(cutoff_hz="auto", zero_phase=False),
+@pytest.mark.parametrize("settings", [HeadingSettings(tilt_compensate=False),
+                                      HeadingSettings(cutoff_hz="auto", zero_phase=False,
+                                                      tilt_compensate=False),
                                       HeadingSettings(tilt_compensate=True)],
                          ids=["defaults", "auto_causal", "tilt"])
 def test_estimate_headings_equals_old_on_the_real_ruggles_drive(settings):

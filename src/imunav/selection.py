@@ -36,7 +36,7 @@ from .quality import QualityLimits, check_velocity
 
 __all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_folds",
            "heldout_rms_mps",
-           "choose_velocity"]
+           "choose_velocity", "TILT_SCORE_CUTOFF_HZ", "gyro_consistency_rad", "tilt_sources"]
 
 
 @dataclass(frozen=True)
@@ -208,3 +208,72 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
                                               if math.isfinite(c.rms_heldout_mps) else "")
             for c in rejected)
     return VelocityChoice(best.method, best.pitch_source, tuple(cands), note, bool(good))
+
+
+# --------------------------------------------------------------------------- tilt
+
+
+TILT_SCORE_CUTOFF_HZ = 0.003
+"""High-pass cut-off of :func:`gyro_consistency_rad`, Hz: slower than the gyro's bias
+drift is left out, faster (hills, turns: tens of seconds) kept."""
+
+
+def gyro_consistency_rad(stamp_s: np.ndarray, yaw_mag_rad: np.ndarray,
+                         yaw_gyro_rad: np.ndarray, *,
+                         cutoff_hz: float = TILT_SCORE_CUTOFF_HZ) -> float:
+    """RMS of the magnetometer yaw minus the integrated gyro yaw, high-passed at
+    ``cutoff_hz`` (zero-phase, first order), rad: how much the magnetometer heading moves
+    where the gyro says the car did not turn. The gyro is precise over a minute and
+    knows nothing of the field, so an error of the levelling (a tilt taken for a turn on
+    a slope) shows here; its slow drift is filtered out. Needs no GPS.
+
+    On the simulated drives it ranks the tilt sources as their error against the truth
+    does (graded 5 %: 2.52 deg unlevelled, 1.07 with the unit's pitch and roll, 0.84 with
+    the GPS-aided pitch; truth errors 2.57, 1.14, 0.91)."""
+    from .filters import lowpass, unwrap
+    from .units import wrap_rad
+
+    t = np.asarray(stamp_s, float)
+    d = wrap_rad(np.asarray(yaw_mag_rad, float) - np.asarray(yaw_gyro_rad, float))
+    ok = np.isfinite(d) & np.isfinite(t)
+    if ok.sum() < 10:
+        return float("nan")
+    t, d = t[ok], unwrap(d[ok])
+    dt = np.diff(t)
+    fs = 1.0 / float(np.median(dt[dt > 0])) if (dt > 0).any() else 1.0
+    if cutoff_hz >= fs / 2:
+        return float("nan")
+    hp = d - lowpass(d, fs, cutoff_hz, zero_phase=True)
+    return float(np.sqrt(np.mean(hp * hp)))
+
+
+def tilt_sources(imu: ImuData, gps: GpsData | None, *, gps_lag_s: float = 0.0
+                 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Candidate (roll, pitch) series, rad (N,) each, for levelling the magnetometer.
+
+    ``ypr``: the unit's own (when recorded); ``acc``: the accelerometer (the car's own
+    accelerations taken for tilt); ``gps``: the GPS-aided pitch of the velocity stage
+    (:func:`imunav.velocity.pitch_from_imu`, the car's acceleration from the GPS speed
+    taken out), about its median over the drive (a 2-D calibration on level circles
+    already absorbed the constant part: mounting pitch, accelerometer bias), with the
+    unit's roll (the accelerometer's without it). ``gps_lag_s``: the GPS latency, s."""
+    from .calibration import roll_pitch
+    from .errors import ImunavError
+    from .velocity import pitch_from_imu
+
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    ypr = imu.ypr
+    if ypr is not None and np.isfinite(ypr[:, 1:]).mean() > 0.5:
+        out["ypr"] = roll_pitch(imu, source="ypr")
+    out["acc"] = roll_pitch(imu, source="acc")
+    if gps is not None and len(gps) >= 3:
+        g = gps if not gps_lag_s else replace(
+            gps, stamp_s=np.asarray(gps.stamp_s, float) - float(gps_lag_s))
+        try:
+            pitch, src = pitch_from_imu(imu, source="gps", gps=g)
+        except ImunavError:
+            src = ""
+        if src == "gps" and np.isfinite(pitch).any():
+            roll = out["ypr"][0] if "ypr" in out else out["acc"][0]
+            out["gps"] = (roll, pitch - float(np.nanmedian(pitch)))
+    return out

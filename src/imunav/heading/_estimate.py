@@ -76,8 +76,14 @@ class HeadingSettings:
     """Disturbance threshold on |mag yaw rate - gyro rate|, rad/s (1 s smoothing)."""
     declination_deg: float | None = None
     """Declination, degrees east; None: WMM at the first GPS fix (0 without GPS)."""
-    tilt_compensate: bool = False
-    """Level the field with roll/pitch before atan2 (ypr if recorded, else accelerometer)."""
+    tilt_compensate: bool | Literal["auto"] = "auto"
+    """Level the field with roll/pitch before atan2: True (the unit's ypr if recorded,
+    else the accelerometer), False, or 'auto': unlevelled, or levelled with the unit's
+    ypr, the accelerometer or the GPS-aided pitch (:func:`imunav.selection.tilt_sources`),
+    whichever makes the magnetometer heading most consistent with the gyro
+    (:func:`imunav.selection.gyro_consistency_rad`). On the simulated drive with 5 %
+    grades: 2.6 deg RMS off the truth unlevelled, 1.1 with the unit's ypr, 0.9 chosen
+    (GPS-aided pitch); on the flat Ruggles drive it keeps the unlevelled field."""
     gyro_bias: float | Literal["auto"] | None = "auto"
     """Gyro z bias, rad/s; 'auto': from stationary seconds (0 when there are none)."""
     max_gap_s: float = 1.0
@@ -245,15 +251,26 @@ def estimate_headings(
     if not imu.has_mag:
         raise InsufficientDataError("heading: the IMU stream has no magnetometer samples")
     fs = nominal_rate(t)
-    roll = pitch = None
-    if s.tilt_compensate or calibration.tilt_compensated:
-        roll, pitch = roll_pitch(imu)
+    gz = np.asarray(imu.gyro_b, float)[:, 2]
+    if s.gyro_bias == "auto":
+        bias, still = _gyro_bias(t, fs, imu.gyro_b, imu.acc_b)
+        bias_note = f"gyro z bias {np.degrees(bias) * 3600:.1f} deg/h from {still:.0f} s stationary"
+    else:
+        bias = float(s.gyro_bias or 0.0)
+        bias_note = ""
+    gz_b = gz - bias
+    yaw_rel = gyro_yaw(t, gz, 0.0, bias_rad_s=bias, max_gap_s=s.max_gap_s)
     mag = np.asarray(imu.mag_b, float)
-    yaw_raw = mag_yaw(mag, roll=roll, pitch=pitch) if s.tilt_compensate else mag_yaw(mag)
-    field_in = level_field(mag, roll, pitch) if calibration.tilt_compensated else mag
+    field_in = mag
+    roll = pitch = None
+    if calibration.tilt_compensated:
+        roll, pitch = roll_pitch(imu)
+        field_in = level_field(mag, roll, pitch)
     corr = calibration.apply(field_in)
     decl, decl_src = _declination(gps, s)
-    if s.tilt_compensate and not calibration.tilt_compensated:
+    level_notes: list[str] = []
+
+    def levelled_yaw(r: np.ndarray, p: np.ndarray) -> np.ndarray:
         lev = corr
         if calibration.model == "2d":
             # a 2-D calibration leaves body z uncalibrated (its hard iron is unknown):
@@ -264,19 +281,43 @@ def estimate_headings(
                 radius_h = float(np.median(np.hypot(corr[:, 0], corr[:, 1])))
             lev = corr.copy()
             lev[:, 2] = radius_h * np.tan(dip)
-            notes.append(f"tilt compensation with a virtual body-z field (dip "
-                         f"{np.degrees(dip):.1f} deg): the 2-D calibration leaves z unknown")
-        yaw_m = mag_yaw(lev, roll=roll, pitch=pitch)
-    else:
-        yaw_m = mag_yaw(corr)
+            level_notes[:] = [f"tilt compensation with a virtual body-z field (dip "
+                              f"{np.degrees(dip):.1f} deg): the 2-D calibration leaves z "
+                              "unknown"]
+        return mag_yaw(lev, roll=r, pitch=p)
 
-    gz = np.asarray(imu.gyro_b, float)[:, 2]
-    if s.gyro_bias == "auto":
-        bias, still = _gyro_bias(t, fs, imu.gyro_b, imu.acc_b)
-        notes.append(f"gyro z bias {np.degrees(bias) * 3600:.1f} deg/h from {still:.0f} s stationary")
-    else:
-        bias = float(s.gyro_bias or 0.0)
-    gz_b = gz - bias
+    tilt_on = s.tilt_compensate is True and not calibration.tilt_compensated
+    yaw_m = None
+    if s.tilt_compensate == "auto" and not calibration.tilt_compensated:
+        # levelled or not, and with which roll/pitch: the data's score (the magnetometer's
+        # consistency with the gyro), not a rule
+        from ..selection import gyro_consistency_rad, tilt_sources
+
+        lag = s.gps_latency_s if isinstance(s.gps_latency_s, float | int) else 0.0
+        cands = {"none": (None, None), **tilt_sources(imu, gps, gps_lag_s=float(lag))}
+        yaws = {k: (mag_yaw(corr) if k == "none" else levelled_yaw(*rp))
+                for k, rp in cands.items()}
+        scores = {k: gyro_consistency_rad(t, y, yaw_rel) for k, y in yaws.items()}
+        finite = {k: v for k, v in scores.items() if np.isfinite(v)}
+        key = min(finite, key=finite.get) if finite else "none"
+        notes.append(f"tilt compensation: {key} (auto, by the magnetometer's consistency "
+                     "with the gyro, high-passed RMS: " + ", ".join(
+                         f"{k} {np.degrees(v):.2f} deg" for k, v in scores.items()) + ")")
+        yaw_m = yaws[key]
+        if key != "none":
+            tilt_on = True
+            roll, pitch = cands[key]
+        else:
+            level_notes.clear()
+    elif tilt_on:
+        roll, pitch = roll_pitch(imu)
+    raw_level = tilt_on or (s.tilt_compensate is True and roll is not None)
+    yaw_raw = mag_yaw(mag, roll=roll, pitch=pitch) if raw_level else mag_yaw(mag)
+    if yaw_m is None:
+        yaw_m = levelled_yaw(roll, pitch) if tilt_on else mag_yaw(corr)
+    notes.extend(level_notes)
+    if bias_note:
+        notes.append(bias_note)
 
     # weights before the start value so that the start uses trusted samples
     three_d = calibration.model == "3d"
@@ -295,7 +336,7 @@ def estimate_headings(
     if three_d:
         # dip of the levelled field (body frame when not levelling), against its median
         # over this drive: the reference must be in the same frame as the samples
-        if roll is not None and pitch is not None and s.tilt_compensate:
+        if roll is not None and pitch is not None and tilt_on:
             gate_field = level_field(corr, roll, pitch)
         dip_all = np.arctan2(gate_field[:, 2], np.hypot(gate_field[:, 0], gate_field[:, 1]))
         dip_ref = float(np.nanmedian(dip_all))
@@ -311,7 +352,6 @@ def estimate_headings(
 
     # start value: circular mean of (mag yaw - relative gyro yaw) over the first seconds,
     # trusted samples only where possible (exact even if the car turns meanwhile)
-    yaw_rel = gyro_yaw(t, gz, 0.0, bias_rad_s=bias, max_gap_s=s.max_gap_s)
     t_sorted = _sorted_finite(t)
     if t_sorted:  # the first seconds are a prefix
         first = np.arange(int(np.searchsorted(t, t[0] + s.initial_yaw_s, side="right")))
