@@ -10,6 +10,7 @@ from dataclasses import replace
 
 from ..io.options import allowed_values
 from ._common import add_import_args, import_options
+from ._heading import add_tilt_arg, tilt_setting
 from ._options import BadOption, check_options, number_in
 
 __all__ = ["register", "run", "add_analysis_args", "settings_from_args", "number_in",
@@ -43,6 +44,15 @@ def add_analysis_args(p: argparse.ArgumentParser) -> None:
                    type=number_in(-5.0, 5.0, auto=True, flag="--gps-lag", what="the GPS latency", unit="s"),
                    help="seconds the GPS stamps are late (default auto: estimated once and "
                         "used for the heading scores, the velocity and the dead reckoning)")
+    g.add_argument("--velocity-method", choices=["auto", "lab", "interp", "gps_ls"],
+                   default="auto",
+                   help="forward-velocity bias removal (default auto: with --pitch auto, "
+                        "the method and pitch with the lowest RMS on held-out GPS fixes among "
+                        "the plausible ones)")
+    g.add_argument("--pitch", choices=["auto", "none", "ypr", "acc", "gps"], default="auto",
+                   help="pitch for the velocity's gravity leak (default auto: see "
+                        "--velocity-method)")
+    add_tilt_arg(g)
     g.add_argument("--dr-heading", choices=["acf", "cf", "gyro", "mag"], default="acf",
                    help="heading of the dead reckoning (default acf, as imunav deadreckon)")
     g.add_argument("--allan", default=None, metavar="ALLAN_JSON",
@@ -70,10 +80,17 @@ def settings_from_args(args: argparse.Namespace):
                         run_ahrs=not args.no_ahrs, swap_check=not args.no_swap_check,
                         gps_latency_s=None if args.gps_lag == "auto" else float(args.gps_lag),
                         deadreckon_heading=args.dr_heading)
-    if args.cutoff is not None:
-        from ..heading import HeadingSettings
+    from ..heading import HeadingSettings
 
-        s = replace(s, heading=HeadingSettings(cutoff_hz=args.cutoff))
+    hs = HeadingSettings(tilt_compensate=tilt_setting(args.tilt_compensate))
+    if args.cutoff is not None:
+        hs = replace(hs, cutoff_hz=args.cutoff)
+    s = replace(s, heading=hs)
+    if args.velocity_method != "auto" or args.pitch != "auto":
+        from ..velocity import VelocitySettings
+
+        s = replace(s, velocity=VelocitySettings(method=args.velocity_method,
+                                                 pitch_source=args.pitch))
     if args.allan is not None:
         s = replace(s, allan=load_allan_noise(args.allan), allan_source=str(args.allan))
     return s

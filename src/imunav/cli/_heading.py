@@ -37,8 +37,7 @@ def register(sub) -> None:
                    help="causal (live) filters instead of zero-phase forward-backward")
     p.add_argument("--no-adaptive", action="store_true",
                    help="do not gate disturbed magnetometer samples")
-    p.add_argument("--tilt-compensate", action="store_true",
-                   help="level the magnetometer with roll/pitch before computing the yaw")
+    add_tilt_arg(p)
     add_import_args(p)
     p.set_defaults(func=run)
 
@@ -68,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     settings = HeadingSettings(
         cutoff_hz=_cutoff(args.cutoff), filter_kind=args.filter, filter_order=args.order,
         zero_phase=not args.causal, adaptive=not args.no_adaptive,
-        declination_deg=args.declination, tilt_compensate=args.tilt_compensate,
+        declination_deg=args.declination, tilt_compensate=tilt_setting(args.tilt_compensate),
     )
     cal = MagCalibration.load(args.calibration)
     rec = load(args.paths, import_options(args))
@@ -109,3 +108,18 @@ def run(args: argparse.Namespace) -> int:
         for name, sc in res.scores.items():
             print(f"  {name:<22} {sc.rms_deg:8.2f} {sc.mean_deg:9.2f} {sc.n:5d}  {sc.note}")
     return 0
+
+
+def add_tilt_arg(p: argparse.ArgumentParser) -> None:
+    """``--tilt-compensate [auto|on|off]`` (``imunav heading`` and ``imunav analyze``)."""
+    p.add_argument("--tilt-compensate", nargs="?", const="on", default="auto",
+                   choices=["auto", "on", "off"],
+                   help="level the magnetometer with roll/pitch before computing the yaw: "
+                        "on (alone: the unit's ypr, else the accelerometer), off, or auto "
+                        "(default: unlevelled or levelled with the ypr, the accelerometer or "
+                        "the GPS-aided pitch, whichever agrees best with the gyro)")
+
+
+def tilt_setting(text: str) -> bool | str:
+    """``HeadingSettings.tilt_compensate`` of the ``--tilt-compensate`` value."""
+    return {"on": True, "off": False}.get(text, "auto")

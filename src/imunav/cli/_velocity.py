@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from dataclasses import replace
 
 from ._common import add_import_args, import_options, warn
 
@@ -27,10 +29,12 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", default="velocity.csv",
                    help="CSV to write (default velocity.csv)")
     p.add_argument("--method", choices=["auto", "lab", "interp", "gps_ls"], default="auto",
-                   help="bias removal (default auto: gps_ls with GPS, interp without)")
+                   help="bias removal (default auto: with GPS, the method and pitch with the "
+                   "lowest RMS on held-out GPS fixes among the plausible ones; interp "
+                   "without GPS)")
     p.add_argument("--pitch", choices=["auto", "none", "ypr", "acc", "gps"], default="auto",
-                   help="pitch for the gravity leak (default auto: gps-aided for gps_ls, "
-                   "none otherwise)")
+                   help="pitch for the gravity leak (default auto: chosen with the method by the "
+                   "held-out score; gps-aided for a given gps_ls, none otherwise)")
     p.add_argument("--segment", type=float, default=60.0, metavar="S",
                    help="gps_ls: seconds of constant bias per piece (default 60)")
     p.add_argument("--fit-scale", action="store_true", help="gps_ls: also fit a scale factor")
@@ -84,6 +88,7 @@ def velocity_from_args(args: argparse.Namespace):
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # printed below, once each
+        settings, choice = _auto_choice(imu, rec.gps, settings)
         if lever is None:
             vel, dyn = forward_velocity_with_lever_arm(imu, rec.gps, settings)
         else:
@@ -91,7 +96,26 @@ def velocity_from_args(args: argparse.Namespace):
             dyn = dynamics_check(imu, vel.v_mps)
     for w in vel.warnings:
         warn(w)
+    if choice is not None:
+        print(f"velocity: {choice.note}", file=sys.stderr)
     return rec, vel, dyn
+
+
+def _auto_choice(imu, gps, settings):
+    """(settings, VelocityChoice or None): method and pitch 'auto' with GPS are chosen by
+    their held-out score (:func:`imunav.selection.choose_velocity`), with the GPS latency
+    of a first fit."""
+    if settings.method != "auto" or settings.pitch_source != "auto" or gps is None:
+        return settings, None
+    from ..gpsvel import gps_velocity
+    from ..selection import choose_velocity
+    from ..velocity import forward_velocity, moving_mean_speed_mps
+
+    if settings.gps_lag_s is None:
+        settings = replace(settings, gps_lag_s=forward_velocity(imu, gps, settings).gps_lag_s)
+    choice = choose_velocity(imu, gps, settings,
+                             mean_speed_mps=moving_mean_speed_mps(gps_velocity(gps).speed_mps))
+    return replace(settings, method=choice.method, pitch_source=choice.pitch_source), choice
 
 
 def run(args: argparse.Namespace) -> int:
