@@ -258,7 +258,7 @@ class ForwardRun:
     ep_p: np.ndarray
     """(E, n, n) covariance after each epoch's update."""
     ep_m: np.ndarray
-    """(E, 25) pieces of the transition into each epoch."""
+    """(E, N_PIECES) pieces of the transition into each epoch."""
     ep_u: np.ndarray
     """(E, n) correction applied at each epoch."""
     fix_status: np.ndarray

@@ -6,7 +6,8 @@ Multisensor Integrated Navigation*, 2nd ed., sec. 14.2.4): the nominal state is 
 at every IMU sample (:func:`imunav.fusion.strapdown.mech_step`), while the error-state
 covariance is propagated only from one filter epoch to the next with the transition
 matrix of the accumulated system matrix ``M = int F dt`` over the interval,
-``Phi = I + M + M^2 / 2``. An epoch is placed at every GPS fix and between fixes every
+``Phi = I + M + M^2 / 2``, with the blocks that carry the attitude, the gyro bias and the
+accelerometer bias into velocity and position from time-ordered sums over the samples. An epoch is placed at every GPS fix and between fixes every
 ``epoch_s`` (0.5 s by default); the non-holonomic and stop updates run at every epoch.
 That makes the cost of a drive ``O(N * 30 + E * n^3)`` instead of ``O(N * n^3)``: a
 per-sample 19-state covariance propagation would cost ~14,000 multiply-adds per IMU
@@ -77,8 +78,11 @@ PRM = {name: i for i, name in enumerate((
 ))}
 """Index of each filter parameter in the ``prm`` array the kernels take."""
 N_PRM = len(PRM)
-N_PIECES = 25
-"""Per epoch: T, sum C_nb dt (9), sum [f_n x] dt (9), w_in (3), 2 w_ie + w_en (3)."""
+N_PIECES = 61
+"""Per epoch: T, sum C_nb dt (9), sum [f_n x] dt (9), w_in (3), 2 w_ie + w_en (3), and
+the time-ordered double and triple sums K1 = sum [f x] (sum C dt) dt, K2 = sum K1 dt,
+K3 = sum (sum [f x] dt) dt, K4 = sum (sum C dt) dt (9 each): in a turn ``C_nb`` and ``f_n``
+rotate within the epoch, and the products of the plain sums would miss that."""
 
 AIDING_NONE, AIDING_CAR, AIDING_ALL = 0, 1, 2
 """Free inertial; car constraints only (NHC, stops: a GPS outage); everything."""
@@ -163,6 +167,13 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
             phi[i, j] = m[i, j] + 0.5 * mm[i, j]
             qd[i, j] = 0.0
         phi[i, i] += 1.0
+    # the dominant higher-order blocks from the time-ordered sums
+    for i in range(3):
+        for j in range(3):
+            phi[E_VEL + i, E_BG + j] = pieces[25 + 3 * i + j]
+            phi[E_POS + i, E_BG + j] = pieces[34 + 3 * i + j]
+            phi[E_POS + i, E_ATT + j] = -pieces[43 + 3 * i + j]
+            phi[E_POS + i, E_BA + j] = -pieces[52 + 3 * i + j]
     qa = prm[_Q_ACC]
     for i in range(3):
         qd[E_VEL + i, E_VEL + i] = qa * tt
@@ -256,6 +267,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
     dw = np.empty(3)
     df = np.empty(3)
     pieces = np.zeros(N_PIECES)
+    fcross = np.zeros((3, 3))
     phi = np.empty((n, n))
     qd = np.empty((n, n))
     h = np.zeros((3, n))
@@ -301,6 +313,12 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
             fn0 = c1[0, 0] * f1[0] + c1[0, 1] * f1[1] + c1[0, 2] * f1[2]
             fn1 = c1[1, 0] * f1[0] + c1[1, 1] * f1[1] + c1[1, 2] * f1[2]
             fn2 = c1[2, 0] * f1[0] + c1[2, 1] * f1[1] + c1[2, 2] * f1[2]
+            fcross[0, 1] = -fn2
+            fcross[0, 2] = fn1
+            fcross[1, 0] = fn2
+            fcross[1, 2] = -fn0
+            fcross[2, 0] = -fn1
+            fcross[2, 1] = fn0
             for a in range(3):
                 for b in range(3):
                     pieces[1 + 3 * a + b] += c1[a, b] * dt
@@ -310,6 +328,20 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
             pieces[10 + 5] += -fn0 * dt
             pieces[10 + 6] += -fn1 * dt
             pieces[10 + 7] += fn0 * dt
+            # K1 += [f x] (sum C dt) dt, then K2 += K1 dt, K3 += (sum [f x] dt) dt,
+            # K4 += (sum C dt) dt
+            # (midpoint rule: each running sum less half of this step's increment)
+            hdt = 0.5 * dt
+            for a in range(3):
+                for b in range(3):
+                    k1 = (fcross[a, 0] * (pieces[1 + b] - c1[0, b] * hdt)
+                          + fcross[a, 1] * (pieces[4 + b] - c1[1, b] * hdt)
+                          + fcross[a, 2] * (pieces[7 + b] - c1[2, b] * hdt)) * dt
+                    pieces[25 + 3 * a + b] += k1
+                    pieces[34 + 3 * a + b] += (pieces[25 + 3 * a + b] - 0.5 * k1) * dt
+                    pieces[43 + 3 * a + b] += (pieces[10 + 3 * a + b]
+                                               - fcross[a, b] * hdt) * dt
+                    pieces[52 + 3 * a + b] += (pieces[1 + 3 * a + b] - c1[a, b] * hdt) * dt
             if store:
                 for j in range(10):
                     nav_out[k + 1, j] = x[j]

@@ -57,12 +57,12 @@ def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_
             h[i, E_GB + i] = 1.0
         r[i] = sig_h * sig_h if i < 2 else sig_v * sig_v
     # d(C l)/d(phi) = -[C l x]
-    h[0, E_ATT + 1] = -cl[2]
-    h[0, E_ATT + 2] = cl[1]
-    h[1, E_ATT + 0] = cl[2]
-    h[1, E_ATT + 2] = -cl[0]
-    h[2, E_ATT + 0] = -cl[1]
-    h[2, E_ATT + 1] = cl[0]
+    h[0, E_ATT + 1] = cl[2]
+    h[0, E_ATT + 2] = -cl[1]
+    h[1, E_ATT + 0] = -cl[2]
+    h[1, E_ATT + 2] = cl[0]
+    h[2, E_ATT + 0] = cl[1]
+    h[2, E_ATT + 1] = -cl[0]
     if i_lever >= 0:
         for i in range(3):
             for j in range(3):
@@ -112,10 +112,10 @@ def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragm
     r[1] = sig_vert * sig_vert
     if i_mount >= 0:
         # d v_v / d dm = [v_v x], columns y (pitch) and z (yaw)
-        h[0, i_mount + 0] = -vv[2]
+        h[0, i_mount + 0] = 0.0
         h[0, i_mount + 1] = -vv[0]
         h[1, i_mount + 0] = vv[0]
-        h[1, i_mount + 1] = vv[1]
+        h[1, i_mount + 1] = 0.0
     return 2
 
 
