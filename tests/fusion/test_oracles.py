@@ -212,7 +212,6 @@ def test_transition_against_finite_differences():
     def run_from(x):
         e = ep_idx.shape[0]
         ep_m = np.zeros((e, N_PIECES))
-        dummy = np.zeros((1, 1))
         nav = np.zeros((t.shape[0], 10))
         xe, _ = filter_run(t, gyro, acc, ep_idx, np.full(2, -1, np.int64), np.zeros(2, bool),
                            np.zeros(1), np.zeros((1, 3)), np.ones(1), np.ones(1),
