@@ -42,7 +42,8 @@ from _common import Row, Seconds, best_of, format_table, make_imu_arrays, timed 
 __all__ = ["run_all", "main", "SECTIONS"]
 
 FS = 40.0
-SECTIONS = ("floor", "ahrs", "heading", "import", "parse", "allan", "analyze", "memory")
+SECTIONS = ("floor", "ahrs", "heading", "import", "parse", "allan", "analyze", "fusion",
+            "memory")
 
 
 def _have(mod: str) -> bool:
@@ -615,6 +616,17 @@ def _bench_analyze_one(analyze, circles, drive, rate: float, repeat: int) -> lis
 # ----------------------------------------------------------------------------- memory
 
 
+def bench_fusion(n: int, quick: bool, repeat: int) -> list[Row]:
+    """GPS/INS filter + RTS smoother, the outage test, a filterpy EKF (bench_fusion.py)."""
+    here = Path(__file__).resolve().parent
+    spec = importlib.util.spec_from_file_location("bench_fusion", here / "bench_fusion.py")
+    if spec is None or spec.loader is None or not _have("imunav.fusion"):
+        return []
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.fusion_rows(n, quick, repeat)
+
+
 def bench_memory(n: int) -> list[Row]:
     """tracemalloc peak of one Madgwick MARG run vs the input size, at N/10 and N."""
     from imunav import ahrs as A
@@ -680,6 +692,7 @@ def run_all(
         ("parse", lambda: bench_parse(data, quick, repeat)),
         ("allan", lambda: bench_allan(data, repeat)),
         ("analyze", lambda: bench_analyze(n, repeat)),
+        ("fusion", lambda: bench_fusion(n, quick, repeat)),
         ("memory", lambda: bench_memory(n)),
     ]
     for key, fn in steps:

@@ -6,7 +6,7 @@ Multisensor Integrated Navigation*, 2nd ed., sec. 14.2.4): the nominal state is 
 at every IMU sample (:func:`imunav.fusion.strapdown.mech_step`), while the error-state
 covariance is propagated only from one filter epoch to the next with the transition
 matrix of the accumulated system matrix ``M = int F dt`` over the interval,
-``Phi = I + M + M^2 / 2``, with the blocks that carry the attitude, the gyro bias and the
+``Phi = I + M`` with the blocks that carry the attitude, the gyro bias and the
 accelerometer bias into velocity and position from time-ordered sums over the samples. An epoch is placed at every GPS fix and between fixes every
 ``epoch_s`` (0.5 s by default); the non-holonomic and stop updates run at every epoch.
 That makes the cost of a drive ``O(N * 30 + E * n^3)`` instead of ``O(N * n^3)``: a
@@ -65,7 +65,7 @@ from .strapdown import end_correction, mech_step, q_from_rotvec, q_mul, q_normal
 __all__ = [
     "PRM", "N_PRM", "N_PIECES", "AIDING_NONE", "AIDING_CAR", "AIDING_ALL",
     "FIX_UNUSED", "FIX_USED", "FIX_REJECTED", "FIX_WITHHELD", "FIX_STALE", "FIX_INVALID",
-    "build_epochs", "filter_run", "build_transition", "mount_matrix",
+    "build_epochs", "filter_run", "build_transition", "propagate", "mount_matrix",
 ]
 
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
@@ -147,33 +147,32 @@ def _skew_into(m, r0, c0, a0, a1, a2, scale):  # pragma: no cover - compiled
 
 @njit(cache=True, fastmath=_FASTMATH)
 def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no cover
-    """Fill ``phi`` (n, n) and ``qd`` (n, n) for one epoch interval from its ``pieces``."""
+    """Fill ``phi`` (n, n) and ``qd`` (n, n) for one epoch interval from its ``pieces``.
+
+    First order in the epoch from the plain sums, and the blocks that carry attitude and
+    biases into velocity and position from the time-ordered sums (the products of two
+    small first-order terms, e.g. Coriolis times the epoch, are left out: < 1e-4)."""
     tt = pieces[0]
-    m = np.zeros((n, n))
-    for i in range(3):
-        m[E_POS + i, E_VEL + i] = tt
-        for j in range(3):
-            m[E_VEL + i, E_ATT + j] = -pieces[10 + 3 * i + j]
-            m[E_VEL + i, E_BA + j] = -pieces[1 + 3 * i + j]
-            m[E_ATT + i, E_BG + j] = -pieces[1 + 3 * i + j]
-    _skew_into(m, E_VEL, E_VEL, pieces[22], pieces[23], pieces[24], -tt)
-    _skew_into(m, E_ATT, E_ATT, pieces[19], pieces[20], pieces[21], -tt)
-    tau = prm[_GB_TAU]
-    for i in range(2):
-        m[E_GB + i, E_GB + i] = -tt / tau
-    mm = m @ m
     for i in range(n):
         for j in range(n):
-            phi[i, j] = m[i, j] + 0.5 * mm[i, j]
+            phi[i, j] = 0.0
             qd[i, j] = 0.0
-        phi[i, i] += 1.0
-    # the dominant higher-order blocks from the time-ordered sums
+        phi[i, i] = 1.0
     for i in range(3):
+        phi[E_POS + i, E_VEL + i] = tt
         for j in range(3):
+            phi[E_VEL + i, E_ATT + j] = -pieces[10 + 3 * i + j]
+            phi[E_VEL + i, E_BA + j] = -pieces[1 + 3 * i + j]
+            phi[E_ATT + i, E_BG + j] = -pieces[1 + 3 * i + j]
             phi[E_VEL + i, E_BG + j] = pieces[25 + 3 * i + j]
             phi[E_POS + i, E_BG + j] = pieces[34 + 3 * i + j]
             phi[E_POS + i, E_ATT + j] = -pieces[43 + 3 * i + j]
             phi[E_POS + i, E_BA + j] = -pieces[52 + 3 * i + j]
+    _skew_into(phi, E_VEL, E_VEL, pieces[22], pieces[23], pieces[24], -tt)
+    _skew_into(phi, E_ATT, E_ATT, pieces[19], pieces[20], pieces[21], -tt)
+    tau = prm[_GB_TAU]
+    for i in range(2):
+        phi[E_GB + i, E_GB + i] = math.exp(-tt / tau)
     qa = prm[_Q_ACC]
     for i in range(3):
         qd[E_VEL + i, E_VEL + i] = qa * tt
@@ -192,6 +191,31 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
     if i_lever >= 0:
         for i in range(3):
             qd[i_lever + i, i_lever + i] = prm[_Q_LEVER] * tt
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def propagate(p_mat, phi, qd, tmp, out):  # pragma: no cover - compiled
+    """``out = Phi P Phi^T + Qd`` skipping the zeros of ``Phi`` (about a quarter of it is
+    non-zero); ``tmp`` (n, n) scratch; symmetric by construction. ``out`` may be
+    ``p_mat``."""
+    n = p_mat.shape[0]
+    for i in range(n):
+        for j in range(n):
+            tmp[i, j] = 0.0
+        for k in range(n):
+            a = phi[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    tmp[i, j] += a * p_mat[k, j]
+    for i in range(n):
+        for j in range(i, n):
+            acc = qd[i, j]
+            for k in range(n):
+                b = phi[j, k]
+                if b != 0.0:
+                    acc += tmp[i, k] * b
+            out[i, j] = acc
+            out[j, i] = acc
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -270,6 +294,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
     fcross = np.zeros((3, 3))
     phi = np.empty((n, n))
     qd = np.empty((n, n))
+    tmp = np.empty((n, n))
     h = np.zeros((3, n))
     z = np.zeros(3)
     r = np.zeros(3)
@@ -359,7 +384,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
         pieces[23] = 2.0 * earth[2] + wen1
         pieces[24] = 2.0 * earth[3] + wen2
         build_transition(pieces, prm, n, i_mount, i_lever, phi, qd)
-        p_mat = phi @ p_mat @ phi.T + qd
+        propagate(p_mat, phi, qd, tmp, p_mat)
         i = i_next
         if store:
             for j in range(N_PIECES):
@@ -424,7 +449,11 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 z[0] += wz * prm[_NHC_LEVER_X]
                 _apply_rows(p_mat, dx, h, z, r, rows, ph)
         _inject(x, dx, i_mount, i_lever)
-        p_mat = 0.5 * (p_mat + p_mat.T)
+        for a in range(n):
+            for b in range(a + 1, n):
+                v = 0.5 * (p_mat[a, b] + p_mat[b, a])
+                p_mat[a, b] = v
+                p_mat[b, a] = v
         if i_mount >= 0:
             c_vb = mount_matrix(c_vb0, x[X_MOUNT], x[X_MOUNT + 1])
         q_to_dcm(x[X_QUAT:X_QUAT + 4], c0)

@@ -31,6 +31,45 @@ _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 @njit(cache=True, fastmath=_FASTMATH)
+def _cholesky_solve(a, b, l_mat):  # pragma: no cover - compiled
+    """Solve ``a x = b`` in place of ``b`` (n, n) for symmetric positive definite ``a``;
+    ``l_mat`` (n, n) scratch for the factor. Returns False if ``a`` is not positive
+    definite."""
+    n = a.shape[0]
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= l_mat[j, k] * l_mat[j, k]
+        if s <= 0.0:
+            return False
+        d = np.sqrt(s)
+        l_mat[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= l_mat[i, k] * l_mat[j, k]
+            l_mat[i, j] = s / d
+    m = b.shape[1]
+    for i in range(n):  # L Y = B, row by row (contiguous rows)
+        for k in range(i):
+            c = l_mat[i, k]
+            for j in range(m):
+                b[i, j] -= c * b[k, j]
+        d = 1.0 / l_mat[i, i]
+        for j in range(m):
+            b[i, j] *= d
+    for i in range(n - 1, -1, -1):  # L^T X = Y
+        for k in range(i + 1, n):
+            c = l_mat[k, i]
+            for j in range(m):
+                b[i, j] -= c * b[k, j]
+        d = 1.0 / l_mat[i, i]
+        for j in range(m):
+            b[i, j] *= d
+    return True
+
+
+@njit(cache=True, fastmath=_FASTMATH)
 def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
         sig_out):  # pragma: no cover - compiled
     """Backward pass from epoch ``e1`` to ``e0``: smoothed corrections ``ds_out`` (E, n)
@@ -38,8 +77,14 @@ def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
     phi = np.empty((n, n))
     qd = np.empty((n, n))
     pieces = np.empty(N_PIECES)
+    phi_pf = np.empty((n, n))
+    pp = np.empty((n, n))
+    at = np.empty((n, n))
+    l_mat = np.zeros((n, n))
+    ad = np.empty((n, n))
     ps = ep_p[e1].copy()
     ds = np.zeros(n)
+    nxt = np.empty(n)
     for j in range(n):
         ds_out[e1, j] = 0.0
         sig_out[e1, j] = np.sqrt(max(ps[j, j], 0.0))
@@ -48,16 +93,62 @@ def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
             pieces[j] = ep_m[e + 1, j]
         build_transition(pieces, prm, n, i_mount, i_lever, phi, qd)
         pf = ep_p[e]
-        phi_pf = phi @ pf
-        pp = phi_pf @ phi.T + qd
-        pp = 0.5 * (pp + pp.T)
-        # A^T = Pp^-1 Phi Pf (Pp symmetric positive definite)
-        at = np.linalg.solve(pp, phi_pf)
-        a = at.T
-        nxt = ds + ep_u[e + 1]
-        ds = a @ nxt
-        ps = pf + a @ (ps - pp) @ at
-        ps = 0.5 * (ps + ps.T)
+        # Phi Pf (sparse Phi), then Pp = (Phi Pf) Phi^T + Qd
+        for i in range(n):
+            for j in range(n):
+                phi_pf[i, j] = 0.0
+            for k in range(n):
+                c = phi[i, k]
+                if c != 0.0:
+                    for j in range(n):
+                        phi_pf[i, j] += c * pf[k, j]
+        for i in range(n):
+            for j in range(i, n):
+                acc = qd[i, j]
+                for k in range(n):
+                    c = phi[j, k]
+                    if c != 0.0:
+                        acc += phi_pf[i, k] * c
+                pp[i, j] = acc
+                pp[j, i] = acc
+        # A^T = Pp^-1 (Phi Pf)
+        for i in range(n):
+            for j in range(n):
+                at[i, j] = phi_pf[i, j]
+        if not _cholesky_solve(pp, at, l_mat):
+            at[:, :] = np.linalg.solve(pp, phi_pf)
+        # ds = A (ds + u)
+        for j in range(n):
+            nxt[j] = ds[j] + ep_u[e + 1, j]
+        for i in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += at[k, i] * nxt[k]
+            ds[i] = acc
+        # Ps = Pf + A (Ps - Pp) A^T, with A = at^T (row-wise loops)
+        for k in range(n):
+            for j in range(n):
+                ps[k, j] -= pp[k, j]
+        for i in range(n):
+            for j in range(n):
+                ad[i, j] = 0.0
+        for k in range(n):
+            for i in range(n):
+                c = at[k, i]
+                for j in range(n):
+                    ad[i, j] += c * ps[k, j]
+        for i in range(n):
+            for j in range(n):
+                ps[i, j] = pf[i, j]
+            for k in range(n):
+                c = ad[i, k]
+                for j in range(n):
+                    ps[i, j] += c * at[k, j]
+        for i in range(n):
+            for j in range(i + 1, n):
+                v = 0.5 * (ps[i, j] + ps[j, i])
+                ps[i, j] = v
+                ps[j, i] = v
         for j in range(n):
             ds_out[e, j] = ds[j]
             sig_out[e, j] = np.sqrt(max(ps[j, j], 0.0))

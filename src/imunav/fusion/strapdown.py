@@ -102,6 +102,20 @@ def q_from_rotvec(r0, r1, r2):  # pragma: no cover - compiled
 
 
 @njit(cache=True, fastmath=_FASTMATH)
+def _rotvec_q(r0, r1, r2):  # pragma: no cover - compiled
+    """(w, x, y, z) of a rotation vector, as scalars."""
+    a2 = r0 * r0 + r1 * r1 + r2 * r2
+    if a2 < 1e-16:
+        w = 1.0 - a2 / 8.0
+        s = 0.5 - a2 / 48.0
+    else:
+        a = math.sqrt(a2)
+        w = math.cos(0.5 * a)
+        s = math.sin(0.5 * a) / a
+    return w, r0 * s, r1 * s, r2 * s
+
+
+@njit(cache=True, fastmath=_FASTMATH)
 def q_normalize(q):  # pragma: no cover - compiled
     s = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if q[0] < 0.0:
@@ -142,11 +156,23 @@ def mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1):  # pragma
     a0 = (w0[0] + w1[0]) * h + (w0[1] * w1[2] - w0[2] * w1[1]) * dt * dt / 12.0 + dw[0]
     a1 = (w0[1] + w1[1]) * h + (w0[2] * w1[0] - w0[0] * w1[2]) * dt * dt / 12.0 + dw[1]
     a2 = (w0[2] + w1[2]) * h + (w0[0] * w1[1] - w0[1] * w1[0]) * dt * dt / 12.0 + dw[2]
-    qn = q_mul(q_from_rotvec(-win0 * dt, -win1 * dt, -win2 * dt),
-               q_mul(q, q_from_rotvec(a0, a1, a2)))
-    q_normalize(qn)
-    for i in range(4):
-        q[i] = qn[i]
+    # q <- q(-zeta) * q * q(alpha), scalar arithmetic (no temporary arrays: this runs
+    # once per IMU sample)
+    bw, bx, by, bz = _rotvec_q(a0, a1, a2)
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    tw = w * bw - x * bx - y * by - z * bz
+    tx = w * bx + x * bw + y * bz - z * by
+    ty = w * by - x * bz + y * bw + z * bx
+    tz = w * bz + x * by - y * bx + z * bw
+    nw, nx, ny, nz = _rotvec_q(-win0 * dt, -win1 * dt, -win2 * dt)
+    w = nw * tw - nx * tx - ny * ty - nz * tz
+    x = nw * tx + nx * tw + ny * tz - nz * ty
+    y = nw * ty - nx * tz + ny * tw + nz * tx
+    z = nw * tz + nx * ty - ny * tx + nz * tw
+    s = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        s = -s
+    q[0], q[1], q[2], q[3] = w * s, x * s, y * s, z * s
     q_to_dcm(q, c1)
     # Coriolis and gravity at the start velocity
     c2x = 2.0 * earth[1] + wen0
