@@ -52,7 +52,7 @@ def test_real_recordings(parts, kind, count, rate, mag_units, clock, capsys) -> 
         gps = rec.require_gps()
         assert np.all(gps.lon_deg < -71.0) and np.all((gps.lat_deg > 42.3) & (gps.lat_deg < 42.4))
         assert gps.utm_zone == 19
-    assert main(["info", "--json", str(p)]) == 0
+    assert main(["info", str(p), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     js = next(x for x in out["streams"] if x["kind"] == kind)
     assert js["rate_hz"] == pytest.approx(rate, rel=0.01) and js["clock"] == clock

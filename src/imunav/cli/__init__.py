@@ -9,8 +9,10 @@ Tests call :func:`main` directly.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.util
+import io
 import os
 import sys
 import warnings
@@ -89,11 +91,29 @@ def _check_outputs(args: argparse.Namespace) -> None:
     output = getattr(args, "output", None)
     if isinstance(output, str | os.PathLike) and output and str(output) != "-":
         check_output_path(output, "file")
+    json_path = getattr(args, "json", None)
+    if isinstance(json_path, str) and json_path and json_path != "-":
+        check_output_path(json_path, "file")
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
     text = " ".join(str(message).split())
     print(f"imunav: warning: {text}", file=file or sys.stderr)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The command, with the common options carried out: ``--quiet`` (and ``--json -``,
+    whose standard output is the JSON) silence its standard output; the result it handed
+    to :func:`._common.set_result` is written where ``--json`` says."""
+    from ._common import write_result
+
+    out = args._stdout = sys.stdout
+    silent = bool(getattr(args, "quiet", False)) or getattr(args, "json", None) == "-"
+    with contextlib.redirect_stdout(io.StringIO()) if silent else contextlib.nullcontext():
+        rc = int(args.func(args) or 0)
+    if rc == 0:
+        write_result(args, out)
+    return rc
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -111,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         check_options(args)
         _check_outputs(args)
-        return int(args.func(args) or 0)
+        return _run(args)
     except ImunavError as err:
         print(f"imunav {args.command}: error: {err}", file=sys.stderr)
         return 2

@@ -12,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ._common import add_import_args, import_options, warn
+from ._common import add_common_args, import_options, set_result, warn
 
 __all__ = ["register", "run"]
 
@@ -80,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="vehicle speed for the navigation budget, m/s (default 10)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -201,4 +201,5 @@ def run(args: argparse.Namespace) -> int:
             plot_navigation_budget(fig.add_subplot(), budgets)
             fig.savefig(out / "allan_budget.png", dpi=110)
     print(f"wrote {out / 'allan.json'}")
+    set_result(args, doc)
     return 0

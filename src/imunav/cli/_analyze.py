@@ -9,7 +9,7 @@ import time
 from dataclasses import replace
 
 from ..io.options import allowed_values
-from ._common import add_import_args, import_options
+from ._common import add_common_args, import_options, set_result
 from ._options import BadOption, check_options, number_in
 
 __all__ = ["register", "run", "execute", "add_analysis_args", "settings_from_args", "number_in",
@@ -56,7 +56,6 @@ def add_analysis_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-report", action="store_true",
                    help="metrics.json, calibration.json and CSVs only (no report, no figures)")
     o = p.add_argument_group("output")
-    o.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     o.add_argument("--progress", action="store_true",
                    help="show progress even when stderr is not a terminal")
 
@@ -116,7 +115,7 @@ def register(sub) -> None:
     p.add_argument("--driving", nargs="+", required=True, metavar="DRIVING",
                    help="the driving run (e.g. an IMU CSV and the GPS bag of the same drive)")
     add_analysis_args(p)
-    add_import_args(p)
+    add_common_args(p, imports=True)
     g = p.add_argument_group("per-run overrides")
     g.add_argument("--circles-mag-units", choices=allowed_values("mag_units"), default=None,
                    help="magnetometer units of the circles run only")
@@ -155,6 +154,13 @@ def run(args: argparse.Namespace) -> int:
     prog = StageProgress.from_args(args)
     a, files = execute(args, prog)
     prog.done("analysis written")
-    if not args.quiet:
-        print(summary_text(a, files, wall_s=time.perf_counter() - t_start), file=sys.stdout)
+    print(summary_text(a, files, wall_s=time.perf_counter() - t_start), file=sys.stdout)
+    set_result(args, metrics_result(a))
     return 0
+
+
+def metrics_result(analysis) -> dict:
+    """``--json`` of ``analyze`` and ``demo``: the numbers of ``metrics.json``."""
+    from ..report.metrics import collect_metrics
+
+    return collect_metrics(analysis)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ..errors import ImunavError
 from ._analyze import add_analysis_args
-from ._common import add_import_args
+from ._common import add_common_args, add_import_args, data_out, set_result
 from ._options import check_options, number_in
 
 __all__ = ["register", "run", "analyze_tokens"]
@@ -48,6 +48,7 @@ def register(sub) -> None:
     b.add_argument("--discover", default=None, metavar="DIR",
                    help="print a manifest (CSV) of the recordings under DIR, pairing circles "
                         "and driving runs by name, and list on stderr what is not used")
+    add_common_args(p, imports=False)  # the batch's own; the import options go to every run
     n_before = len(p._actions)
     add_analysis_args(p)
     add_import_args(p)
@@ -81,9 +82,15 @@ def _discover(args: argparse.Namespace) -> int:
     if args.out:
         raise ImunavError("--discover writes the manifest to stdout; redirect it "
                           "(imunav batch --discover DIR > manifest.csv) instead of -o")
+    if args.json == "-":
+        raise ImunavError("--discover writes the manifest to standard output; give --json "
+                          "a file (--json discover.json)")
     found = discover(args.discover)
-    sys.stdout.write(manifest_csv_text(found.manifest.runs))
-    sys.stdout.flush()
+    out = data_out(args)  # the manifest is the data: written even with --quiet
+    out.write(manifest_csv_text(found.manifest.runs))
+    out.flush()
+    set_result(args, {"runs": len(found.manifest),
+                      "not_used": [{"path": str(p), "why": why} for p, why in found.unpaired]})
     if not args.quiet:
         print(f"imunav batch: {len(found.manifest)} runs paired; "
               f"{len(found.unpaired)} recordings not used", file=sys.stderr)
@@ -132,6 +139,10 @@ def run(args: argparse.Namespace) -> int:
                       force=args.force)
     status = table.column("status").to_pylist()
     reused = sum(bool(v) for v in table.column("reused").to_pylist())
+    set_result(args, {"runs": len(status), "ok": status.count("ok"),
+                      "doubtful": status.count("doubtful"), "failed": status.count("failed"),
+                      "reused": reused, "summary_csv": str(Path(args.out) / "summary.csv"),
+                      "cohort_html": str(Path(args.out) / "cohort.html")})
     if not args.quiet:
         out = Path(args.out)
         print(f"imunav batch: {len(status)} runs: {status.count('ok')} ok, "

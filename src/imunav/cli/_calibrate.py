@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_import_args, import_options, warn
+from ._common import add_common_args, import_options, set_result, warn
 
 __all__ = ["register", "run", "check_units"]
 
@@ -28,7 +28,7 @@ def register(sub) -> None:
                    help="level the raw field with roll/pitch before a 2-D fit (only when the "
                    "z axis has little hard iron; `imunav heading --tilt-compensate` is the "
                    "usual way)")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -66,4 +66,5 @@ def run(args: argparse.Namespace) -> int:
           f"{q.n_outliers} outliers rejected")
     for note in cal.notes:
         print(f"  {note}")
+    set_result(args, {"file": str(args.output), "calibration": cal.to_json()})
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_import_args, warn
+from ._common import add_common_args, set_result, warn
 from ._options import number_in
 from ._velocity import velocity_from_args
 
@@ -56,8 +56,6 @@ def register(sub) -> None:
     p.add_argument("--lever-arm", default="auto", metavar="M|auto",
                    help="IMU offset ahead of the rotation centre, m, or auto (default)")
     p.add_argument("--clamp", action="store_true", help="clamp the velocity to >= 0")
-    p.add_argument("--json", default=None, metavar="PATH",
-                   help="also write the summary numbers as JSON")
     p.add_argument("--horizon", default=60.0, metavar="S",
                    type=number_in(0, None, lo_open=True, flag="--horizon",
                                   what="the IMU-only horizon", unit="s"),
@@ -66,7 +64,7 @@ def register(sub) -> None:
                    type=number_in(0, None, lo_open=True, flag="--every",
                                   what="the spacing of start points", unit="s"),
                    help="(b) seconds between start points (default 10)")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -141,22 +139,22 @@ def run(args: argparse.Namespace) -> int:
     from ..analyze import imu_only_forward_acceleration
     from ..deadreckon import DeadReckonSettings, compare_with_gps
     from ..errors import ImunavError
-    from ..stationary import detect_stationary
 
     if args.heading in ("acf", "cf", "gyro", "mag") and args.calibration is None:
         raise ImunavError(f"--heading {args.heading} needs --calibration calibration.json "
                           "(from `imunav calibrate CIRCLES...`), or use --heading imu")
-    rec, vel, dyn = velocity_from_args(args)
+    rec, vel, dyn, drive = velocity_from_args(args)
     imu = rec.require_imu("dead reckoning")
     gps = rec.require_gps("comparing the dead-reckoned track with GPS")
     psi, label = _heading(args, rec, imu, vel.gps_lag_s)
     lever = float(dyn.x_c_m) if np.isfinite(dyn.x_c_m) else 0.0
     # (b) uses the forward acceleration without anything fitted to GPS (the same input as
     # `imunav analyze`)
-    acc = imu_only_forward_acceleration(imu, lever)
+    acc = imu_only_forward_acceleration(imu, lever, w2_rps2=drive.w2_rps2)
     res = compare_with_gps(
         imu.stamp_s, vel.v_mps, psi, gps, acc_forward_mps2=acc,
-        stationary=detect_stationary(imu), yaw_rate_rps=imu.gyro_b[:, 2], lever_arm_m=lever,
+        stationary=np.array(drive.stops_imu), yaw_rate_rps=imu.gyro_b[:, 2],
+        lever_arm_m=lever,
         gps_lag_s=vel.gps_lag_s,
         settings=DeadReckonSettings(horizon_s=args.horizon, start_every_s=args.every,
                                     report_at_s=tuple(h for h in (10.0, 30.0, 60.0)
@@ -179,12 +177,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"  velocity {vel.method} ({vs}), GPS latency {vel.gps_lag_s:.2f} s (one value for "
           f"heading and velocity), lever arm {lever:.2f} m")
     print(res.summary())
-    if args.json:
-        import json
-        from pathlib import Path
-
-        Path(args.json).write_text(json.dumps(
-            {"heading": label, "heading_source": args.heading, "velocity": vel.to_json(),
-             "dynamics": dyn.to_json(),
-             "dead_reckoning": res.to_json()}, indent=2) + "\n", encoding="utf-8")
+    set_result(args, {"heading": label, "heading_source": args.heading,
+                      "velocity": vel.to_json(), "dynamics": dyn.to_json(),
+                      "dead_reckoning": res.to_json()})
     return 0

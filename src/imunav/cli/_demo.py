@@ -6,7 +6,14 @@ import argparse
 import sys
 import time
 
-from ._analyze import add_analysis_args, check_options, number_in, settings_from_args
+from ._analyze import (
+    add_analysis_args,
+    check_options,
+    metrics_result,
+    number_in,
+    settings_from_args,
+)
+from ._common import add_common_args, set_result
 
 __all__ = ["register", "run"]
 
@@ -20,6 +27,7 @@ def register(sub) -> None:
                     "with the simulation truth in the report and metrics.json.",
     )
     add_analysis_args(p)
+    add_common_args(p, imports=False)  # simulated runs: nothing to import
     p.add_argument("--seed", default=0, help="simulation seed (default 0)",
                    type=number_in(0, 2**32 - 1, integer=True, flag="--seed", what="the seed"))
     p.add_argument("--rate", default=40.0, metavar="HZ",
@@ -44,6 +52,6 @@ def run(args: argparse.Namespace) -> int:
                         figures=not args.no_figures, report=not args.no_report,
                         progress=prog)
     prog.done("demo written")
-    if not args.quiet:
-        print(summary_text(a, files, wall_s=time.perf_counter() - t_start), file=sys.stdout)
+    print(summary_text(a, files, wall_s=time.perf_counter() - t_start), file=sys.stdout)
+    set_result(args, metrics_result(a))
     return 0

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._common import add_common_args, import_options, set_result
+
 __all__ = ["register", "run"]
 
 
@@ -32,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-loop", action="store_true", help="stop at the end of the data")
     p.add_argument("--emit-log", default=None,
                    help="write every emission (host ns, status, line) to this TSV file")
+    add_common_args(p, imports=True)  # --source is read like any recording
     p.set_defaults(func=run)
 
 
@@ -44,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     faults = parse_faults(args.faults)
     sim_s = None if args.duration is None else args.duration + 2.0
     rec = load_source(args.source, args.simulate, rate_hz=float(args.rate), seed=args.seed,
-                      duration_s=sim_s)
+                      duration_s=sim_s, options=import_options(args))
     kw = dict(link=args.link, faults=faults, loop=not args.no_loop)
     if args.device == "vn100":
         dev = Vn100Emulator(rec.require_imu("emulate vn100"), rate_hz=args.rate, **kw)
@@ -63,4 +66,9 @@ def run(args: argparse.Namespace) -> int:
             with open(args.emit_log, "w", encoding="latin-1") as f:
                 for e in dev.emitted:
                     f.write(f"{e.t_ns}\t{e.status}\t{e.line}\n")
+    statuses: dict[str, int] = {}
+    for e in dev.emitted:
+        statuses[e.status] = statuses.get(e.status, 0) + 1
+    set_result(args, {"device": args.device, "path": str(dev.path),
+                      "lines": len(dev.emitted), "by_status": statuses})
     return 0

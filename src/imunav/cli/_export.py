@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_import_args, import_options, warn
+from ._common import add_common_args, import_options, set_result, warn
 
 __all__ = ["register", "run"]
 
@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="bag (.bag, ROS 2 folder, .db3, .mcap), CSV or text log")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--parquet", action="store_true", help="also write .parquet files")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -33,6 +33,10 @@ def run(args: argparse.Namespace) -> int:
     rec = load(args.paths, import_options(args))
     for w in rec.warnings:
         warn(w)
-    for p in export_tables(rec, args.out, parquet=args.parquet):
+    written = export_tables(rec, args.out, parquet=args.parquet)
+    for p in written:
         print(p)
+    set_result(args, {"files": [str(p) for p in written],
+                      "imu_samples": len(rec.imu) if rec.imu is not None else 0,
+                      "gps_fixes": len(rec.gps) if rec.gps is not None else 0})
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_import_args, import_options, warn
+from ._common import add_common_args, import_options, set_result, warn
 
 __all__ = ["register", "run"]
 
@@ -39,7 +39,7 @@ def register(sub) -> None:
                    help="do not gate disturbed magnetometer samples")
     p.add_argument("--tilt-compensate", action="store_true",
                    help="level the magnetometer with roll/pitch before computing the yaw")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -108,4 +108,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {'estimate':<22} {'RMS deg':>8} {'mean deg':>9} {'n':>5}  scored on")
         for name, sc in res.scores.items():
             print(f"  {name:<22} {sc.rms_deg:8.2f} {sc.mean_deg:9.2f} {sc.n:5d}  {sc.note}")
+    set_result(args, {
+        "file": str(args.output), "samples": n, "cutoff_hz": res.cutoff_hz,
+        "declination_deg": float(d(res.declination_rad)),
+        "declination_source": res.declination_source, "notes": list(res.notes),
+        "scores_vs_gps_course": {name: {"rms_deg": sc.rms_deg, "mean_deg": sc.mean_deg,
+                                        "std_deg": sc.std_deg, "p95_deg": sc.p95_deg,
+                                        "n": sc.n, "note": sc.note}
+                                 for name, sc in res.scores.items()}})
     return 0

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 
-from ._common import add_import_args, import_options
+from ._common import add_common_args, import_options, set_result
 
 __all__ = ["register", "run"]
 
@@ -18,8 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("paths", nargs="+", metavar="PATH",
                    help="bag (.bag, ROS 2 folder, .db3, .mcap), CSV or text log")
-    p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -27,8 +25,6 @@ def run(args: argparse.Namespace) -> int:
     from ..io import info_json, info_text, load
 
     rec = load(args.paths, import_options(args))
-    if args.json:
-        print(json.dumps(info_json(rec), indent=2))
-    else:
-        print(info_text(rec))
+    print(info_text(rec))
+    set_result(args, info_json(rec))
     return 0

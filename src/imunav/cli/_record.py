@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
+
+from ._common import add_common_args, set_result
 
 __all__ = ["register", "run"]
 
@@ -28,15 +28,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="mcap: ROS 2 bag (default); ros1: also write RUN/RUN.bag at the end")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--no-realtime", action="store_true",
                    help="do not ask for real-time priority for the serial readers")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--finalize", metavar="RUN", default=None,
                    help="give a bag whose recorder was killed its full MCAP index and exit "
                         "(it is readable without; this makes every tool open it fast)")
     p.add_argument("--list-ports", action="store_true",
                    help="list the serial ports (path, USB VID:PID, description) and exit")
+    add_common_args(p, imports=False)  # it records devices, it reads no recording
     p.set_defaults(func=run)
 
 
@@ -53,11 +52,16 @@ def run(args: argparse.Namespace) -> int:
         res = finalize_bag(args.finalize)
         counts = ", ".join(f"{k} {v}" for k, v in res.counts.items() if v)
         print(f"{res.mcap_path}: complete ({counts})")
+        set_result(args, {"path": str(res.mcap_path), "counts": dict(res.counts)})
         return 0
     if args.list_ports:
-        for port in list_ports():
+        ports = list_ports()
+        for port in ports:
             usb = f"usb:{port.vid:04x}:{port.pid:04x}" if port.vid is not None else "-"
             print(f"{port.device}\t{usb}\t{port.serial_number or ''}\t{port.description}")
+        set_result(args, {"ports": [{"device": p.device, "vid": p.vid, "pid": p.pid,
+                                     "serial_number": p.serial_number,
+                                     "description": p.description} for p in ports]})
         return 0
     if not args.out:
         raise DeviceError("record: give the output bag directory with -o RUN")
@@ -72,18 +76,15 @@ def run(args: argparse.Namespace) -> int:
 
         set_output_rate(args.imu_rate)  # validate before opening anything
     result = record(settings)
-    if args.json:
-        json.dump(result.to_json(), sys.stdout, indent=2)
-        print()
-    else:
-        counts = ", ".join(f"{k} {v}" for k, v in result.counts.items() if v)
-        bad = "; ".join(f"{d}: " + ", ".join(f"{r} {n}" for r, n in b.items())
-                        for d, b in result.bad.items() if b)
-        print(f"recorded {result.duration_s:.1f} s into {result.path} ({counts})")
-        if bad:
-            print(f"bad lines kept on the raw topics: {bad}")
-        for dev, _t, gap in result.gaps:
-            print(f"{dev} was disconnected for {gap:.1f} s (the recording continued)")
-        for c in result.configured:
-            print(c)
+    set_result(args, result.to_json())
+    counts = ", ".join(f"{k} {v}" for k, v in result.counts.items() if v)
+    bad = "; ".join(f"{d}: " + ", ".join(f"{r} {n}" for r, n in b.items())
+                    for d, b in result.bad.items() if b)
+    print(f"recorded {result.duration_s:.1f} s into {result.path} ({counts})")
+    if bad:
+        print(f"bad lines kept on the raw topics: {bad}")
+    for dev, _t, gap in result.gaps:
+        print(f"{dev} was disconnected for {gap:.1f} s (the recording continued)")
+    for c in result.configured:
+        print(c)
     return 0

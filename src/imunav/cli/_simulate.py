@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._common import add_common_args, set_result
+
 __all__ = ["register", "run"]
 
 _SCENARIOS = ("circles", "driving", "stationary")
@@ -91,6 +93,7 @@ def register(sub) -> None:
                    help="probability that a single GPS fix is missing (default 0)")
     p.add_argument("--gps-latency", type=float, default=None,
                    help="delay of the GPS stamps after the fix time, s (default 0)")
+    add_common_args(p, imports=False)  # it writes recordings, it reads none
     p.set_defaults(func=run)
 
 
@@ -148,4 +151,8 @@ def run(args: argparse.Namespace) -> int:
           f"{tr.distance_m[-1]:.0f} m")
     for path in paths:
         print(f"  {path}")
+    set_result(args, {"scenario": args.scenario, "seed": args.seed, "rate_hz": args.rate,
+                      "imu_samples": len(tr), "gps_fixes": len(sim.recording.gps),
+                      "duration_s": float(tr.t_s[-1]), "distance_m": float(tr.distance_m[-1]),
+                      "files": [str(p) for p in paths]})
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_import_args, import_options, warn
+from ._common import add_common_args, import_options, set_result, warn
 
 __all__ = ["register", "run", "COLUMNS"]
 
@@ -40,9 +40,7 @@ def register(sub) -> None:
                    help="IMU offset ahead of the rotation centre in m, or auto (fitted "
                    "with the dynamics check and the velocity iterated); 0 to ignore")
     p.add_argument("--clamp", action="store_true", help="clamp the velocity to >= 0")
-    p.add_argument("--json", default=None, metavar="PATH",
-                   help="also write the summary numbers as JSON")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -58,10 +56,13 @@ def _number_or_auto(text: str, flag: str) -> float | None:
 
 
 def velocity_from_args(args: argparse.Namespace):
-    """(recording, VelocityResult, DynamicsResult) for the shared velocity flags."""
+    """(recording, VelocityResult, DynamicsResult, PreparedDrive) for the shared velocity
+    flags: the drive is prepared once (:func:`imunav.prepare.prepare_drive`) and passed to
+    the velocity, as the analysis does."""
     import warnings
 
     from ..io import load
+    from ..prepare import PrepareSettings, prepare_drive
     from ..velocity import (
         VelocitySettings,
         dynamics_check,
@@ -84,20 +85,21 @@ def velocity_from_args(args: argparse.Namespace):
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # printed below, once each
+        drive = prepare_drive(imu, rec.gps, PrepareSettings.from_velocity(settings))
         if lever is None:
-            vel, dyn = forward_velocity_with_lever_arm(imu, rec.gps, settings)
+            vel, dyn = forward_velocity_with_lever_arm(imu, rec.gps, settings, drive=drive)
         else:
-            vel = forward_velocity(imu, rec.gps, settings)
+            vel = forward_velocity(imu, rec.gps, settings, drive=drive)
             dyn = dynamics_check(imu, vel.v_mps)
     for w in vel.warnings:
         warn(w)
-    return rec, vel, dyn
+    return rec, vel, dyn, drive
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    rec, vel, dyn = velocity_from_args(args)
+    rec, vel, dyn, _ = velocity_from_args(args)
     t = vel.stamp_s
     n = t.shape[0]
     v_gps = np.full(n, np.nan)
@@ -129,11 +131,5 @@ def run(args: argparse.Namespace) -> int:
             print("  (gps_ls was fitted to this GPS: the score is in-sample)")
     print(f"  dynamics check: corr(w X', y''_obs) {dyn.correlation:.3f}, RMS difference "
           f"{dyn.rms_diff_mps2:.2f} m/s^2 over {dyn.n_used} samples")
-    if args.json:
-        import json
-        from pathlib import Path
-
-        Path(args.json).write_text(json.dumps(
-            {"velocity": vel.to_json(), "dynamics": dyn.to_json()}, indent=2) + "\n",
-            encoding="utf-8")
+    set_result(args, {"velocity": vel.to_json(), "dynamics": dyn.to_json()})
     return 0

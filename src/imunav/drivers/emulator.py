@@ -26,12 +26,16 @@ import time
 import tty
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import DeviceError, FormatError, ImunavError
 from ..model import GpsData, ImuData, Recording
 from ..protocol import vn100 as vn
+
+if TYPE_CHECKING:
+    from ..io.options import ImportOptions
 
 __all__ = [
     "Faults",
@@ -209,13 +213,14 @@ def gps_lines(gps: GpsData, *, t0: float | None = None) -> tuple[np.ndarray, lis
 
 
 def load_source(source: str | None, simulate: str | None, *, rate_hz: float = 40.0,
-                duration_s: float | None = None, seed: int = 0) -> Recording:
-    """The recording to replay: a file (via :func:`imunav.io.load`) or a simulated run
-    starting now (:func:`imunav.sim.simulate`)."""
+                duration_s: float | None = None, seed: int = 0,
+                options: ImportOptions | None = None) -> Recording:
+    """The recording to replay: a file (via :func:`imunav.io.load` with ``options``) or a
+    simulated run starting now (:func:`imunav.sim.simulate`)."""
     if source:
         from ..io import load
 
-        return load(source)
+        return load(source, options)
     from ..sim import SimParams
     from ..sim import simulate as sim
 
