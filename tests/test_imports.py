@@ -163,3 +163,15 @@ def test_a_deliberate_cycle_is_found(tmp_path, closing_import):
     (tmp_path / c_path).write_text(closing_import)
     graph = import_graph(tmp_path / "pkg")
     assert cycles(graph) == [sorted(["pkg.a", "pkg.sub.b", c_mod])], graph
+
+
+def test_the_report_reads_the_analysis_and_computes_nothing_of_the_stages():
+    """report/ depends on the Analysis value and plotting only: besides its own modules it
+    imports the unit constants and the version, no stage (what a figure needs is computed
+    by the stage that owns it and kept in the Analysis)."""
+    graph = import_graph(SRC)
+    allowed = {"imunav.units", "imunav._version"}
+    for mod, deps in graph.items():
+        if mod == "imunav.report" or mod.startswith("imunav.report."):
+            outside = {d for d in deps if not d.startswith("imunav.report")} - allowed
+            assert not outside, f"{mod} imports {sorted(outside)}"

@@ -53,7 +53,14 @@ from .calibration import (
 from .deadreckon import DeadReckoningResult, DeadReckonSettings, compare_with_gps, dead_reckon
 from .errors import CalibrationError, ImunavError, StreamNotFoundError
 from .gpsvel import GpsLatency, GpsVelocity
-from .heading import HeadingResult, HeadingSettings, estimate_headings, heading_error_vs_course
+from .heading import (
+    HeadingResult,
+    HeadingScore,
+    HeadingSettings,
+    estimate_headings,
+    heading_error_vs_course,
+    score_heading,
+)
 from .io import ImportOptions, load
 from .magmodel import earth_field
 from .model import ImuData, Recording
@@ -89,6 +96,7 @@ __all__ = [
     "check_runs",
     "analyze",
     "heading_error_vs_course",
+    "heading_errors_vs_course",
     "write_outputs",
     "run_demo",
     "truth_from_sim",
@@ -268,6 +276,12 @@ class Analysis:
     method was given or without GPS)."""
     velocity_heldout_rms_mps: float = float("nan")
     """RMS of the velocity on GPS fixes held out of its fit, m/s (NaN when not scored)."""
+    mean_speed_mps: float = float("nan")
+    """The drive's moving mean GPS speed (:func:`imunav.velocity.moving_mean_speed_mps`),
+    m/s: the one "mean speed" of the whole report (NaN without GPS)."""
+    heading_errors: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    """Estimate -> (GPS stamps UNIX s, error deg) against the GPS course
+    (:func:`heading_errors_vs_course`), for the report's heading-error figure."""
     seconds: float = 0.0
     """Wall time of :func:`analyze`, s."""
     import_seconds: float = float("nan")
@@ -548,15 +562,45 @@ def _stage_heading(driving: Recording, calibration: MagCalibration | None,
                              calibration, hs)
 
 
-def _stage_ahrs(driving: Recording, mag_cal_b_t: np.ndarray) -> dict[str, AhrsHeading]:
-    """Madgwick and Mahony on the calibrated field ``mag_cal_b_t`` (N, 3), tesla."""
+def _stage_ahrs(driving: Recording, mag_cal_b_t: np.ndarray,
+               heading: HeadingResult | None) -> dict[str, AhrsHeading]:
+    """Madgwick and Mahony on the calibrated field ``mag_cal_b_t`` (N, 3), tesla, each
+    scored against the heading stage's GPS course (``heading.truth``) when there is one."""
     imu = driving.require_imu()
     out = {}
     for name, fn in (("madgwick", madgwick), ("mahony", mahony)):
         res = fn(imu.acc_b, imu.gyro_b, mag_cal_b_t, imu.stamp_s)
+        score = None
+        if heading is not None and heading.truth is not None:
+            score = score_heading(heading.stamp_s, np.unwrap(res.yaw) + heading.declination_rad,
+                                  heading.truth, note="whole drive, no offset; calibrated field")
         out[name] = AhrsHeading(method=res.method, yaw=res.yaw, used_mag=res.used_mag,
-                                counts=dict(res.counts))
+                                counts=dict(res.counts), score=score)
     return out
+
+
+def heading_errors_vs_course(heading: HeadingResult, gps_vel: GpsVelocity | None,
+                             min_speed_mps: float
+                             ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Estimate name -> (GPS stamps, heading error in degrees) of the calibrated
+    magnetometer, the integrated gyro, the (adaptive) complementary filter and the unit's
+    own yaw against the heading stage's own GPS course (latency-corrected stamps,
+    speed-filtered) when it has one, so that the plotted errors are the ones its RMS
+    scores are made of; else against ``gps_vel`` above ``min_speed_mps``."""
+    h = heading
+    course = h.truth if h.truth is not None else gps_vel
+    if course is None:
+        return {}
+    ms = h.truth.min_speed_mps if h.truth is not None else min_speed_mps
+    series = {"calibrated magnetometer": h.yaw_mag, "integrated gyro": h.yaw_gyro}
+    if getattr(h, "yaw_acf", None) is not None:
+        series["adaptive complementary filter"] = h.yaw_acf
+    else:
+        series["complementary filter"] = h.yaw_cf
+    if h.yaw_imu is not None:
+        series["VN-100 yaw"] = h.yaw_imu
+    return {name: heading_error_vs_course(h.stamp_s, y, course, h.declination_rad, ms)
+            for name, y in series.items()}
 
 
 @dataclass(frozen=True, eq=False)
@@ -573,6 +617,9 @@ class AhrsHeading:
     """Whether the magnetometer was used."""
     counts: dict[str, int] = field(default_factory=dict)
     """Steps not fully used, by reason (see :class:`imunav.ahrs.AhrsResult`)."""
+    score: HeadingScore | None = None
+    """Its heading (declination added) against the heading stage's GPS course, whole
+    drive, no offset (None without GPS course)."""
 
 
 def _stage_velocity(settings: AnalyzeSettings, drive: PreparedDrive | None
@@ -791,13 +838,16 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         heading = _stage_heading(driving, cal, s, decl_rad,
                                  drive.latency_s if drive is not None and drive.has_gps
                                  else None)
+    heading_errors = (heading_errors_vs_course(
+        heading, drive.gps_vel if drive is not None else None, s.min_speed_mps)
+        if heading is not None else {})
     ratio, mismatch = field_mismatch(circles, driving, cal, s.max_field_mismatch,
                                      driving_mag_cal_b_t=mag_cal)
 
     ahrs: dict[str, AhrsHeading] = {}
     if s.run_ahrs:
         with stages.run("ahrs"):
-            ahrs = _stage_ahrs(driving, mag_cal)
+            ahrs = _stage_ahrs(driving, mag_cal, heading)
     else:
         stages.skip("ahrs", "not asked for")
     del mag_cal
@@ -852,6 +902,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         deadreckon_heading=s.deadreckon_heading if track is not None else "",
         field_mismatch=mismatch, field_radius_ratio=float(ratio),
         quality=quality, velocity_choice=vchoice, velocity_heldout_rms_mps=float(v_heldout),
+        mean_speed_mps=_mean_speed(drive), heading_errors=heading_errors,
         seconds=time.perf_counter() - t_start,
     )
 

@@ -176,30 +176,8 @@ def _fig3(a: Any, m: dict):
     return fig, cap
 
 
-def _heading_errors(a: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    from ..heading import heading_error_vs_course
-
-    h = a.heading
-    out = {}
-    # The heading stage's own GPS course (latency-corrected stamps, speed-filtered) when it
-    # has one, so that the plotted errors are the ones its RMS scores are made of.
-    course = h.truth if h.truth is not None else a.gps_vel
-    ms = h.truth.min_speed_mps if h.truth is not None else a.settings.min_speed_mps
-    series = {"calibrated magnetometer": h.yaw_mag, "integrated gyro": h.yaw_gyro}
-    if getattr(h, "yaw_acf", None) is not None:
-        series["adaptive complementary filter"] = h.yaw_acf
-    else:
-        series["complementary filter"] = h.yaw_cf
-    if h.yaw_imu is not None:
-        series["VN-100 yaw"] = h.yaw_imu
-    for name, y in series.items():
-        tg, err = heading_error_vs_course(h.stamp_s, y, course, h.declination_rad, ms)
-        out[name] = (tg, err)
-    return out
-
-
 def _fig8(a: Any, m: dict):
-    errs = _heading_errors(a)
+    errs = a.heading_errors
     fig, ax = F.new_figure(1, 1)
     for i, (name, (tg, err)) in enumerate(errs.items()):
         ax.plot(_t(a, tg), err, ".", ms=2.5, label=name, color=F._COLORS[i % len(F._COLORS)],

@@ -112,12 +112,9 @@ def _heading(a: Any) -> dict:
         out[name] = {"rms_vs_gps_course_deg": sc.rms_deg, "mean_vs_gps_course_deg": sc.mean_deg,
                      "std_vs_gps_course_deg": sc.std_deg, "p95_abs_vs_gps_course_deg": sc.p95_deg,
                      "n_fixes": sc.n, "note": sc.note}
-    if a.ahrs and h.truth is not None:
-        from ..heading import score_heading
-
-        for name, res in a.ahrs.items():
-            sc = score_heading(h.stamp_s, np.unwrap(res.yaw) + h.declination_rad, h.truth,
-                               note="whole drive, no offset; calibrated field")
+    for name, res in (a.ahrs or {}).items():
+        sc = res.score
+        if sc is not None:
             out[name] = {"rms_vs_gps_course_deg": sc.rms_deg,
                          "mean_vs_gps_course_deg": sc.mean_deg,
                          "std_vs_gps_course_deg": sc.std_deg,
@@ -171,11 +168,9 @@ def _gps(a: Any) -> dict:
     out["loop_closure_m"] = float(np.hypot(g.utm_e_m[-1] - g.utm_e_m[0],
                                            g.utm_n_m[-1] - g.utm_n_m[0]))
     if gv is not None:
-        from ..velocity import moving_mean_speed_mps
-
         sp = np.asarray(gv.speed_mps, float)
         # one definition of "mean speed" in the whole report (GPS and datasheet sections)
-        out["mean_speed_mps"] = moving_mean_speed_mps(sp)
+        out["mean_speed_mps"] = a.mean_speed_mps
         out["mean_speed_definition"] = MEAN_SPEED_DEFINITION
         out["max_speed_mps"] = float(np.nanmax(sp)) if np.isfinite(sp).any() else None
         out["repeated_fixes"] = int(np.sum(gv.repeated))
