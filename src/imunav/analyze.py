@@ -8,18 +8,26 @@
    what to do, e.g. swap ``--circles`` and ``--driving``);
 2. the hard/soft-iron calibration on the circles (:mod:`imunav.calibration`);
 3. the declination (WMM at the driving run's first fix, or ``declination_deg``);
-4. the GPS velocity and true course (:mod:`imunav.gpsvel`);
+4. the prepared drive (:func:`imunav.prepare.prepare_drive`, stage key ``gps``): the GPS
+   velocity and true course, the one GPS latency, the stops, the GPS speed at the IMU
+   stamps, the pitch reference and w^2, computed once and passed to every later stage;
 5. the heading estimates on the driving run (:mod:`imunav.heading`) and, next to them,
-   Madgwick and Mahony (:mod:`imunav.ahrs`) on the calibrated field;
-6. the forward velocity and the lab's dynamics check (:mod:`imunav.velocity`);
+   Madgwick and Mahony (:mod:`imunav.ahrs`) on the calibrated field (computed once);
+6. the forward velocity, its 'auto' method chosen by the held-out score
+   (:mod:`imunav.selection`), and the lab's dynamics check (:mod:`imunav.velocity`);
 7. dead reckoning and its comparison with GPS (:mod:`imunav.deadreckon`);
-8. the VN-100 datasheet's navigation budget (:mod:`imunav.noise`).
+8. the VN-100 datasheet's navigation budget (:mod:`imunav.noise`);
+9. the self-checks of every result (:mod:`imunav.quality`).
 
-A stage whose module is not installed, or that cannot run on this data (no GPS, a
-stage error), is recorded in :attr:`Analysis.stages` with the reason; the report then says
-so plainly instead of showing a figure. :func:`write_outputs` is the thin I/O edge that
-writes ``report.html``, ``metrics.json``, ``calibration.json``, the CSV time series and
-``figures/*.png``; :func:`run_demo` does all of it on simulated runs with known truth.
+:func:`_analyze` is that list as code: one ``with stages.run(key):`` block per stage around
+one call of a typed stage function (``_stage_calibration``, ``_stage_prepare``,
+``_stage_heading``, ...), whose result is passed on by name. A stage that cannot run on
+this data (no GPS, a stage error) is recorded in :attr:`Analysis.stages` with the reason
+(:class:`StageSkipped`, or the error); the report then says so plainly instead of showing
+a figure. :func:`write_outputs` is the thin I/O edge that writes ``report.html``,
+``metrics.json``, ``calibration.json``, the CSV time series and ``figures/*.png`` from the
+:class:`Analysis` alone (:mod:`imunav.report` computes nothing of the stages);
+:func:`run_demo` does all of it on simulated runs with known truth.
 
 Time: ``t`` is seconds since the driving run's first IMU sample; ``stamp`` is UNIX seconds
 on the clock the importer chose. Heading: every yaw here is **magnetic** (clockwise from
