@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from dataclasses import replace
 
 from ._common import add_common_args, import_options, set_result, warn
 
@@ -27,10 +29,12 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", default="velocity.csv",
                    help="CSV to write (default velocity.csv)")
     p.add_argument("--method", choices=["auto", "lab", "interp", "gps_ls"], default="auto",
-                   help="bias removal (default auto: gps_ls with GPS, interp without)")
+                   help="bias removal (default auto: with GPS, the method and pitch with the "
+                   "lowest RMS on held-out GPS fixes among the plausible ones; interp "
+                   "without GPS)")
     p.add_argument("--pitch", choices=["auto", "none", "ypr", "acc", "gps"], default="auto",
-                   help="pitch for the gravity leak (default auto: gps-aided for gps_ls, "
-                   "none otherwise)")
+                   help="pitch for the gravity leak (default auto: chosen with the method by the "
+                   "held-out score; gps-aided for a given gps_ls, none otherwise)")
     p.add_argument("--segment", type=float, default=60.0, metavar="S",
                    help="gps_ls: seconds of constant bias per piece (default 60)")
     p.add_argument("--fit-scale", action="store_true", help="gps_ls: also fit a scale factor")
@@ -86,6 +90,7 @@ def velocity_from_args(args: argparse.Namespace):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # printed below, once each
         drive = prepare_drive(imu, rec.gps, PrepareSettings.from_velocity(settings))
+        settings, choice = _auto_choice(imu, rec.gps, settings, drive)
         if lever is None:
             vel, dyn = forward_velocity_with_lever_arm(imu, rec.gps, settings, drive=drive)
         else:
@@ -93,7 +98,25 @@ def velocity_from_args(args: argparse.Namespace):
             dyn = dynamics_check(imu, vel.v_mps)
     for w in vel.warnings:
         warn(w)
+    if choice is not None:
+        print(f"velocity: {choice.note}", file=sys.stderr)
     return rec, vel, dyn, drive
+
+
+def _auto_choice(imu, gps, settings, drive):
+    """(settings, VelocityChoice or None): method and pitch 'auto' with GPS are chosen by
+    their held-out score (:func:`imunav.selection.choose_velocity`), with the prepared
+    drive's GPS latency."""
+    if settings.method != "auto" or settings.pitch_source != "auto" or not drive.has_gps:
+        return settings, None
+    from ..selection import choose_velocity
+    from ..velocity import moving_mean_speed_mps
+
+    if settings.gps_lag_s is None:
+        settings = replace(settings, gps_lag_s=drive.latency_s)
+    choice = choose_velocity(imu, gps, settings, drive=drive,
+                             mean_speed_mps=moving_mean_speed_mps(drive.gps_vel.speed_mps))
+    return replace(settings, method=choice.method, pitch_source=choice.pitch_source), choice
 
 
 def run(args: argparse.Namespace) -> int:
