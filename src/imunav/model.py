@@ -179,6 +179,9 @@ class StreamInfo:
     """(start stamp_s, length s) of every gap longer than 3 sample periods."""
     skipped: dict[str, int] = field(default_factory=dict)
     """Records skipped, by reason -> count. Nothing is skipped silently."""
+    utc_offset_s: float | None = None
+    """Tables with date-time text: its UTC offset (local minus UTC, s) as given, stated or
+    inferred; NaN when nothing told it (taken as UTC); None without such text."""
     lon_evidence: tuple = ()
     """GPS only: the :class:`imunav.hemisphere.Evidence` on the longitude's sign, about the
     data as imported (the stated UTM zone, raw sentences, recorded UTM fields)."""

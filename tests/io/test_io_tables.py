@@ -141,3 +141,38 @@ def test_datetime_text_round_trip_and_offset(t: int, us: int, off: int, fmt: str
     truth = np.array([t + us * 1e-6])
     assert infer_utc_offset(got, truth + 0.3, of_day=False)[0] == off
     assert infer_utc_offset(got, np.mod(truth, 86400.0), of_day=True)[0] == off
+
+
+def test_zone_told_by_the_gps_table_used_for_the_imu_table(tmp_path: Path) -> None:
+    """A MATLAB IMU table without epoch stamps (its time column the only clock) next to the
+    GPS table of the same run: the GPS's local time against its UTC seconds of day gives
+    the zone, and the IMU table is read in it."""
+    tr = bm.imu_truth(120)
+    gstamp, lat, lon, alt = bm.gps_truth(4)
+    zero = bm.ImuTruth(np.zeros_like(tr.stamp_ns), tr.acc, tr.gyro, tr.mag_t, tr.ypr)
+    p = tm.matlab_imu(tmp_path / "imu.csv", zero, tr.stamp_ns)
+    q = tm.matlab_gps(tmp_path / "gps.csv", gstamp, lat, lon, alt, gstamp + 1000)
+    rec = load([p, q])
+    np.testing.assert_allclose(rec.imu.stamp_s, bm.exact_s(tr.stamp_ns // 1000 * 1000), atol=2e-7)
+    np.testing.assert_allclose(rec.gps.stamp_s, bm.exact_s(gstamp), atol=1e-6)
+    assert "gps.csv told" in _inferences(rec, "imu")
+    assert not any("--timezone" in w for w in rec.warnings)
+
+
+def test_gps_seconds_of_day_dated_by_the_imu(tmp_path: Path) -> None:
+    """GPS stamps in UTC seconds of day with nothing else to date them (a plain table) are
+    put on the IMU's UTC day; relative stamps that no day puts over the IMU stay as read."""
+    tr = bm.imu_truth(400)
+    gstamp, lat, lon, alt = bm.gps_truth(8)
+    imu = tm.rostopic_echo_imu(tmp_path / "imu.csv", tr, tr.stamp_ns)
+    g = tmp_path / "gps.csv"
+    sod = (gstamp % (86400 * 10**9)) / 1e9
+    g.write_text("stamp,latitude,longitude\n" + "".join(
+        f"{float(sod[i])!r},{float(lat[i])!r},{float(lon[i])!r}\n" for i in range(8)))
+    rec = load([imu, g])
+    np.testing.assert_allclose(rec.gps.stamp_s, gstamp / 1e9, atol=1e-6)
+    assert "dated 2024-03-24 by the IMU" in _inferences(rec, "gps")
+    g.write_text("time,latitude,longitude\n" + "".join(
+        f"{float(i)!r},{float(lat[i])!r},{float(lon[i])!r}\n" for i in range(8)))  # seconds since start
+    rec = load([imu, g])
+    np.testing.assert_array_equal(rec.gps.stamp_s, np.arange(8.0))

@@ -115,16 +115,15 @@ def load(
         FormatError: a missing, unreadable or corrupt file (the message names it).
         StreamNotFoundError: a bag with neither an IMU nor a GPS stream.
     """
+    from ._align import date_gps_seconds_of_day, share_time_zone
     from ._lonsign import with_imu
 
-    if isinstance(paths, (str, PathLike)):
-        return with_imu(load_one(paths, options), options.lon_sign)
-    paths = list(paths)
+    paths = [paths] if isinstance(paths, (str, PathLike)) else list(paths)
     if not paths:
         raise FormatError("no input file given")
-    recs = [load_one(p, options) for p in paths]
+    recs = share_time_zone([load_one(p, options) for p in paths], paths, options, load_one)
     rec = recs[0] if len(recs) == 1 else combine(_join_splits(recs))
-    return with_imu(rec, options.lon_sign)
+    return with_imu(date_gps_seconds_of_day(rec), options.lon_sign)
 
 
 def _join_splits(recs: list[Recording]) -> list[Recording]:

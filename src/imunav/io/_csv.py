@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import io
 import re
+from dataclasses import replace
 from operator import itemgetter, methodcaller
 from pathlib import Path
 
@@ -378,6 +379,7 @@ def read_csv_text(text: str, source: str, options: ImportOptions = DEFAULT_OPTIO
             file_stamp = cols["stamp_s"] * f
         inferences.append(f"stamps from the {how} column(s)")
     extra_warnings: list[str] = []
+    utc_offset = None
     if dt_col is not None:
         cells = pad.column(dt_col) if isinstance(pad, _Flat) else list(map(itemgetter(dt_col), pad))
         gga_utc = None
@@ -387,7 +389,7 @@ def read_csv_text(text: str, source: str, options: ImportOptions = DEFAULT_OPTIO
             g = parse_gga_lines(sentences)
             gga_utc = None if g is None else g["utc_s"]
         assert names is not None
-        file_stamp, notes, warns = _datetime_stamps(
+        file_stamp, notes, warns, utc_offset = _datetime_stamps(
             cells, names[dt_col], file_stamp, gga_utc, options, source)
         inferences.extend(notes)
         extra_warnings.extend(warns)
@@ -412,6 +414,7 @@ def read_csv_text(text: str, source: str, options: ImportOptions = DEFAULT_OPTIO
         raw.skipped.update(skipped)
         raw.warnings.extend(extra_warnings)
         imu, info, warnings = build_imu(raw, options)
+        info = replace(info, utc_offset_s=utc_offset)
         return Recording(imu=imu, gps=None, streams=(info,), warnings=tuple(warnings), sources=(source,))
     raw_g = gps_from_columns(cols, n, source=source, topic=None, msgtype=f"csv: {layout}", gga=sentences)
     raw_g.file_stamp_s = file_stamp
@@ -422,6 +425,7 @@ def read_csv_text(text: str, source: str, options: ImportOptions = DEFAULT_OPTIO
         raw_g.utm_zone_stated = cols.get("utm_zone")
         raw_g.utm_band_stated = band
     gps, info, warnings = build_gps(raw_g, options)
+    info = replace(info, utc_offset_s=utc_offset)
     return Recording(imu=None, gps=gps, streams=(info,), warnings=tuple(warnings), sources=(source,))
 
 
@@ -450,8 +454,9 @@ def _datetime_column(names: list[str], data, sentence_col: int | None) -> int | 
 
 def _datetime_stamps(cells: list[str], name: str, other_s: np.ndarray | None,
                      gga_utc_s: np.ndarray | None, options: ImportOptions, source: str
-                     ) -> tuple[np.ndarray | None, list[str], list[str]]:
-    """(stamps UNIX s, inferences, warnings) of a table with a date-time text column.
+                     ) -> tuple[np.ndarray | None, list[str], list[str], float]:
+    """(stamps UNIX s, inferences, warnings, UTC offset s or NaN when unknown) of a table
+    with a date-time text column.
 
     Epoch stamps in another column stay the clock (the text only tells its time zone);
     UTC seconds of day (a GPS header) are dated by the text; otherwise the text is the
@@ -481,6 +486,7 @@ def _datetime_stamps(cells: list[str], name: str, other_s: np.ndarray | None,
         elif "seconds of day" in why and np.any(fin != 0):
             kind = "sod"
     inferred, how = None, ""
+    known = True
     if kind == "epoch":
         inferred, _ = infer_utc_offset(local, other_s, of_day=False)  # type: ignore[arg-type]
         how = "the epoch header stamps"
@@ -506,18 +512,21 @@ def _datetime_stamps(cells: list[str], name: str, other_s: np.ndarray | None,
     else:
         offset = np.zeros(local.shape)
         zone = "UTC (assumed)"
+        known = False
         if kind != "epoch":
             warns.append(f"{source}: the date-time column '{name}' does not say its time zone and "
                          "nothing in the file tells it: taken as UTC; pass --timezone (e.g. "
                          "America/New_York) if it is local time")
     utc = local - offset
+    fin = offset[np.isfinite(offset)]
+    off = float(np.median(fin)) if fin.size and known else float("nan")
     if kind == "epoch":
         notes.append(f"the date-time column '{name}' is local time {zone}; the epoch stamps "
                      "are the clock")
-        return other_s, notes, warns
+        return other_s, notes, warns, off
     if kind == "sod":
         notes.append(f"the header stamps are UTC seconds of day, dated with the date-time column "
                      f"'{name}' in {zone}")
-        return date_seconds_of_day(other_s, utc), notes, warns  # type: ignore[arg-type]
+        return date_seconds_of_day(other_s, utc), notes, warns, off  # type: ignore[arg-type]
     notes.append(f"stamps from the date-time column '{name}' in {zone}")
-    return utc, notes, warns
+    return utc, notes, warns, off
