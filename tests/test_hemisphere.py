@@ -165,3 +165,4 @@ def test_real_drive_consistent_and_its_mirror_fixed() -> None:
                        streams=tuple(replace(s, lon_evidence=()) for s in rec.streams))
     fixed = with_imu(mirrored, "auto")
     np.testing.assert_array_equal(fixed.gps.lon_deg, rec.gps.lon_deg)
+

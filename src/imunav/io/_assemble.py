@@ -328,6 +328,7 @@ def gps_from_columns(
         course_rad=course,
         utm_e_m=get("utm_e"),
         utm_n_m=get("utm_n"),
+        utm_zone_stated=get("utm_zone"),
         lon_hemisphere=lon_h,
         lat_hemisphere=lat_h,
         utc_s=utc,

@@ -494,6 +494,11 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
         t = gps_topic
         t.use = "gps"
         want = set(t.roles.values())
+        # a UTM band letter (text): evidence on the latitude's hemisphere
+        band_path = next((p for p in t.strings
+                          if re.search(r"(^|[._])(utm_)?(letter|band|zone_letter)$", p.lower())), None)
+        if band_path:
+            want.add(band_path)
         cols_by_path, how, pay, recv, bad = _decode_or_skip(
             payloads[t.topic], stamps[t.topic], fd, t, is2, want,
             lambda b, m=t.msgtype: deser_fn(b, m), options, src)
@@ -507,6 +512,9 @@ def read_bag(path: Path, options: ImportOptions = DEFAULT_OPTIONS) -> Recording:
         if isinstance(gga, StrColumn):
             gga = gga.tolist()
         raw = gps_from_columns(cols, n, source=src, topic=t.topic, msgtype=t.msgtype, gga=gga)
+        band = cols_by_path.get(band_path) if band_path else None
+        if isinstance(band, StrColumn):
+            raw.utm_band_stated = band.tolist(np.arange(min(len(band), 50)))
         raw.inferences.insert(0, f"GPS stream {t.topic} ({t.msgtype}) found by structure"
                                  f"{_others(topics, t, payloads)}")
         hdr, _ = column_stamp(cols)
