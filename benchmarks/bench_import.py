@@ -1,6 +1,21 @@
 """Import throughput: imunav.io.load vs plain rosbags deserialisation, on the same bags.
 
-Generates (in a temporary folder) a ROS 2 MCAP bag and a ROS 1 bag of N custom VN-100-like
+Bags as users have them (:func:`drive_table`, the default): a simulated one-hour 40 Hz
+drive written by rosbags' writers in the layouts ``ros2 bag record -a`` / ``rosbag
+record -a`` produce (benchmarks/_drivebags.py: the VN-100 driver's custom message with a
+$VNYMR string whose length follows the digits, the GPS driver's custom message
+interleaved at 1 Hz, /rosout, /tf, /tf_static) in seven formats (MCAP plain / zstd /
+lz4 chunks, sqlite3, ROS 1 plain / bz2 / lz4 chunks): imunav.io.load against rosbags
+deserialising the IMU and GPS messages (AnyReader.messages(connections=...) +
+deserialize), the numbers checked identical; then ``imunav allan`` of 2 h at rest and
+``imunav analyze`` of the drive with its circles run, as the commands users type
+(subprocesses, end to end), with the import part of each.
+
+    .venv/bin/python benchmarks/bench_import.py                # one-hour drive, 7 formats
+    .venv/bin/python benchmarks/bench_import.py --seconds 300  # a shorter drive
+    .venv/bin/python benchmarks/bench_import.py --fixed        # the fixed-size table below
+
+The fixed-size table (``--fixed``) generates (in a temporary folder) a ROS 2 MCAP bag and a ROS 1 bag of N custom VN-100-like
 IMU messages (the Ruggles ``vn_driver/msg/Vectornav`` layout: header, nested
 sensor_msgs/Imu, nested sensor_msgs/MagneticField, raw $VNYMR string) and reports messages/s
 for: rosbags raw iteration (no decoding), rosbags per-message deserialisation, and
@@ -13,6 +28,9 @@ for: rosbags raw iteration (no decoding), rosbags per-message deserialisation, a
 from __future__ import annotations
 
 import argparse
+import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -133,11 +151,174 @@ def bench_imunav(path: Path) -> tuple[float, float, int]:
     return time.perf_counter() - t, time.process_time() - c0, len(rec.imu)
 
 
+# ------------------------------------------------------------------ bags as users have them
+
+
+def bench_rosbags_streams(path: Path, topics: tuple[str, ...] = ("/imu", "/gps")):
+    """(wall s, cpu s, {topic: deserialised messages}): rosbags reading and deserialising
+    the messages of ``topics`` only (what imunav reads), the others skipped unread."""
+    from rosbags.highlevel import AnyReader
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import _drivebags as D
+
+    c0, t0 = time.process_time(), time.perf_counter()
+    out: dict[str, list] = {t: [] for t in topics}
+    with AnyReader([path], default_typestore=D.typestore(path.suffix == ".bag")) as r:
+        conns = [c for c in r.connections if c.topic in topics]
+        for c, _, raw in r.messages(connections=conns):
+            out[c.topic].append(r.deserialize(raw, c.msgtype))
+    return time.perf_counter() - t0, time.process_time() - c0, out
+
+
+def same_numbers(rec, msgs: dict[str, list]) -> bool:
+    """The imported Recording's numbers equal rosbags' deserialised fields, bit for bit
+    (accelerometer, gyro, magnetometer, header stamps; GPS latitude, longitude, altitude)."""
+    imu, gps = msgs["/imu"], msgs["/gps"]
+
+    def vec(attr: str, sub: str) -> np.ndarray:
+        return np.array([[getattr(getattr(getattr(m, attr), sub), a) for a in "xyz"] for m in imu])
+
+    hdr = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in imu])
+    checks = [
+        (rec.imu.acc_b, vec("imu", "linear_acceleration")),
+        (rec.imu.gyro_b, vec("imu", "angular_velocity")),
+        (rec.imu.mag_b, vec("mag_field", "magnetic_field")),
+        (rec.imu.header_stamp_ns, hdr),
+        (rec.gps.lat_deg, np.array([m.latitude for m in gps])),
+        (rec.gps.lon_deg, np.array([m.longitude for m in gps])),
+        (rec.gps.alt_m, np.array([m.altitude for m in gps])),
+    ]
+    return all(a.shape == b.shape and np.array_equal(a, b) for a, b in checks)
+
+
+def drive_table(folder: Path, seconds: float = 3600.0, formats=None, repeat: int = 2,
+                progress=print) -> list[dict]:
+    """One row per format: imunav.io.load (best of ``repeat``, warm) against rosbags
+    deserialising the IMU and GPS messages (once), the numbers compared."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import _drivebags as D
+
+    from imunav.io import load
+    from imunav.sim import get_scenario, simulate
+
+    formats = formats or D.FORMATS
+    run = simulate(get_scenario("driving", duration_s=seconds), seed=1, rate_hz=40.0)
+    msgs: dict[bool, list] = {}
+    rows = []
+    for fmt in formats:
+        ros1 = fmt.startswith("ros1")
+        if ros1 not in msgs:
+            msgs[ros1] = D.drive_messages(run.recording, ros1)
+        sub = folder / fmt
+        sub.mkdir()
+        path = D.write_messages(sub, fmt, msgs[ros1])
+        small = D.write_messages(sub, fmt, msgs[ros1][:4000], name="warm")
+        load(small)  # imports, numba cache
+        best = None
+        for _ in range(max(repeat, 1)):
+            c0, t0 = time.process_time(), time.perf_counter()
+            rec = load(path)
+            got = (time.perf_counter() - t0, time.process_time() - c0)
+            best = got if best is None or got[0] < best[0] else best
+        rw, rc, ref = bench_rosbags_streams(path)
+        n = len(ref["/imu"]) + len(ref["/gps"])
+        row = {"format": fmt, "messages": n, "imunav_s": best[0], "imunav_cpu_s": best[1],
+               "rosbags_s": rw, "rosbags_cpu_s": rc, "same": same_numbers(rec, ref),
+               "mb": sum(f.stat().st_size for f in ([path] if path.is_file() else path.iterdir()))
+               / 1e6}
+        rows.append(row)
+        progress(_drive_line(row))
+        del rec, ref
+        shutil.rmtree(sub)
+    return rows
+
+
+def _drive_line(r: dict) -> str:
+    return (f"{r['format']:10s} {r['mb']:7.1f} MB {r['messages']:8,d} msgs   imunav "
+            f"{r['imunav_s']:6.2f} s (cpu {r['imunav_cpu_s']:5.2f})   rosbags {r['rosbags_s']:6.2f} s"
+            f" (cpu {r['rosbags_cpu_s']:5.2f})   x{r['rosbags_s'] / r['imunav_s']:5.1f} wall"
+            f"  x{r['rosbags_cpu_s'] / max(r['imunav_cpu_s'], 1e-9):5.1f} cpu   identical numbers: "
+            f"{'yes' if r['same'] else 'NO'}")
+
+
+def _cli(*args: str) -> tuple[float, float]:
+    """(wall s, cpu s) of ``imunav ARGS`` started as a user starts it (a new process; cpu:
+    user + system time of the child, what it costs on a machine shared with others)."""
+    import resource
+
+    exe = Path(sys.executable).with_name("imunav")
+    cmd = [str(exe), *args] if exe.exists() else [sys.executable, "-m", "imunav.cli", *args]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def commands_table(folder: Path, drive_s: float = 3600.0, still_s: float = 7200.0,
+                   fmt: str = "mcap", progress=print) -> list[dict]:
+    """``imunav allan`` of ``still_s`` at rest and ``imunav analyze`` of a ``drive_s``
+    drive with its circles run (bags in ``fmt``, warm numba cache: each command run once
+    before), end to end, with the in-process import time of the same bags."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import _drivebags as D
+
+    from imunav.io import load
+    from imunav.sim import get_scenario, simulate
+
+    rows = []
+    bags = {}
+    for name, scen, dur, seed in (("still", "stationary", still_s, 3), ("drive", "driving", drive_s, 1),
+                                  ("circles", "circles", None, 0)):
+        run = simulate(get_scenario(scen, duration_s=dur), seed=seed, rate_hz=40.0)
+        bags[name] = D.write_bag(folder, fmt, run.recording, name=name)
+    jobs = [
+        ("imunav allan STILL -o OUT", ["allan", str(bags["still"]), "-o", str(folder / "allan")],
+         [bags["still"]], f"{still_s / 3600:.3g} h at rest, 40 Hz"),
+        ("imunav analyze --circles C --driving D -o OUT",
+         ["analyze", "--circles", str(bags["circles"]), "--driving", str(bags["drive"]), "-o",
+          str(folder / "analyze")], [bags["circles"], bags["drive"]],
+         f"{drive_s / 3600:.3g} h drive + circles, 40 Hz"),
+    ]
+    for name, args, paths, what in jobs:
+        _cli(*args)  # warm: numba cache, file cache
+        total, total_cpu = min(_cli(*args) for _ in range(2))
+        for p in paths:  # warm this process too
+            load(p)
+        c0, t0 = time.process_time(), time.perf_counter()
+        for p in paths:
+            load(p)
+        imp, imp_cpu = time.perf_counter() - t0, time.process_time() - c0
+        row = {"command": name, "what": what, "format": fmt, "total_s": total,
+               "total_cpu_s": total_cpu, "import_s": imp, "import_cpu_s": imp_cpu}
+        rows.append(row)
+        progress(f"{name:48s} {what:32s} {fmt:6s} end to end {total:6.2f} s (cpu {total_cpu:5.2f})"
+                 f"   import {imp:5.2f} s (cpu {imp_cpu:5.2f})")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fixed", action="store_true", help="the fixed-size message table instead")
+    ap.add_argument("--seconds", type=float, default=3600.0, help="drive length (default 3600)")
+    ap.add_argument("--formats", default="", help="comma-separated subset of the formats")
+    ap.add_argument("--no-commands", action="store_true", help="skip allan / analyze")
     ap.add_argument("--quick", action="store_true", help="100,000 messages instead of 1,000,000")
     ap.add_argument("-n", type=int, default=None, help="number of messages")
     args = ap.parse_args()
+    if not args.fixed:
+        import os
+
+        print(f"imunav import benchmark: a {args.seconds:g} s 40 Hz drive written by rosbags "
+              f"(custom messages with strings, GPS interleaved, -a topics); {os.cpu_count()} "
+              f"CPUs, load average {os.getloadavg()[0]:.1f}")
+        with tempfile.TemporaryDirectory() as tmp:
+            drive_table(Path(tmp), args.seconds, [f for f in args.formats.split(",") if f] or None)
+            if not args.no_commands:
+                commands_table(Path(tmp), args.seconds, 2 * args.seconds)
+        return
     n = args.n or (100_000 if args.quick else 1_000_000)
     print(f"imunav import benchmark: {n:,} vn_driver/msg/Vectornav messages per bag")
     print("(wall time, and CPU time of this process: on a shared machine msgs/s follows CPU)")

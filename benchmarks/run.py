@@ -42,7 +42,8 @@ from _common import Row, Seconds, best_of, format_table, make_imu_arrays, timed 
 __all__ = ["run_all", "main", "SECTIONS"]
 
 FS = 40.0
-SECTIONS = ("floor", "ahrs", "heading", "import", "parse", "allan", "analyze", "memory")
+SECTIONS = ("floor", "ahrs", "heading", "import", "parse", "allan", "analyze", "commands",
+            "memory")
 
 
 def _have(mod: str) -> bool:
@@ -386,6 +387,55 @@ def bench_import(n: int, quick: bool) -> list[Row]:
             note="setup, not compared",
         )
     )
+    return rows + bench_import_drive(quick)
+
+
+def bench_import_drive(quick: bool) -> list[Row]:
+    """Bags as users have them (benchmarks/_drivebags.py): a one-hour 40 Hz drive (60 s
+    with --quick) written by rosbags with strings, interleaved GPS and -a topics, in every
+    format (three with --quick): imunav.io.load against rosbags deserialising the IMU and
+    GPS messages, the numbers compared bit for bit."""
+    bi = _bench_import_module()
+    if bi is None or not hasattr(bi, "drive_table"):
+        return []
+    seconds = 60.0 if quick else 3600.0
+    formats = ("mcap", "sqlite3", "ros1") if quick else None
+    with tempfile.TemporaryDirectory() as tmp:
+        table = bi.drive_table(Path(tmp), seconds, formats, repeat=1 if quick else 2,
+                               progress=lambda _line: None)
+    rows: list[Row] = []
+    for r in table:
+        task = f"import: {seconds / 60:g} min drive, {r['format']}"
+        same = "identical numbers" if r["same"] else "NUMBERS DIFFER from rosbags"
+        rows += _rows_for(
+            task,
+            r["messages"],
+            ("imunav.io.load (full Recording)", Seconds(r["imunav_s"], r["imunav_cpu_s"]),
+             r["messages"], f"{r['mb']:.0f} MB, /imu + /gps + -a topics; {same}"),
+            [(f"rosbags {_version('rosbags')} deserialise /imu + /gps",
+              Seconds(r["rosbags_s"], r["rosbags_cpu_s"]), r["messages"],
+              "AnyReader.messages(connections) + deserialize")],
+        )
+    return rows
+
+
+def bench_commands(quick: bool) -> list[Row]:
+    """``imunav allan`` of 2 h at rest and ``imunav analyze`` of a one-hour drive with its
+    circles run, as users start them (new processes, warm numba cache), MCAP bags written
+    by rosbags; the import part measured in-process on the same bags. Not with --quick
+    (minutes of bag writing)."""
+    bi = _bench_import_module()
+    if quick or bi is None or not hasattr(bi, "commands_table"):
+        return []
+    with tempfile.TemporaryDirectory() as tmp:
+        table = bi.commands_table(Path(tmp), 3600.0, 7200.0, progress=lambda _line: None)
+    rows = []
+    for r in table:
+        rows.append(Row(f"command: {r['command']}", "imunav (end to end, wall)", 1,
+                        r["total_s"], 1, note=f"{r['what']}; cpu {r['total_cpu_s']:.2f} s",
+                        cpu_seconds=r["total_cpu_s"]))
+        rows.append(Row(f"command: {r['command']}", "  of which import (imunav.io.load)", 1,
+                        r["import_s"], 1, note="in-process, same bags", cpu_seconds=r["import_cpu_s"]))
     return rows
 
 
@@ -680,6 +730,7 @@ def run_all(
         ("parse", lambda: bench_parse(data, quick, repeat)),
         ("allan", lambda: bench_allan(data, repeat)),
         ("analyze", lambda: bench_analyze(n, repeat)),
+        ("commands", lambda: bench_commands(quick)),
         ("memory", lambda: bench_memory(n)),
     ]
     for key, fn in steps:

@@ -131,10 +131,21 @@ def test_generated_data_is_consistent_with_its_truth(bench):
 
 
 def test_import_rows_count_every_message(rows):
-    imp = {r.impl.split()[0]: r for r in rows if r.task.startswith("import")}
+    imp = {r.impl.split()[0]: r for r in rows if r.task == "import: MCAP custom IMU messages"}
     assert imp["imunav.io.load"].measured_n == 100_000  # every message of the bag decoded
     if _have("rosbags"):
         assert imp["rosbags"].measured_n == 20_000 and imp["rosbags"].extrapolated
+
+
+def test_import_of_bags_as_users_have_them_gives_rosbags_numbers(rows):
+    """The drive bags (rosbags-written, strings, interleaved GPS, -a topics) of the quick
+    run: one imunav and one rosbags row per format, every number equal to rosbags'."""
+    drive = [r for r in rows if r.task.startswith("import: 1 min drive")]
+    fmts = {r.task.rsplit(", ", 1)[1] for r in drive}
+    assert fmts == {"mcap", "sqlite3", "ros1"}
+    ours = [r for r in drive if r.impl.startswith("imunav")]
+    assert len(ours) == 3 and all("identical numbers" in r.note for r in ours), ours
+    assert all(r.measured_n > 2400 for r in ours)  # 60 s of 40 Hz IMU + 1 Hz GPS
 
 
 def test_analysis_memory_is_a_few_times_the_input(rows):
