@@ -31,7 +31,7 @@ __all__ = [
     "join_buffers",
     "map_file",
     "scan_file",
-    "scan_chunk",
+    "scan_chunks",
     "grouped_messages",
     "concat_payloads",
     "decode_bulk",
@@ -118,21 +118,61 @@ def scan_file(path: Path, magic: bytes, scanner, what: str):
     return scanner
 
 
-def scan_chunk(scanner, raw, arr: np.ndarray, start: int, end: int, buf_index: int, where: int,
-               decompress: Callable[..., bytes] | None, *args) -> None:
-    """The records of a chunk at byte ``where``: scanned in place (``decompress`` None),
-    or from ``decompress(raw[start:end], *args)``, kept as a new buffer; a failure sets
-    ``scanner.error``."""
-    if decompress is None:
-        scanner.records(raw, arr, start, end, False, buf_index)
-        return
+Chunk = tuple[int, int, int, Callable[..., bytes] | None, tuple]
+"""(byte of the chunk record, first and end byte of its body, decompress or None, its
+extra arguments)."""
+
+
+def _workers() -> int:
+    import os
+
     try:
-        inner = decompress(raw[start:end], *args)
-    except Exception as err:  # any codec error: the damage is reported, not raised
-        scanner.error = f"the chunk at byte {where} cannot be decompressed ({err})"
-        return
-    scanner.bufs.append(np.frombuffer(inner, np.uint8))
-    scanner.records(inner, scanner.bufs[-1], 0, len(inner), False, len(scanner.bufs) - 1)
+        return max(1, min(8, len(os.sched_getaffinity(0))))
+    except AttributeError:  # not on Linux
+        return max(1, min(8, os.cpu_count() or 1))
+
+
+def scan_chunks(scanner, raw, arr: np.ndarray, buf_index: int, chunks: Sequence[Chunk]) -> int | None:
+    """The records of the chunks of a file, in file order: each scanned in place (no
+    ``decompress``) or from ``decompress(raw[start:end], *args)``, kept as a new buffer.
+
+    Compressed chunks are decompressed on a thread per core (lz4, zstd and bz2 release the
+    GIL while they work: bz2 runs at ~15 MB/s a core, the bulk of a bz2 bag's import).
+    The first chunk that fails to decompress (or whose records the scanner finds damaged)
+    sets ``scanner.error`` and ends the scan; its byte position is returned (None if all
+    were read)."""
+    def inflate(c: Chunk):
+        _, start, end, fn, args = c
+        if fn is None:
+            return None
+        try:
+            return fn(raw[start:end], *args)
+        except Exception as err:  # any codec error: the damage is reported, not raised
+            return err
+
+    packed = [c for c in chunks if c[3] is not None]
+    if len(packed) > 1 and _workers() > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(_workers()) as ex:
+            done = dict(zip((c[0] for c in packed), ex.map(inflate, packed), strict=True))
+    else:
+        done = {c[0]: inflate(c) for c in packed}
+    for c in chunks:
+        where, start, end, fn, _ = c
+        if fn is None:
+            scanner.records(raw, arr, start, end, False, buf_index)
+        else:
+            inner = done.pop(where)
+            if isinstance(inner, Exception):
+                scanner.error = f"the chunk at byte {where} cannot be decompressed ({inner})"
+            else:
+                scanner.bufs.append(np.frombuffer(inner, np.uint8))
+                scanner.records(inner, scanner.bufs[-1], 0, len(inner), False,
+                                len(scanner.bufs) - 1)
+        if scanner.error:
+            return where
+    return None
 
 
 def join_buffers(bufs: Sequence[np.ndarray], used: Sequence[int]) -> tuple[np.ndarray, dict[int, int]]:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._bulk import Payloads, grouped_messages, scan_chunk, scan_file
+from ._bulk import Payloads, grouped_messages, scan_chunks, scan_file
 from ._scankernels import WALK_BAD, WALK_CUT, WALK_CUT_HEADER, Walk, walk_mcap
 
 __all__ = ["McapChannel", "read_mcap_payloads"]
@@ -85,6 +85,8 @@ class _Scanner:
         w = walk_mcap(arr, start, end, top)
         self.parts.append((bi, w))
         unpack = struct.unpack_from
+        chunks = []
+        corrupt = None
         for op, p, ln in zip(w.op.tolist(), w.pos.tolist(), w.length.tolist(), strict=True):
             c0 = p + 9
             if op == OP_SCHEMA:
@@ -103,14 +105,17 @@ class _Scanner:
                 (clen,) = unpack("<Q", raw, off)
                 body0 = off + 8
                 if body0 + clen > c0 + ln:
-                    self.error = f"the chunk at byte {p} is corrupt"
-                elif not self.error:
-                    scan_chunk(self, raw, arr, body0, body0 + clen, bi, p,
-                               None if kind == "" else _decompress, kind, usize)
-                if self.error:  # nothing after the damage: drop the later top-level messages
-                    keep = w.q < p
-                    self.parts[self.parts.index((bi, w))] = (bi, w.head(int(keep.sum())))
-                    return
+                    corrupt = p
+                    break
+                chunks.append((p, body0, body0 + clen, None if kind == "" else _decompress,
+                               (kind, usize)))
+        bad = scan_chunks(self, raw, arr, bi, chunks) if chunks else None
+        if bad is None and corrupt is not None:
+            bad = corrupt
+            self.error = f"the chunk at byte {corrupt} is corrupt"
+        if bad is not None:  # nothing after the damage: drop the later top-level messages
+            self.parts[self.parts.index((bi, w))] = (bi, w.head(int(np.count_nonzero(w.q < bad))))
+            return
         p = w.stop
         if w.status == WALK_CUT_HEADER:
             self.error = f"a record header at byte {p} is cut"

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._bulk import Payloads, grouped_messages, scan_chunk, scan_file
+from ._bulk import Payloads, grouped_messages, scan_chunks, scan_file
 from ._scankernels import WALK_CUT, WALK_CUT_HEADER, Walk, walk_ros1
 
 __all__ = ["read_ros1_payloads"]
@@ -58,6 +58,7 @@ class _Scanner:
         unpack = struct.unpack_from
         recs = list(zip(w.op.tolist(), w.pos.tolist(), w.length.tolist(), strict=True))
         cut = recs.pop() if w.status == WALK_CUT else None
+        chunks = []
         for op, p, dl in recs:
             (hl,) = unpack("<I", raw, p)
             f = _fields(raw, p + 4, p + 4 + hl)
@@ -70,12 +71,12 @@ class _Scanner:
                     self.types[cid] = (_value(raw, ch, "type"), _value(raw, ch, "message_definition"))
             elif op == 0x05 and top:
                 comp = _value(raw, f, "compression")
-                scan_chunk(self, raw, arr, d0, d0 + dl, bi, p,
-                           None if comp in ("none", "") else decompress_chunk, comp)
-                if self.error:  # nothing after the damage: drop the later top-level messages
-                    i = self.parts.index((bi, w))
-                    self.parts[i] = (bi, w.head(int(np.count_nonzero(w.q < p))))
-                    return
+                chunks.append((p, d0, d0 + dl,
+                               None if comp in ("none", "") else decompress_chunk, (comp,)))
+        bad = scan_chunks(self, raw, arr, bi, chunks) if chunks else None
+        if bad is not None:  # nothing after the damage: drop the later top-level messages
+            self.parts[self.parts.index((bi, w))] = (bi, w.head(int(np.count_nonzero(w.q < bad))))
+            return
         p = w.stop
         if cut is not None:
             op, p, dl = cut
