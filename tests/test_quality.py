@@ -271,3 +271,21 @@ def test_ruggles_numbers_are_not_worse(tmp_path):
     assert (m2["velocity"]["method"], m2["velocity"]["pitch_source"]) == ("interp", "none")
     assert "choice" not in m2["velocity"]
     assert not any("(auto" in n for n in m2["heading"]["notes"])
+
+
+def test_dead_reckoning_heading_chosen_by_its_score():
+    from imunav.selection import choose_heading
+
+    def sc(x):
+        return SimpleNamespace(rms_deg=x)
+
+    # an adaptive filter that went wrong (worse than the raw magnetometer) is not used
+    h = SimpleNamespace(scores={"mag_raw": sc(10.0), "mag": sc(6.0), "cf": sc(7.0),
+                                "acf": sc(14.0), "gyro": sc(1.0)})
+    key, note = choose_heading(h)
+    assert key == "mag" and "acf 14.0 deg" in note  # never the drifting gyro
+    assert check_heading(h, key).level == "ok"
+    assert check_heading(h, "acf").level == "failed"
+    tie = SimpleNamespace(scores={"acf": sc(2.2), "cf": sc(2.2), "mag": sc(2.3)})
+    assert choose_heading(tie)[0] == "acf"
+    assert choose_heading(SimpleNamespace(scores={}))[0] == "acf"

@@ -118,8 +118,10 @@ class AnalyzeSettings:
     """How late the GPS stamps are on the IMU clock, s; None: estimated once
     (:func:`imunav.gpsvel.estimate_gps_latency`) and the same value used by the heading
     scores, the velocity and the dead reckoning."""
-    deadreckon_heading: Literal["acf", "cf", "gyro", "mag"] = "acf"
-    """Heading the dead reckoning uses (as ``imunav deadreckon --heading``)."""
+    deadreckon_heading: Literal["auto", "acf", "cf", "gyro", "mag"] = "auto"
+    """Heading the dead reckoning uses (as ``imunav deadreckon --heading``); 'auto': the
+    one of acf, cf and mag with the lowest RMS against the GPS course
+    (:func:`imunav.selection.choose_heading`; acf without GPS)."""
     allan: Any = None
     """Measured IMU noise (:class:`imunav.noise.ImuNoise`, e.g. from ``imunav allan``'s
     JSON via :meth:`imunav.allan.AllanAnalysis.imu_noise`), shown next to the datasheet
@@ -807,8 +809,14 @@ def _analyze(circles: Recording, driving: Recording, settings: AnalyzeSettings |
     if vel is not None:
         warns.extend(f"velocity: {w}" for w in getattr(vel, "warnings", ()))
     dyn = run("dynamics", lambda: _stage_dynamics(driving, vel, dyn0))
+    dr_key, dr_note = s.deadreckon_heading, ""
+    if dr_key == "auto":
+        from .selection import choose_heading
+
+        dr_key, dr_note = choose_heading(results["heading"])
+    s_dr = replace(s, deadreckon_heading=dr_key)
     dr = run("deadreckon",
-             lambda: _stage_deadreckon(driving, results["heading"], vel, dyn, s, lat_s))
+             lambda: _stage_deadreckon(driving, results["heading"], vel, dyn, s_dr, lat_s))
     dr_cmp, dr_traj = dr if dr is not None else (None, None)
     budgets = run("noise", lambda: _stage_noise(driving, vel, gv, s.allan))
     budget, budget_meas = budgets if budgets is not None else (None, None)
@@ -820,7 +828,7 @@ def _analyze(circles: Recording, driving: Recording, settings: AnalyzeSettings |
 
     quality = assess(
         calibration=cal, field_mismatch=mismatch, heading=results["heading"],
-        heading_key=s.deadreckon_heading, velocity=vel, velocity_heldout_rms_mps=v_heldout,
+        heading_key=dr_key, heading_choice_note=dr_note, velocity=vel, velocity_heldout_rms_mps=v_heldout,
         velocity_choice_note=vchoice.note if vchoice is not None else "",
         mean_speed_mps=mean_speed, dynamics=dyn, deadreckon=dr_cmp)
     return Analysis(
@@ -832,7 +840,7 @@ def _analyze(circles: Recording, driving: Recording, settings: AnalyzeSettings |
         warnings=tuple(dict.fromkeys(([mismatch] if mismatch else []) + warns)),
         gps_latency=lat_obj, gps_latency_s=float(lat_s),
         gps_latency_source=lat_src if _has_gps(driving) else "no GPS",
-        deadreckon_heading=s.deadreckon_heading if dr is not None else "",
+        deadreckon_heading=dr_key if dr is not None else "",
         field_mismatch=mismatch, field_radius_ratio=float(ratio),
         quality=quality, velocity_choice=vchoice, velocity_heldout_rms_mps=float(v_heldout),
         seconds=time.perf_counter() - t_start,

@@ -235,15 +235,17 @@ def check_velocity(velocity: Any, mean_speed_mps: float, *, heldout_rms_mps: flo
     return StageQuality("velocity", tuple(flags))
 
 
-def check_heading(heading: Any, best_key: str, *, limits: QualityLimits | None = None
-                  ) -> StageQuality:
+def check_heading(heading: Any, best_key: str, *, choice_note: str = "",
+                  limits: QualityLimits | None = None) -> StageQuality:
     """The heading estimates against the GPS course and the raw magnetometer.
 
     ``heading`` is a :class:`imunav.heading.HeadingResult`; ``best_key`` the estimate the
-    analysis uses downstream (e.g. 'acf')."""
+    analysis uses downstream (e.g. 'acf'); ``choice_note`` how it was chosen (a note)."""
     lim = limits or QualityLimits()
     sc = getattr(heading, "scores", {}) or {}
     flags: list[QualityFlag] = []
+    if choice_note:
+        flags.append(QualityFlag("heading_choice", "ok", choice_note))
     raw = sc.get("mag_raw")
     best = sc.get(best_key)
     cal = sc.get("mag")
@@ -353,7 +355,7 @@ def check_calibration(calibration: Any, field_mismatch: str = "", *,
 
 
 def assess(*, calibration: Any = None, field_mismatch: str = "", heading: Any = None,
-           heading_key: str = "acf", velocity: Any = None,
+           heading_key: str = "acf", heading_choice_note: str = "", velocity: Any = None,
            velocity_heldout_rms_mps: float = float("nan"), velocity_choice_note: str = "",
            mean_speed_mps: float = float("nan"), dynamics: Any = None,
            deadreckon: Any = None, extra: Iterable[StageQuality] = (),
@@ -366,7 +368,8 @@ def assess(*, calibration: Any = None, field_mismatch: str = "", heading: Any = 
     if calibration is not None:
         out.append(check_calibration(calibration, field_mismatch, limits=lim))
     if heading is not None:
-        out.append(check_heading(heading, heading_key, limits=lim))
+        out.append(check_heading(heading, heading_key, choice_note=heading_choice_note,
+                                 limits=lim))
     if velocity is not None:
         out.append(check_velocity(velocity, mean_speed_mps,
                                   heldout_rms_mps=velocity_heldout_rms_mps,

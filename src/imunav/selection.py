@@ -18,8 +18,10 @@ regardless of gaps and repeated fixes, tried first, opened gaps of 3-4 s around 
 Ruggles puck's 83 repeated fixes, where the GPS-aided pitch switches off: 0.85 m/s for it
 there, a score of the folds, not of the method.)
 
-Cost: three velocity fits per candidate (all GPS, and the two folds); the lever arm is
-iterated only for the chosen one.
+Cost: three velocity fits per GPS-fitted candidate (all GPS, and the two folds), one for
+'lab' and 'interp' (they never fit the GPS speed, so their fit with every fix predicts
+each of them); the lever arm is iterated only for the chosen one. A one-hour drive at
+40 Hz: about 1.2 s on top of the chosen fit's 0.7 s.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from .quality import QualityLimits, check_velocity
 
 __all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_folds",
            "heldout_rms_mps",
-           "choose_velocity", "TILT_SCORE_CUTOFF_HZ", "gyro_consistency_rad", "tilt_sources"]
+           "choose_velocity", "choose_heading", "TILT_SCORE_CUTOFF_HZ", "gyro_consistency_rad", "tilt_sources"]
 
 
 @dataclass(frozen=True)
@@ -142,7 +144,10 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> flo
     t_fix = np.asarray(gps.stamp_s, float) - lag
     sq, n = 0.0, 0
     for k in (0, 1):
-        res = forward_velocity(imu, gps.select(np.flatnonzero(fold != k)), settings)
+        # 'lab' and 'interp' never fit the GPS speed (GPS only vetoes stops): their fit
+        # with every fix is their prediction of any of them (saves two fits each)
+        res = full if full.method in ("lab", "interp") else forward_velocity(
+            imu, gps.select(np.flatnonzero(fold != k)), settings)
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
         if not ok.any():
@@ -208,6 +213,31 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
                                               if math.isfinite(c.rms_heldout_mps) else "")
             for c in rejected)
     return VelocityChoice(best.method, best.pitch_source, tuple(cands), note, bool(good))
+
+
+# --------------------------------------------------------------------------- heading
+
+
+HEADING_CANDIDATES = ("acf", "cf", "mag")
+"""Headings with an absolute reference the dead reckoning may use (the integrated gyro
+drifts without bound, the low-pass branch lags)."""
+
+
+def choose_heading(heading: Any, candidates: tuple[str, ...] = HEADING_CANDIDATES
+                   ) -> tuple[str, str]:
+    """(key, sentence): the heading estimate of a :class:`imunav.heading.HeadingResult`
+    with the lowest RMS against the GPS course among ``candidates`` (none of them is
+    fitted to the course, so the score is not in-sample); ties keep the earlier one
+    (the adaptive filter first). Without scores: 'acf'."""
+    scores = getattr(heading, "scores", {}) or {}
+    rms = {k: float(scores[k].rms_deg) for k in candidates
+           if k in scores and math.isfinite(scores[k].rms_deg)}
+    if not rms:
+        return "acf", "no GPS course to score the headings: the adaptive filter (acf)"
+    low = min(rms.values())
+    key = next(k for k, v in rms.items() if v <= low + 1e-6)  # the first of equal ones
+    return key, (f"dead-reckoning heading {key} chosen by the lowest RMS against the GPS "
+                 "course (" + ", ".join(f"{k} {v:.1f} deg" for k, v in rms.items()) + ")")
 
 
 # --------------------------------------------------------------------------- tilt

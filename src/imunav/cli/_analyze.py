@@ -53,8 +53,10 @@ def add_analysis_args(p: argparse.ArgumentParser) -> None:
                    help="pitch for the velocity's gravity leak (default auto: see "
                         "--velocity-method)")
     add_tilt_arg(g)
-    g.add_argument("--dr-heading", choices=["acf", "cf", "gyro", "mag"], default="acf",
-                   help="heading of the dead reckoning (default acf, as imunav deadreckon)")
+    g.add_argument("--dr-heading", choices=["auto", "acf", "cf", "gyro", "mag"],
+                   default="auto",
+                   help="heading of the dead reckoning (default auto: of acf, cf and mag the "
+                        "one closest to the GPS course; acf without GPS)")
     g.add_argument("--allan", default=None, metavar="ALLAN_JSON",
                    help="JSON from `imunav allan` (a stationary recording of this unit): "
                         "its measured noise budget is shown next to the datasheet's")
