@@ -129,11 +129,13 @@ def heldout_folds(gps: GpsData, *, max_spacing_s: float = 1.5) -> np.ndarray:
     return np.where(ok, np.cumsum(ok) % 2, -1)
 
 
-def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> float:
+def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
+                    drive: Any = None) -> float:
     """RMS of the forward velocity of ``settings`` on GPS fixes held out of its fit, m/s:
     two folds of alternate fixes (:func:`heldout_folds`), each predicted by the fit on the
     others. ``full`` is
-    the fit with every fix (its lag-corrected GPS speed is the reference)."""
+    the fit with every fix (its lag-corrected GPS speed is the reference). ``drive``: the
+    :class:`imunav.prepare.PreparedDrive` of ``imu`` (its IMU answers, computed once)."""
     from .velocity import forward_velocity
 
     lag = float(settings.gps_lag_s or 0.0)
@@ -147,7 +149,7 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> flo
         # 'lab' and 'interp' never fit the GPS speed (GPS only vetoes stops): their fit
         # with every fix is their prediction of any of them (saves two fits each)
         res = full if full.method in ("lab", "interp") else forward_velocity(
-            imu, gps.select(np.flatnonzero(fold != k)), settings)
+            imu, gps.select(np.flatnonzero(fold != k)), settings, drive=drive)
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
         if not ok.any():
@@ -159,14 +161,16 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> flo
 
 
 def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
-                    mean_speed_mps: float, limits: QualityLimits | None = None
-                    ) -> VelocityChoice:
+                    mean_speed_mps: float, limits: QualityLimits | None = None,
+                    drive: Any = None) -> VelocityChoice:
     """The method and pitch source for the forward velocity (see the module docstring).
 
     ``settings``: the :class:`imunav.velocity.VelocitySettings` the candidates start from
     (its ``gps_lag_s`` should be set: the latency is then not re-estimated for each fit;
     the lever arm of the settings is used throughout). ``mean_speed_mps``: the drive's
-    moving mean GPS speed, for the plausibility limits.
+    moving mean GPS speed, for the plausibility limits. ``drive``: the
+    :class:`imunav.prepare.PreparedDrive` of ``imu`` and ``gps`` (what every candidate
+    shares: stops, GPS speed, pitch reference, w^2, computed once).
     """
     from .errors import ImunavError
     from .velocity import forward_velocity
@@ -181,13 +185,13 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # the chosen one warns later
-                full = forward_velocity(imu, gps, s)
+                full = forward_velocity(imu, gps, s, drive=drive)
                 if (full.method, full.pitch_source) != (method, pitch):
                     cands.append(VelocityCandidate(
                         method, pitch, float("nan"), float("nan"), "failed",
                         f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
                     continue
-                held = heldout_rms_mps(imu, gps, s, full)
+                held = heldout_rms_mps(imu, gps, s, full, drive=drive)
         except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
             cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
                                            "failed", f"cannot run here: {err}"))
