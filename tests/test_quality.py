@@ -289,3 +289,42 @@ def test_dead_reckoning_heading_chosen_by_its_score():
     tie = SimpleNamespace(scores={"acf": sc(2.2), "cf": sc(2.2), "mag": sc(2.3)})
     assert choose_heading(tie)[0] == "acf"
     assert choose_heading(SimpleNamespace(scores={}))[0] == "acf"
+
+
+def test_when_no_velocity_is_plausible_the_stage_says_so():
+    from imunav.selection import choose_velocity
+
+    d = sim.simulate("driving", seed=5, duration_s=300.0)
+    rec = d.recording
+    g = rec.gps
+    # a GPS whose speed is three times the car's (a unit error in the speed and track)
+    e0, n0 = g.utm_e_m[0], g.utm_n_m[0]
+    bad = replace(g, utm_e_m=e0 + 3.0 * (g.utm_e_m - e0), utm_n_m=n0 + 3.0 * (g.utm_n_m - n0),
+                  speed_mps=3.0 * g.speed_mps)
+    ch = choose_velocity(rec.require_imu(), bad, VelocitySettings(gps_lag_s=0.0),
+                         mean_speed_mps=3.0 * 7.0)
+    assert not ch.plausible
+    assert all(c.level != "ok" for c in ch.candidates)
+    assert ch.note.startswith("NO PLAUSIBLE FORWARD VELOCITY")
+    a = analyze(sim.simulate("circles", seed=0).recording,
+                replace(rec, gps=bad), AnalyzeSettings(run_ahrs=False))
+    assert a.quality.stage("velocity").level in ("doubtful", "failed")
+    assert a.quality.status != "ok"
+
+
+def test_speed_scale_seen_by_the_imu_alone():
+    from imunav.quality import check_dynamics, speed_scale_flag
+
+    rng = np.random.default_rng(1)
+    ay = rng.normal(0.0, 1.0, 500)
+
+    def dyn(k):
+        return SimpleNamespace(used=np.ones(500, bool), wx_mps2=k * ay, ay_obs_mps2=ay,
+                               correlation=1.0, x_c_m=1.0)
+
+    assert speed_scale_flag(dyn(1.0)).level == "ok"
+    assert speed_scale_flag(dyn(0.9)).level == "ok"
+    assert speed_scale_flag(dyn(1.5)).level == "doubtful"
+    assert speed_scale_flag(dyn(1 / 1.5)).level == "doubtful"  # symmetric
+    assert check_dynamics(dyn(3.0)).level == "failed"
+    assert speed_scale_flag(SimpleNamespace(used=np.zeros(5, bool))) is None

@@ -843,6 +843,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         heading_key=dr_key, heading_choice_note=dr_note, velocity=velocity,
         velocity_heldout_rms_mps=v_heldout,
         velocity_choice_note=vchoice.note if vchoice is not None else "",
+        velocity_choice_plausible=vchoice.plausible if vchoice is not None else True,
         mean_speed_mps=_mean_speed(drive), dynamics=dynamics, deadreckon=deadreckon)
     has_gps = drive is not None and drive.has_gps
     return Analysis(

@@ -34,6 +34,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import numpy as np
+
 __all__ = [
     "Level",
     "LEVELS",
@@ -46,6 +48,7 @@ __all__ = [
     "check_heading",
     "check_deadreckon",
     "check_dynamics",
+    "speed_scale_flag",
     "check_calibration",
     "assess",
 ]
@@ -172,6 +175,13 @@ class QualityLimits:
     """... by more than this: failed (0.14 is 7x off)."""
     dynamics_min_correlation: float = 0.5
     """corr(w X', y''_obs) below this: doubtful (the Ruggles drive: 0.90)."""
+    speed_scale_doubtful: float = 0.35
+    """RMS of w X' (yaw rate times the velocity) over RMS of the measured lateral
+    acceleration off 1 by more than this (as a ratio, either way): doubtful. In a turn the
+    lateral acceleration is w v, so the ratio is the velocity's scale seen by the IMU
+    alone (the Ruggles drive: 0.98; the simulated one: 0.85-0.9, its lever arm)."""
+    speed_scale_failed: float = 1.0
+    """... by more than this (half or double): failed."""
     max_lever_arm_m: float = 5.0
     """|x_c| beyond this (a car is ~4.5 m long): doubtful."""
     calibration_max_radius_rel_std: float = 0.15
@@ -191,18 +201,19 @@ def _fmt(x: float, spec: str = ".2f") -> str:
 
 
 def check_velocity(velocity: Any, mean_speed_mps: float, *, heldout_rms_mps: float = float("nan"),
-                   choice_note: str = "", limits: QualityLimits | None = None
-                   ) -> StageQuality:
+                   choice_note: str = "", choice_plausible: bool = True,
+                   limits: QualityLimits | None = None) -> StageQuality:
     """The forward velocity against the GPS speed it came with.
 
     ``velocity`` is a :class:`imunav.velocity.VelocityResult`; ``mean_speed_mps`` the
     drive's moving mean GPS speed; ``heldout_rms_mps`` the RMS on GPS fixes held out of
-    the fit (NaN when not computed); ``choice_note`` how the method was chosen (kept as an
-    'ok' note)."""
+    the fit (NaN when not computed); ``choice_note`` how the method was chosen (a note,
+    'failed' when ``choice_plausible`` is False: no candidate passed)."""
     lim = limits or QualityLimits()
     flags: list[QualityFlag] = []
     if choice_note:
-        flags.append(QualityFlag("velocity_choice", "ok", choice_note))
+        flags.append(QualityFlag("velocity_choice", "ok" if choice_plausible else "failed",
+                                 choice_note))
     rms = float(velocity.score.rms_mps)
     if velocity.score.n == 0 or not math.isfinite(rms):
         flags.append(QualityFlag("velocity_vs_gps", "ok",
@@ -312,10 +323,41 @@ def check_deadreckon(comparison: Any, *, limits: QualityLimits | None = None
     return StageQuality("deadreckon", tuple(flags))
 
 
+def speed_scale_flag(dynamics: Any, *, limits: QualityLimits | None = None
+                     ) -> QualityFlag | None:
+    """The velocity's scale seen by the IMU alone: RMS(w X') / RMS(y''_obs) over the
+    samples the dynamics check used (a :class:`imunav.velocity.DynamicsResult`); None when
+    it used too few. A velocity that matches a GPS whose speed is wrong (or a wrong
+    forward axis) is caught here, where the GPS comparison cannot see it."""
+    lim = limits or QualityLimits()
+    used = np.asarray(getattr(dynamics, "used", np.zeros(0, bool)), bool)
+    if used.sum() < 20:
+        return None
+    wx = np.asarray(dynamics.wx_mps2, float)[used]
+    ay = np.asarray(dynamics.ay_obs_mps2, float)[used]
+    den = float(np.sqrt(np.nanmean(ay * ay)))
+    if not den > 0:
+        return None
+    ratio = float(np.sqrt(np.nanmean(wx * wx))) / den
+    off = _ratio_off(ratio)
+    level: Level = ("failed" if off > lim.speed_scale_failed else
+                    "doubtful" if off > lim.speed_scale_doubtful else "ok")
+    return QualityFlag(
+        "speed_scale", level,
+        f"yaw rate x velocity is {ratio:.2f} times the measured lateral acceleration"
+        + ("" if level == "ok" else ": the velocity's scale is wrong (a GPS speed in the "
+           "wrong unit, or the IMU's forward axis)"),
+        ratio, lim.speed_scale_failed if level == "failed" else lim.speed_scale_doubtful)
+
+
 def check_dynamics(dynamics: Any, *, limits: QualityLimits | None = None) -> StageQuality:
-    """The lab's dynamics check: correlation and a physically possible lever arm."""
+    """The lab's dynamics check: correlation, the velocity's scale it implies
+    (:func:`speed_scale_flag`) and a physically possible lever arm."""
     lim = limits or QualityLimits()
     flags: list[QualityFlag] = []
+    scale = speed_scale_flag(dynamics, limits=lim)
+    if scale is not None:
+        flags.append(scale)
     corr = float(getattr(dynamics, "correlation", float("nan")))
     x_c = float(getattr(dynamics, "x_c_m", float("nan")))
     if math.isfinite(corr):
@@ -357,6 +399,7 @@ def check_calibration(calibration: Any, field_mismatch: str = "", *,
 def assess(*, calibration: Any = None, field_mismatch: str = "", heading: Any = None,
            heading_key: str = "acf", heading_choice_note: str = "", velocity: Any = None,
            velocity_heldout_rms_mps: float = float("nan"), velocity_choice_note: str = "",
+           velocity_choice_plausible: bool = True,
            mean_speed_mps: float = float("nan"), dynamics: Any = None,
            deadreckon: Any = None, extra: Iterable[StageQuality] = (),
            limits: QualityLimits | None = None) -> DriveQuality:
@@ -373,7 +416,8 @@ def assess(*, calibration: Any = None, field_mismatch: str = "", heading: Any = 
     if velocity is not None:
         out.append(check_velocity(velocity, mean_speed_mps,
                                   heldout_rms_mps=velocity_heldout_rms_mps,
-                                  choice_note=velocity_choice_note, limits=lim))
+                                  choice_note=velocity_choice_note,
+                                  choice_plausible=velocity_choice_plausible, limits=lim))
     if dynamics is not None:
         out.append(check_dynamics(dynamics, limits=lim))
     if deadreckon is not None:

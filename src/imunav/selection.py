@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from .model import GpsData, ImuData
-from .quality import QualityLimits, check_velocity
+from .quality import QualityLimits, StageQuality, check_velocity, speed_scale_flag
 
 __all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_folds",
            "heldout_rms_mps",
@@ -173,7 +173,7 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     shares: stops, GPS speed, pitch reference, w^2, computed once).
     """
     from .errors import ImunavError
-    from .velocity import forward_velocity
+    from .velocity import dynamics_check, forward_velocity
 
     if gps is None or len(gps) < 6:
         return VelocityChoice("interp", "none", (), "no GPS to score the candidates: "
@@ -197,6 +197,11 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
                                            "failed", f"cannot run here: {err}"))
             continue
         q = check_velocity(full, mean_speed_mps, heldout_rms_mps=held, limits=limits)
+        # and by the IMU alone: w v against the lateral acceleration (a GPS-fitted velocity
+        # follows a wrong GPS speed; this does not)
+        scale = speed_scale_flag(dynamics_check(imu, full.v_mps), limits=limits)
+        if scale is not None:
+            q = StageQuality("velocity", (*q.flags, scale))
         cands.append(VelocityCandidate(method, pitch, float(full.score.rms_mps), held,
                                        q.level, q.reason))
     scored = [c for c in cands if math.isfinite(c.rms_heldout_mps)]
@@ -211,7 +216,11 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     note = (f"{best.method} with pitch {best.pitch_source} chosen by the lowest RMS on "
             f"GPS fixes held out of the fit ({best.rms_heldout_mps:.2f} m/s; in-sample "
             f"{best.rms_in_sample_mps:.2f} m/s) among {len(scored)} candidates")
-    if rejected:
+    if not good:
+        note = ("NO PLAUSIBLE FORWARD VELOCITY: every candidate is far off the GPS speed "
+                "(the IMU's forward axis, its units or the GPS speed may be wrong); the least "
+                "bad kept: " + note)
+    elif rejected:
         note += "; not chosen as implausible: " + ", ".join(
             f"{c.method}/{c.pitch_source}" + (f" ({c.rms_heldout_mps:.1f} m/s held out)"
                                               if math.isfinite(c.rms_heldout_mps) else "")
