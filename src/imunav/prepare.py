@@ -34,6 +34,7 @@ __all__ = [
     "PitchReference",
     "PreparedDrive",
     "prepare_drive",
+    "with_gps",
     "prepare_recording",
     "yaw_rate_squared",
     "gps_pitch_reference",
@@ -204,10 +205,37 @@ def prepare_drive(imu: ImuData, gps: GpsData | None = None,
     ax, _ = _fill_nan(t, np.asarray(imu.acc_b[:, 0], float))
     imu_test = imu_stop_test(imu, s.stationary)
     stops_imu = detect_stationary(imu, settings=s.stationary, imu_test=imu_test)
+    latency = _latency(imu, gps, ax, s) if gps is not None and len(gps) >= 2 else None
+    drive = PreparedDrive(
+        imu=imu, gps=None, settings=s, t_s=t, dt_s=dt, acc_x_mps2=ax,
+        w2_rps2=yaw_rate_squared(imu, dt), imu_stop_test=imu_test, stops_imu=stops_imu,
+        stops=stops_imu, stop_starts=np.zeros(0, int), stop_ends=np.zeros(0, int))
+    drive = _with_gps(drive, gps, latency)
+    _read_only(drive)
+    return drive
+
+
+def with_gps(drive: PreparedDrive, gps: GpsData | None) -> PreparedDrive:
+    """The same drive with another GPS record (e.g. a subset of its fixes: the velocity's
+    held-out folds): the IMU answers are kept, the GPS ones computed again with the
+    drive's latency (not estimated again)."""
+    latency = None
+    if gps is not None and len(gps) >= 2:
+        latency = (drive.latency, drive.latency_s, drive.latency_source)
+    out = _with_gps(drive, gps, latency)
+    _read_only(out)
+    return out
+
+
+def _with_gps(drive: PreparedDrive, gps: GpsData | None,
+              latency: tuple[GpsLatency | None, float, str] | None) -> PreparedDrive:
+    """``drive`` with the answers that depend on ``gps`` (None or < 2 fixes: none), the
+    latency given as (estimate, s, source)."""
+    s, imu, t = drive.settings, drive.imu, drive.t_s
     extra: dict = {}
     gps_clock = None
-    if gps is not None and len(gps) >= 2:
-        est, lat, source = _latency(imu, gps, ax, s)
+    if latency is not None and gps is not None and len(gps) >= 2:
+        est, lat, source = latency
         gps_clock = gps if lat == 0.0 else replace(
             gps, stamp_s=np.asarray(gps.stamp_s, float) - lat)
         tg = np.asarray(gps_clock.stamp_s, float)
@@ -216,17 +244,16 @@ def prepare_drive(imu: ImuData, gps: GpsData | None = None,
             latency=est, latency_s=lat, latency_source=source, gps_on_imu_clock=gps_clock,
             gps_speed_fix_mps=gps_speed_at(tg, gps_clock, max_gap_s=s.gps_max_gap_s),
             gps_speed_imu_mps=gps_speed_at(t, gps_clock, max_gap_s=s.gps_max_gap_s),
-            pitch_reference=gps_pitch_reference(imu, gps_clock, dt),
+            pitch_reference=gps_pitch_reference(imu, gps_clock, drive.dt_s),
         )
-    stops = detect_stationary(imu, gps=gps_clock, settings=s.stationary, imu_test=imu_test)
+    stops = detect_stationary(imu, gps=gps_clock, settings=s.stationary,
+                              imu_test=drive.imu_stop_test)
     starts, ends = stationary_periods(stops)
-    drive = PreparedDrive(
-        imu=imu, gps=gps if gps_clock is not None else None, settings=s, t_s=t, dt_s=dt,
-        acc_x_mps2=ax, w2_rps2=yaw_rate_squared(imu, dt), imu_stop_test=imu_test,
-        stops_imu=stops_imu, stops=stops,
-        stop_starts=starts, stop_ends=ends, **extra)
-    _read_only(drive)
-    return drive
+    base = dict(gps_vel=None, latency=None, latency_s=0.0, latency_source="no GPS",
+                gps_on_imu_clock=None, gps_speed_fix_mps=np.zeros(0),
+                gps_speed_imu_mps=np.zeros(0), pitch_reference=None)
+    return replace(drive, gps=gps if gps_clock is not None else None, stops=stops,
+                   stop_starts=starts, stop_ends=ends, **{**base, **extra})
 
 
 def prepare_recording(recording: Recording, settings: PrepareSettings | None = None

@@ -37,6 +37,7 @@ from .model import GpsData, ImuData
 from .quality import QualityLimits, StageQuality, check_velocity, speed_scale_flag
 
 __all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_folds",
+           "heldout_training",
            "heldout_rms_mps",
            "choose_velocity", "choose_heading", "TILT_SCORE_CUTOFF_HZ", "gyro_consistency_rad", "tilt_sources"]
 
@@ -129,17 +130,34 @@ def heldout_folds(gps: GpsData, *, max_spacing_s: float = 1.5) -> np.ndarray:
     return np.where(ok, np.cumsum(ok) % 2, -1)
 
 
+def heldout_training(gps: GpsData, drive: Any = None
+                     ) -> tuple[tuple[GpsData, Any], tuple[GpsData, Any]]:
+    """For fold 0 and 1 of :func:`heldout_folds`: (the GPS without that fold's fixes, the
+    prepared drive with that GPS or None), computed once for every candidate (the
+    drive's IMU answers are shared, :func:`imunav.prepare.with_gps`)."""
+    from .prepare import with_gps
+
+    fold = heldout_folds(gps)
+    out = []
+    for k in (0, 1):
+        g = gps.select(np.flatnonzero(fold != k))
+        out.append((g, with_gps(drive, g) if drive is not None else None))
+    return out[0], out[1]
+
+
 def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
-                    drive: Any = None) -> float:
+                    drive: Any = None, folds: Any = None) -> float:
     """RMS of the forward velocity of ``settings`` on GPS fixes held out of its fit, m/s:
     two folds of alternate fixes (:func:`heldout_folds`), each predicted by the fit on the
-    others. ``full`` is
-    the fit with every fix (its lag-corrected GPS speed is the reference). ``drive``: the
-    :class:`imunav.prepare.PreparedDrive` of ``imu`` (its IMU answers, computed once)."""
+    others. ``full`` is the fit with every fix (its lag-corrected GPS speed is the
+    reference). ``drive``: the :class:`imunav.prepare.PreparedDrive` of ``imu`` and
+    ``gps``; ``folds``: :func:`heldout_training` of it (computed here when None)."""
     from .velocity import forward_velocity
 
     lag = float(settings.gps_lag_s or 0.0)
     fold = heldout_folds(gps)
+    if folds is None:
+        folds = heldout_training(gps, drive)
     # the reference: the full fit's GPS speed at its (lag-corrected) fix times
     t_ref = np.asarray(full.gps_stamp_s, float)
     v_ref = np.asarray(full.gps_speed_mps, float)
@@ -148,8 +166,9 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
     for k in (0, 1):
         # 'lab' and 'interp' never fit the GPS speed (GPS only vetoes stops): their fit
         # with every fix is their prediction of any of them (saves two fits each)
+        train_gps, train_drive = folds[k]
         res = full if full.method in ("lab", "interp") else forward_velocity(
-            imu, gps.select(np.flatnonzero(fold != k)), settings, drive=drive)
+            imu, train_gps, settings, drive=train_drive)
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
         if not ok.any():
@@ -158,6 +177,24 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
         sq += float(d @ d)
         n += int(ok.sum())
     return math.sqrt(sq / n) if n else float("nan")
+
+
+def _lateral_check(channels: Any, velocity: Any) -> Any:
+    """What :func:`imunav.quality.speed_scale_flag` reads of a dynamics check (w X',
+    y''_obs, the samples used), for one candidate velocity: the dynamics check's own
+    definitions (:func:`imunav.velocity.dynamics_check`) without its lever-arm fit, which
+    the choice does not need (0.16 s of a one-hour drive per candidate)."""
+    from types import SimpleNamespace
+
+    from ._signals import _fill_nan, _lowpass
+    from .velocity import DynamicsSettings
+
+    ds = DynamicsSettings()
+    t = np.asarray(velocity.stamp_s, float)
+    vl = _lowpass(_fill_nan(t, np.asarray(velocity.v_mps, float))[0], ds.lowpass_hz,
+                  channels.dt_s)
+    return SimpleNamespace(used=vl > ds.min_speed_mps, wx_mps2=channels.yaw_rate_rps * vl,
+                           ay_obs_mps2=channels.acc_y_mps2)
 
 
 def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
@@ -173,12 +210,14 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     shares: stops, GPS speed, pitch reference, w^2, computed once).
     """
     from .errors import ImunavError
-    from .velocity import dynamics_check, forward_velocity
+    from .velocity import DynamicsSettings, dynamics_channels, forward_velocity
 
     if gps is None or len(gps) < 6:
         return VelocityChoice("interp", "none", (), "no GPS to score the candidates: "
                               "'interp' (bias from the stops), pitch none", True)
     base = replace(settings, gps_fit_scale=False)
+    folds = heldout_training(gps, drive)  # the two training GPS sets, once
+    channels = dynamics_channels(imu, DynamicsSettings().lowpass_hz)  # and the IMU's
     cands: list[VelocityCandidate] = []
     for method, pitch in velocity_candidates(imu):
         s = replace(base, method=method, pitch_source=pitch)
@@ -191,7 +230,7 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
                         method, pitch, float("nan"), float("nan"), "failed",
                         f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
                     continue
-                held = heldout_rms_mps(imu, gps, s, full, drive=drive)
+                held = heldout_rms_mps(imu, gps, s, full, drive=drive, folds=folds)
         except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
             cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
                                            "failed", f"cannot run here: {err}"))
@@ -199,7 +238,7 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
         q = check_velocity(full, mean_speed_mps, heldout_rms_mps=held, limits=limits)
         # and by the IMU alone: w v against the lateral acceleration (a GPS-fitted velocity
         # follows a wrong GPS speed; this does not)
-        scale = speed_scale_flag(dynamics_check(imu, full.v_mps), limits=limits)
+        scale = speed_scale_flag(_lateral_check(channels, full), limits=limits)
         if scale is not None:
             q = StageQuality("velocity", (*q.flags, scale))
         cands.append(VelocityCandidate(method, pitch, float(full.score.rms_mps), held,

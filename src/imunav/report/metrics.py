@@ -474,6 +474,9 @@ def summary_lines(a: Any, m: dict) -> list[str]:
                      f"{fmt(h.get('min_speed_mps'), 'g')} m/s):")
         for k, v in rows:
             lines.append(f"  {HEADING_LABELS.get(k, k):44s} {fmt(v['rms_vs_gps_course_deg'], '6.1f')} deg")
+    tilt = next((n for n in h.get("notes") or () if n.startswith("tilt compensation:")), "")
+    if tilt:  # the automatic levelling choice and its scores
+        lines.append(f"  {tilt}")
     elif a.heading is not None:
         lines.append("heading: estimated; not scored (no GPS course)")
     gl = m.get("gps_latency") or {}
