@@ -75,7 +75,7 @@ from .model import ImuData, Recording
 from .noise import ImuNoise, NavigationBudget, datasheet_noise, navigation_budget
 from .prepare import PreparedDrive, PrepareSettings, prepare_recording
 from .quality import DriveQuality, assess
-from .selection import VelocityChoice, choose_velocity, heldout_rms_mps
+from .selection import VelocityChoice, choose_heading, choose_velocity, heldout_rms_mps
 from .units import GAUSS_PER_TESLA
 from .velocity import (
     DynamicsResult,
@@ -160,8 +160,10 @@ class AnalyzeSettings:
     """How late the GPS stamps are on the IMU clock, s; None: estimated once
     (:func:`imunav.gpsvel.estimate_gps_latency`) and the same value used by the heading
     scores, the velocity and the dead reckoning."""
-    deadreckon_heading: Literal["acf", "cf", "gyro", "mag"] = "acf"
-    """Heading the dead reckoning uses (as ``imunav deadreckon --heading``)."""
+    deadreckon_heading: Literal["auto", "acf", "cf", "gyro", "mag"] = "auto"
+    """Heading the dead reckoning uses (as ``imunav deadreckon --heading``); 'auto': the
+    one of acf, cf and mag with the lowest RMS against the GPS course
+    (:func:`imunav.selection.choose_heading`; acf without GPS)."""
     allan: ImuNoise | None = None
     """Measured IMU noise (:class:`imunav.noise.ImuNoise`, e.g. from ``imunav allan``'s
     JSON via :meth:`imunav.allan.AllanAnalysis.imu_noise`), shown next to the datasheet
@@ -875,8 +877,12 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
 
     deadreckon: DeadReckoningResult | None = None
     track: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    dr_key, dr_note = s.deadreckon_heading, ""
+    if dr_key == "auto":  # a heading worse than another is not the one dead-reckoned
+        dr_key, dr_note = choose_heading(heading)
     with stages.run("deadreckon"):
-        deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics, s)
+        deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics,
+                                              replace(s, deadreckon_heading=dr_key))
 
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None
@@ -892,8 +898,10 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
 
     quality = assess(
         calibration=cal, field_mismatch=mismatch, heading=heading,
-        heading_key=s.deadreckon_heading, velocity=velocity, velocity_heldout_rms_mps=v_heldout,
+        heading_key=dr_key, heading_choice_note=dr_note, velocity=velocity,
+        velocity_heldout_rms_mps=v_heldout,
         velocity_choice_note=vchoice.note if vchoice is not None else "",
+        velocity_choice_plausible=vchoice.plausible if vchoice is not None else True,
         mean_speed_mps=_mean_speed(drive), dynamics=dynamics, deadreckon=deadreckon)
     has_gps = drive is not None and drive.has_gps
     return Analysis(
@@ -907,7 +915,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         gps_latency=drive.latency if drive is not None else None,
         gps_latency_s=drive.latency_s if drive is not None else 0.0,
         gps_latency_source=drive.latency_source if has_gps else "no GPS",
-        deadreckon_heading=s.deadreckon_heading if track is not None else "",
+        deadreckon_heading=dr_key if track is not None else "",
         field_mismatch=mismatch, field_radius_ratio=float(ratio),
         quality=quality, velocity_choice=vchoice, velocity_heldout_rms_mps=float(v_heldout),
         mean_speed_mps=_mean_speed(drive), heading_errors=heading_errors,
