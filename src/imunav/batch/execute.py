@@ -182,8 +182,11 @@ def run_one(spec: RunSpec, run_dir: str | Path, options: Sequence[str] = (), *,
     key = input_key(spec, options)
     if not force:
         old = _reuse(out, key)
-        if old is not None:
-            return RunOutcome(**{**asdict(old), "reasons": old.reasons, "reused": True})
+        if old is not None:  # paths as they are now (OUT may have been moved)
+            report = out / "report.html"
+            return RunOutcome(**{**asdict(old), "reasons": old.reasons, "reused": True,
+                                 "out_dir": str(out),
+                                 "report": str(report) if report.is_file() else ""})
     if out.exists():  # OUT/runs/NAME belongs to the batch: nothing of an older run lingers
         shutil.rmtree(out)
     out.mkdir(parents=True)
