@@ -36,7 +36,7 @@ from .quality import QualityLimits, check_velocity
 
 __all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_folds",
            "heldout_rms_mps",
-           "choose_velocity"]
+           "choose_velocity", "TILT_SCORE_CUTOFF_HZ", "gyro_consistency_rad", "tilt_sources"]
 
 
 @dataclass(frozen=True)
@@ -127,11 +127,13 @@ def heldout_folds(gps: GpsData, *, max_spacing_s: float = 1.5) -> np.ndarray:
     return np.where(ok, np.cumsum(ok) % 2, -1)
 
 
-def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> float:
+def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
+                    drive: Any = None) -> float:
     """RMS of the forward velocity of ``settings`` on GPS fixes held out of its fit, m/s:
     two folds of alternate fixes (:func:`heldout_folds`), each predicted by the fit on the
     others. ``full`` is
-    the fit with every fix (its lag-corrected GPS speed is the reference)."""
+    the fit with every fix (its lag-corrected GPS speed is the reference). ``drive``: the
+    :class:`imunav.prepare.PreparedDrive` of ``imu`` (its IMU answers, computed once)."""
     from .velocity import forward_velocity
 
     lag = float(settings.gps_lag_s or 0.0)
@@ -142,7 +144,8 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> flo
     t_fix = np.asarray(gps.stamp_s, float) - lag
     sq, n = 0.0, 0
     for k in (0, 1):
-        res = forward_velocity(imu, gps.select(np.flatnonzero(fold != k)), settings)
+        res = forward_velocity(imu, gps.select(np.flatnonzero(fold != k)), settings,
+                               drive=drive)
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
         if not ok.any():
@@ -154,14 +157,16 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any) -> flo
 
 
 def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
-                    mean_speed_mps: float, limits: QualityLimits | None = None
-                    ) -> VelocityChoice:
+                    mean_speed_mps: float, limits: QualityLimits | None = None,
+                    drive: Any = None) -> VelocityChoice:
     """The method and pitch source for the forward velocity (see the module docstring).
 
     ``settings``: the :class:`imunav.velocity.VelocitySettings` the candidates start from
     (its ``gps_lag_s`` should be set: the latency is then not re-estimated for each fit;
     the lever arm of the settings is used throughout). ``mean_speed_mps``: the drive's
-    moving mean GPS speed, for the plausibility limits.
+    moving mean GPS speed, for the plausibility limits. ``drive``: the
+    :class:`imunav.prepare.PreparedDrive` of ``imu`` and ``gps`` (what every candidate
+    shares: stops, GPS speed, pitch reference, w^2, computed once).
     """
     from .errors import ImunavError
     from .velocity import forward_velocity
@@ -176,13 +181,13 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # the chosen one warns later
-                full = forward_velocity(imu, gps, s)
+                full = forward_velocity(imu, gps, s, drive=drive)
                 if (full.method, full.pitch_source) != (method, pitch):
                     cands.append(VelocityCandidate(
                         method, pitch, float("nan"), float("nan"), "failed",
                         f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
                     continue
-                held = heldout_rms_mps(imu, gps, s, full)
+                held = heldout_rms_mps(imu, gps, s, full, drive=drive)
         except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
             cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
                                            "failed", f"cannot run here: {err}"))
@@ -208,3 +213,72 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
                                               if math.isfinite(c.rms_heldout_mps) else "")
             for c in rejected)
     return VelocityChoice(best.method, best.pitch_source, tuple(cands), note, bool(good))
+
+
+# --------------------------------------------------------------------------- tilt
+
+
+TILT_SCORE_CUTOFF_HZ = 0.003
+"""High-pass cut-off of :func:`gyro_consistency_rad`, Hz: slower than the gyro's bias
+drift is left out, faster (hills, turns: tens of seconds) kept."""
+
+
+def gyro_consistency_rad(stamp_s: np.ndarray, yaw_mag_rad: np.ndarray,
+                         yaw_gyro_rad: np.ndarray, *,
+                         cutoff_hz: float = TILT_SCORE_CUTOFF_HZ) -> float:
+    """RMS of the magnetometer yaw minus the integrated gyro yaw, high-passed at
+    ``cutoff_hz`` (zero-phase, first order), rad: how much the magnetometer heading moves
+    where the gyro says the car did not turn. The gyro is precise over a minute and
+    knows nothing of the field, so an error of the levelling (a tilt taken for a turn on
+    a slope) shows here; its slow drift is filtered out. Needs no GPS.
+
+    On the simulated drives it ranks the tilt sources as their error against the truth
+    does (graded 5 %: 2.52 deg unlevelled, 1.07 with the unit's pitch and roll, 0.84 with
+    the GPS-aided pitch; truth errors 2.57, 1.14, 0.91)."""
+    from .filters import lowpass, unwrap
+    from .units import wrap_rad
+
+    t = np.asarray(stamp_s, float)
+    d = wrap_rad(np.asarray(yaw_mag_rad, float) - np.asarray(yaw_gyro_rad, float))
+    ok = np.isfinite(d) & np.isfinite(t)
+    if ok.sum() < 10:
+        return float("nan")
+    t, d = t[ok], unwrap(d[ok])
+    dt = np.diff(t)
+    fs = 1.0 / float(np.median(dt[dt > 0])) if (dt > 0).any() else 1.0
+    if cutoff_hz >= fs / 2:
+        return float("nan")
+    hp = d - lowpass(d, fs, cutoff_hz, zero_phase=True)
+    return float(np.sqrt(np.mean(hp * hp)))
+
+
+def tilt_sources(imu: ImuData, gps: GpsData | None, *, gps_lag_s: float = 0.0
+                 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Candidate (roll, pitch) series, rad (N,) each, for levelling the magnetometer.
+
+    ``ypr``: the unit's own (when recorded); ``acc``: the accelerometer (the car's own
+    accelerations taken for tilt); ``gps``: the GPS-aided pitch of the velocity stage
+    (:func:`imunav.velocity.pitch_from_imu`, the car's acceleration from the GPS speed
+    taken out), about its median over the drive (a 2-D calibration on level circles
+    already absorbed the constant part: mounting pitch, accelerometer bias), with the
+    unit's roll (the accelerometer's without it). ``gps_lag_s``: the GPS latency, s."""
+    from .calibration import roll_pitch
+    from .errors import ImunavError
+    from .velocity import pitch_from_imu
+
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    ypr = imu.ypr
+    if ypr is not None and np.isfinite(ypr[:, 1:]).mean() > 0.5:
+        out["ypr"] = roll_pitch(imu, source="ypr")
+    out["acc"] = roll_pitch(imu, source="acc")
+    if gps is not None and len(gps) >= 3:
+        g = gps if not gps_lag_s else replace(
+            gps, stamp_s=np.asarray(gps.stamp_s, float) - float(gps_lag_s))
+        try:
+            pitch, src = pitch_from_imu(imu, source="gps", gps=g)
+        except ImunavError:
+            src = ""
+        if src == "gps" and np.isfinite(pitch).any():
+            roll = out["ypr"][0] if "ypr" in out else out["acc"][0]
+            out["gps"] = (roll, pitch - float(np.nanmedian(pitch)))
+    return out
