@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import math
+import statistics
 from collections.abc import Sequence
 from typing import Any
 
@@ -105,8 +106,7 @@ def _strip_svg(values: Sequence[tuple[str, float]], width: int = 260, height: in
         y = 14 + (rank % 4) * 7
         dots.append(f'<circle cx="{px(x):.1f}" cy="{y}" r="3.5" fill="#2b6cb0" '
                     f'fill-opacity="0.75"><title>{html.escape(name)}: {_fmt(x)}</title></circle>')
-    med = sorted(xs)[len(xs) // 2] if len(xs) % 2 else 0.5 * sum(sorted(xs)[len(xs) // 2 - 1:
-                                                                            len(xs) // 2 + 1])
+    med = statistics.median(xs)
     return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
             f'role="img"><line x1="{pad}" y1="44" x2="{width - pad}" y2="44" stroke="#999"/>'
             f'<line x1="{px(med):.1f}" y1="8" x2="{px(med):.1f}" y2="46" stroke="#c05621" '
