@@ -36,6 +36,7 @@ _COMMANDS = (
     "heading",
     "velocity",
     "deadreckon",
+    "fuse",
     "allan",
     "record",
     "emulate",
