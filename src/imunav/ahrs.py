@@ -54,6 +54,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
+from ._jit import B1, F8, F8_1D, F8_2D, I8_1D, kernel
 from .errors import InsufficientDataError
 from .model import ImuData
 
@@ -228,7 +229,7 @@ def _ypr_into(q0, q1, q2, q3, ypr, k):  # pragma: no cover - compiled
     ypr[k, 2] = np.arctan2(2.0 * (q2 * q3 + q0 * q1), 1.0 - 2.0 * (q1 * q1 + q2 * q2))
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8, fastmath=_FASTMATH)
 def _inv_norm(s):  # pragma: no cover - compiled
     """1 / sqrt(s) for a squared norm s: near 1 (every step of a filter) by the series
     1 - d/2 + 3 d^2 / 8 - 5 d^3 / 16 (d = s - 1, error < 1e-13 for |d| < 1e-3), which keeps
@@ -239,7 +240,7 @@ def _inv_norm(s):  # pragma: no cover - compiled
     return 1.0 / np.sqrt(s)
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_2D, F8_1D, fastmath=_FASTMATH)
 def _yaw_kernel(quat, yaw):  # pragma: no cover - compiled
     for k in range(quat.shape[0]):
         q0 = quat[k, 0]
@@ -250,13 +251,13 @@ def _yaw_kernel(quat, yaw):  # pragma: no cover - compiled
         yaw[k] = np.pi if y <= -np.pi else y
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_2D, F8_2D, fastmath=_FASTMATH)
 def _ypr_kernel(quat, ypr):  # pragma: no cover - compiled
     for k in range(quat.shape[0]):
         _ypr_into(quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3], ypr, k)
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_2D, F8_2D, F8_2D, B1, F8_1D, F8, F8, F8, F8_1D, F8_2D, I8_1D, F8, F8, fastmath=_FASTMATH)
 def _madgwick_kernel(
     acc, gyr, mag, use_mag, stamp, dt_const, beta, max_dt, q_init, quat, counts, mn2_lo, mn2_hi
 ):  # pragma: no cover - compiled
@@ -394,7 +395,7 @@ def _madgwick_kernel(
         quat[k, 3] = q2
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(B1, F8_2D, F8_2D, F8_2D, B1, F8_1D, F8, F8, F8, F8, F8_1D, F8_1D, F8_2D, F8_2D, I8_1D, F8, F8, fastmath=_FASTMATH)
 def _mahony_kernel(
     heading_only,
     acc,
@@ -555,7 +556,7 @@ def _mahony_kernel(
         bias[k, 2] = bz_
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_2D, F8_2D, F8_2D, B1, F8_1D, F8, F8, F8, F8, F8_1D, F8_2D, I8_1D, F8, F8, fastmath=_FASTMATH)
 def _complementary_kernel(
     acc,
     gyr,

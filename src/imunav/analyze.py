@@ -40,6 +40,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ._jit import compile_ahead
 from .calibration import EARTH_FIELD_MAX_T, EARTH_FIELD_MIN_T, median_field_t
 from .errors import CalibrationError, ImunavError, StreamNotFoundError
 from .heading import heading_error_vs_course
@@ -680,8 +681,15 @@ def analyze(circles: Recording, driving: Recording,
     few hundred unknowns) or a memory-bound dot product, and OpenBLAS's thread pool spins
     on a busy machine (1M samples: 2.2 CPU s with it, 1.9 without).
     """
-    with _one_blas_thread():
+    with _one_blas_thread(), compile_ahead(KERNEL_MODULES):
         return _analyze(circles, driving, settings, truth=truth, progress=progress)
+
+
+KERNEL_MODULES = ("imunav.gpsvel", "imunav.heading", "imunav.filters", "imunav.ahrs",
+                  "imunav.stationary", "imunav.velocity", "imunav.deadreckon")
+"""The modules whose compiled kernels the analysis calls, in the order it first reaches them:
+a first run (empty numba cache) compiles them on a second core from the last one back
+(:func:`imunav._jit.compile_ahead`) while the stages compile from the first."""
 
 
 def _one_blas_thread():

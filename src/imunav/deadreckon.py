@@ -30,10 +30,10 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from numba import njit
 from scipy.integrate import cumulative_trapezoid
 
 from ._arrays import kernel_array
+from ._jit import B1, B1_1D, F8, F8_1D, F8_2D, I8, I8_1D, kernel
 from ._stats import median as _median
 from .errors import InsufficientDataError
 from .filters import unwrap
@@ -106,7 +106,7 @@ def _track(t, v, psi, lateral, start_e_n=(0.0, 0.0)):
     return tuple(out)
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8, F8, F8_1D, F8_1D, F8_1D, F8_1D, nogil=True)
 def _track_kernel(t, v, psi, lateral, e0, n0, e, nn, sin_psi,
                   cos_psi):  # pragma: no cover - compiled
     """Into (e, nn, sin_psi, cos_psi): ``e0 + cumulative_trapezoid(v sin psi + lat cos
@@ -367,7 +367,7 @@ def _interp_gap(t: np.ndarray, tk: np.ndarray, xk: np.ndarray, max_gap: float) -
     return out
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, F8, F8_1D, nogil=True)
 def _interp_gap_kernel(t, tk, xk, max_gap, out):  # pragma: no cover - compiled
     """:func:`_interp_gap` in one walk over the sorted ``t``, interval by interval of ``tk``.
 
@@ -460,7 +460,7 @@ def _path_length(e: np.ndarray, n: np.ndarray) -> float:
     return float(np.sum(np.hypot(np.diff(e[ok]), np.diff(n[ok]))))
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, F8, F8, F8, F8, F8, B1, F8_1D, F8_1D, F8_1D, I8, F8, F8_1D, F8_1D, F8_1D, nogil=True)
 def _lab_kernel(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i, sp_i, i0,
                 threshold, e_a, n_a, err):  # pragma: no cover - compiled
     """(a) after the track, in one pass.
@@ -708,7 +708,7 @@ def _cumtrapz(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, nogil=True)
 def _cumtrapz_kernel(t, y, out):  # pragma: no cover - compiled
     """Into ``out``: ``cumulative_trapezoid(y, t, initial=0)`` in one pass, bit for bit
     scipy's ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``."""
@@ -835,7 +835,7 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
         )
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, F8_1D, B1_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, F8, F8, B1, F8, F8_1D, F8_2D, F8_1D, B1_1D, F8_1D, F8_1D, nogil=True)
 def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0, off_c,
                  off_s, nh, horizon_lim, zupt_max, clamp, threshold, times, vals, ttt,
                  any_ex, drift, dist_buf):  # pragma: no cover - compiled

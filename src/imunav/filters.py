@@ -17,10 +17,10 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from numba import njit
 from scipy import signal
 
 from ._arrays import kernel_array
+from ._jit import F8, F8_1D, I8, kernel
 from .errors import ImunavError
 
 __all__ = ["FilterKind", "lowpass", "highpass", "weighted_lowpass", "moving_average",
@@ -34,7 +34,7 @@ _PAD = 3
 """Odd padding of the zero-phase first-order filter (``filtfilt``'s ``padlen``)."""
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, F8_1D, F8, F8, F8, F8, nogil=True)
 def _filtfilt1_kernel(x1, x2, b0, b1, a1, zi):  # pragma: no cover (compiled)
     """``signal.filtfilt([b0], [1, a1], x, padtype="odd", padlen=3)`` of ``x1`` and, if not
     empty, of ``x2`` (same length; the two recursions interleaved, so that the second
@@ -96,7 +96,7 @@ def _filtfilt1_kernel(x1, x2, b0, b1, a1, zi):  # pragma: no cover (compiled)
     return y1[_PAD: _PAD + n], y2
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, I8, nogil=True)
 def _moving_average_kernel(x, window):  # pragma: no cover (compiled)
     """:func:`moving_average` in one pass: numpy's sequential running sum ``c`` (kept in a
     ring of the last ``window + 1`` values, not as a second N-array) and the same
@@ -147,7 +147,7 @@ def _moving_average_kernel(x, window):  # pragma: no cover (compiled)
     return out
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(F8_1D, nogil=True, error_model="numpy")
 def _unwrap_kernel(a):  # pragma: no cover (compiled)
     """``np.unwrap(a)`` of a 1-D float64 array bit for bit: numpy's correction of each step
     of at least pi (or NaN), then ``a + cumsum(correction)`` (a sequential sum over exact

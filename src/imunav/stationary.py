@@ -14,9 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from ._arrays import kernel_array
+from ._jit import F8, F8_1D, I8, kernel
 from ._memo import RecordMemo
 from ._stats import median as _median
 from .errors import InsufficientDataError
@@ -79,7 +79,7 @@ def moving_std(x: np.ndarray, window: int) -> np.ndarray:
     return out[:, 0] if one else out
 
 
-@njit(cache=True)
+@kernel(F8_1D, F8, I8, I8)
 def _moving_std_kernel(col: np.ndarray, med: float, half: int, window: int) -> np.ndarray:
     """One column of :func:`moving_std`: the same running sums (in the same order) as the
     array version :func:`_moving_std_reference`, in one pass and without temporaries."""

@@ -7,9 +7,9 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numba import njit
 from scipy.stats import chi2
 
+from .._jit import F8_1D, I8_1D, kernel
 from ..errors import ImunavError, InsufficientDataError
 from ._edf import edf_greenhall, edf_simple
 from ._noise_id import _noise_id_blocks
@@ -114,7 +114,7 @@ def tau_grid(n_samples: int, rate_hz: float, taus: None | str | np.ndarray = Non
     return m[(m >= 1) & (m <= m_max)]
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, I8_1D, nogil=True)
 def _second_difference_sums(theta: np.ndarray, m: np.ndarray) -> np.ndarray:
     """sum_i (theta[i+2m] - 2 theta[i+m] + theta[i])^2 for each m: one fused pass per tau,
     no temporaries (numba)."""

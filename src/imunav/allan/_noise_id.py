@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .._jit import F8_1D, I8, kernel
 
 __all__ = ["noise_id_lag1"]
 
 
-@njit(cache=True, nogil=True)
+@kernel(F8_1D, I8, nogil=True)
 def _noise_id_kernel(z_in: np.ndarray, dmax: int) -> tuple[int, float]:
     """Lag-1 noise identification of block averages (see :func:`noise_id_lag1`), compiled:
     linear detrend, then lag-1 autocorrelation r1, differencing while delta >= 0.25."""

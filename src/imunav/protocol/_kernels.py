@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import B1, F8_1D, F8_2D, I1_1D, I2_1D, I2_2D, I8, I8_1D, I8_2D, U1_1D_RO, U1_2D, kernel
 from ._sentence import _CRC_TABLE
 
 __all__ = [
@@ -97,7 +98,7 @@ def _hexval(c: int) -> int:
     return -1
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8, I8, F8_1D)
 def _parse_number(buf, a, b, pow10):  # pragma: no cover - compiled
     """(ok, value) of buf[a:b] per the grammar of the module docstring."""
     i = a
@@ -150,7 +151,7 @@ def _parse_number(buf, a, b, pow10):  # pragma: no cover - compiled
     return True, -value if neg else value
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8, I8, I8, I8, F8_2D, F8_1D, F8_1D, U1_2D, I8_2D, I8_1D, I8_1D)
 def _fast_line(buf, s, e, li, nfields, out, pow10, scale, tpl_ok, fdig, fsign,
                fdec):  # pragma: no cover - compiled
     """Status of the line ``buf[s:e]`` (already stripped) by the fixed-width template,
@@ -183,7 +184,7 @@ def _fast_line(buf, s, e, li, nfields, out, pow10, scale, tpl_ok, fdig, fsign,
     return ST_OK
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8, I8, I8, U1_1D_RO, I8, B1, F8_2D, I8_1D, F8_1D, F8_1D)
 def _generic_line(buf, s, e, li, header, nfields, allow_none, out, crc_table, pow10,
                   scale):  # pragma: no cover - compiled
     """Status of the line ``buf[s:e]`` (already stripped, not empty); values into
@@ -265,7 +266,7 @@ def _generic_line(buf, s, e, li, header, nfields, allow_none, out, crc_table, po
     return st
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8, I8, I8, U1_1D_RO, I8, B1, F8_2D, I8_1D, F8_1D, F8_1D, U1_2D, I8_2D, I8_1D, I8_1D)
 def _one_line(buf, s, e, li, header, nfields, allow_none, out, crc_table, pow10, scale,
               tpl_ok, fdig, fsign, fdec):  # pragma: no cover - compiled
     while s < e and _is_space(buf[s]):
@@ -283,7 +284,7 @@ def _one_line(buf, s, e, li, header, nfields, allow_none, out, crc_table, pow10,
                          scale)
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8_1D, I8_1D, U1_1D_RO, I8, B1, F8_2D, I1_1D, I8_1D, F8_1D, F8_1D, U1_2D, I8_2D, I8_1D, I8_1D)
 def parse_block(buf, starts, ends, header, nfields, allow_none, out, status, crc_table,
                 pow10, scale, tpl_ok, fdig, fsign, fdec):  # pragma: no cover - compiled
     """Parse every line ``buf[starts[i]:ends[i]]``; values times ``scale`` into
@@ -369,7 +370,7 @@ CHAR_TEXT = -2
 """``chars`` marker of a field that is neither a number, empty, nor a single character."""
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8_1D, I8_1D, B1, F8_2D, I2_2D, I2_1D, I1_1D, I1_1D, F8_1D)
 def nmea_fields(buf, starts, ends, allow_none, vals, chars, nfields, kind, status,
                 pow10):  # pragma: no cover - compiled
     """Checksum and split NMEA sentences: per line the numeric value of each field

@@ -1,0 +1,267 @@
+"""Compiled kernels: one declaration each (argument types + numba options), and a first run
+that compiles the kernels it will need on a second core while the first ones run.
+
+Every batch kernel of imunav is declared with :func:`kernel`: its one specialization
+(``one dtype and layout per kernel``; :func:`imunav._arrays.kernel_array` makes the callers'
+arrays match it) is written next to it, and it is compiled lazily on first use and cached
+on disk by numba (``cache=True``: ``__pycache__`` next to the source, or
+``$NUMBA_CACHE_DIR``). Loading a cached kernel costs milliseconds; compiling one costs
+0.1-1.5 s of CPU, about 16 s for the ~27 kernels of ``imunav demo`` on a 2-core machine,
+nearly all of it numba's own typing and lowering (in Python, under the GIL, so threads
+cannot share it).
+
+:func:`compile_ahead` is the first run's remedy: around a run that will call the kernels
+of some modules, it forks one helper process (POSIX only) that compiles the ones missing
+from the disk cache, starting from the **last** stage of the run, while the run itself
+compiles from the first; both write the same numba cache, so each kernel is compiled once
+and the other process loads it from disk. A per-kernel file lock (``fcntl.flock``) makes
+a process that reaches a kernel the other one is compiling wait for it and load the result,
+instead of compiling it a second time. With a warm cache (every planned kernel found on
+disk) nothing is forked. The helper is stopped when the run ends (what it finished stays
+cached). ``IMUNAV_COMPILE_AHEAD=0`` turns the helper off.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import os
+import shutil
+import signal
+import sys
+import tempfile
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+
+from numba import njit, types
+
+__all__ = [
+    "F8",
+    "I8",
+    "B1",
+    "F8_1D",
+    "F8_2D",
+    "I8_1D",
+    "I8_2D",
+    "I1_1D",
+    "I2_1D",
+    "I2_2D",
+    "B1_1D",
+    "U1_1D",
+    "U1_1D_RO",
+    "U1_2D",
+    "KernelSpec",
+    "kernel",
+    "kernels",
+    "missing_from_cache",
+    "compile_ahead",
+]
+
+# argument types, as numba types the arrays the callers pass (C-contiguous, writable unless
+# _RO: np.frombuffer of bytes is read-only, another numba type)
+F8 = types.float64
+I8 = types.int64
+B1 = types.boolean
+F8_1D = types.Array(types.float64, 1, "C")
+F8_2D = types.Array(types.float64, 2, "C")
+I8_1D = types.Array(types.int64, 1, "C")
+I8_2D = types.Array(types.int64, 2, "C")
+I1_1D = types.Array(types.int8, 1, "C")
+I2_1D = types.Array(types.int16, 1, "C")
+I2_2D = types.Array(types.int16, 2, "C")
+B1_1D = types.Array(types.boolean, 1, "C")
+U1_1D = types.Array(types.uint8, 1, "C")
+U1_1D_RO = types.Array(types.uint8, 1, "C", readonly=True)
+U1_2D = types.Array(types.uint8, 2, "C")
+
+
+@dataclass(frozen=True)
+class KernelSpec:
+    """One declared kernel: its numba dispatcher and the argument types of its one
+    specialization (a tuple of numba types, the key numba's disk cache files it under)."""
+
+    dispatcher: object
+    """the ``numba`` CPU dispatcher (what the module calls)"""
+    argtypes: tuple
+    """numba types of the arguments, in order"""
+    compile: Callable
+    """the dispatcher's own ``compile`` (before :func:`kernel` wrapped it in the lock)"""
+
+    @property
+    def name(self) -> str:
+        """``module.qualname`` of the Python function."""
+        f = self.dispatcher.py_func  # type: ignore[attr-defined]
+        return f"{f.__module__}.{f.__qualname__}"
+
+
+_KERNELS: list[KernelSpec] = []
+"""Every kernel declared so far, in declaration (= import) order: the static table of the
+package's kernels, filled once at import like numba's own registries."""
+
+_LOCK_DIR: list[str] = []
+"""The lock folder of the :func:`compile_ahead` in progress in this process (empty: none)."""
+
+
+def kernel(*argtypes, **options) -> Callable:
+    """Decorator: ``numba.njit(cache=True, **options)`` with the kernel's one signature
+    declared (``argtypes``: numba types, e.g. ``F8_1D, I8``). Compiled lazily on the first
+    call (a call with other types still compiles, as a plain ``njit`` would); registered for
+    :func:`compile_ahead`."""
+
+    def wrap(fn):
+        disp = njit(cache=True, **options)(fn)
+        spec = KernelSpec(disp, tuple(argtypes), disp.compile)
+
+        def compile_locked(sig):
+            # the run's own compile of this kernel waits for the helper if it is compiling
+            # it, then loads it from the disk cache instead of compiling it again
+            if not _LOCK_DIR:
+                return spec.compile(sig)
+            with _flock(_lock_path(_LOCK_DIR[0], spec), block=True):
+                return spec.compile(sig)
+
+        disp.compile = compile_locked  # numba calls self.compile(sig) on every miss
+        _KERNELS.append(spec)
+        return disp
+
+    return wrap
+
+
+def kernels(modules: Sequence[str] | None = None) -> list[KernelSpec]:
+    """The declared kernels of ``modules`` (a name or a package prefix, in the given order;
+    within one, in declaration order), or all of them (``None``). Only kernels of modules
+    already imported are known."""
+    if modules is None:
+        return list(_KERNELS)
+    out: list[KernelSpec] = []
+    for m in modules:
+        out += [k for k in _KERNELS
+                if k not in out and (k.dispatcher.py_func.__module__ == m  # type: ignore[attr-defined]
+                                     or k.dispatcher.py_func.__module__.startswith(m + "."))]  # type: ignore[attr-defined]
+    return out
+
+
+def missing_from_cache(specs: Sequence[KernelSpec]) -> list[KernelSpec]:
+    """The kernels of ``specs`` neither compiled in this process nor in numba's disk cache
+    for their declared signature (reads each kernel's small index file)."""
+    out = []
+    for k in specs:
+        d = k.dispatcher
+        if k.argtypes in d.overloads:  # type: ignore[attr-defined]
+            continue
+        try:
+            cache = d._cache  # type: ignore[attr-defined]
+            key = cache._index_key(k.argtypes, d.targetctx.codegen())  # type: ignore[attr-defined]
+            if key in cache._cache_file._load_index():
+                continue
+        except Exception:  # noqa: BLE001 - a numba without these internals: treat as missing
+            pass
+        out.append(k)
+    return out
+
+
+def _lock_path(folder: str, spec: KernelSpec) -> str:
+    return os.path.join(folder, spec.name + ".lock")
+
+
+@contextlib.contextmanager
+def _flock(path: str, *, block: bool) -> Iterator[bool]:
+    """An exclusive ``flock`` on ``path`` while the block runs; yields False (and holds
+    nothing) when ``block`` is False and another process holds it."""
+    import fcntl
+
+    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def _helper(specs: Sequence[KernelSpec], folder: str) -> None:
+    """The helper process: compile ``specs`` in order into numba's disk cache, skipping a
+    kernel the run holds the lock of (it is compiling it)."""
+    for k in specs:
+        with _flock(_lock_path(folder, k), block=False) as mine:
+            if mine and missing_from_cache([k]):
+                with contextlib.suppress(Exception):  # the run compiles it and reports
+                    k.compile(k.argtypes)
+
+
+def _can_fork() -> bool:
+    if os.environ.get("IMUNAV_COMPILE_AHEAD", "1").strip() in ("0", "no", "false", "off"):
+        return False
+    if not hasattr(os, "fork") or sys.platform == "win32":
+        return False
+    try:
+        import fcntl  # noqa: F401
+    except ImportError:  # pragma: no cover - POSIX has it
+        return False
+    try:
+        ncpu = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - macOS
+        ncpu = os.cpu_count() or 1
+    return ncpu >= 2
+
+
+@contextlib.contextmanager
+def compile_ahead(modules: Sequence[str]) -> Iterator[int]:
+    """Around a run that will call the kernels of ``modules`` (given in the order the run
+    reaches them; imported here if they are not yet): fork a helper that compiles the ones missing from the disk cache, last
+    module first, while the run goes on (see the module docstring). Yields the number of
+    kernels given to the helper (0: none missing, helper off, or already inside one).
+
+    The helper is stopped (SIGTERM) when the block ends; the kernels it finished stay in
+    the cache for the next run."""
+    if _LOCK_DIR or not _can_fork():
+        yield 0
+        return
+    for m in modules:  # the run imports them anyway; their kernels register on import
+        importlib.import_module(m)
+    todo = missing_from_cache(kernels(modules))
+    if len(todo) < 2:  # one kernel: nothing to share
+        yield 0
+        return
+    folder = tempfile.mkdtemp(prefix="imunav-jit-")
+    sys.stdout.flush()
+    sys.stderr.flush()
+    _LOCK_DIR.append(folder)  # the helper's nested compiles lock too
+    try:
+        with warnings.catch_warnings():
+            # Python >= 3.12 warns on forking a process with threads (BLAS's pool here);
+            # the child only compiles with numba and leaves with os._exit
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
+    except OSError:  # no process left to fork: compile in the run, as without a helper
+        _LOCK_DIR.clear()
+        shutil.rmtree(folder, ignore_errors=True)
+        yield 0
+        return
+    if pid == 0:  # pragma: no cover - the helper process (coverage does not follow a fork)
+        code = 0
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            _helper(todo[::-1], folder)
+        except BaseException:  # noqa: BLE001 - never run the parent's code after a fork
+            code = 1
+        os._exit(code)
+    try:
+        yield len(todo)
+    finally:
+        _LOCK_DIR.clear()
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGTERM)
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(pid, 0)
+        shutil.rmtree(folder, ignore_errors=True)

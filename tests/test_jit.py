@@ -1,0 +1,128 @@
+"""imunav._jit: declared kernel signatures and the first run's compile-ahead helper.
+
+The helper's oracle is numba's own bookkeeping: a kernel the helper compiled is a cache
+*hit* in the run (loaded from disk), one the run compiled is a *miss*, and each kernel is
+compiled once in all (one entry in its cache index). Run in fresh processes with their own
+empty NUMBA_CACHE_DIR, so that nothing of this test process' kernels is involved.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from imunav import _jit
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="compile_ahead needs fork")
+
+_TOY = '''
+import numpy as np
+from imunav._jit import F8_1D, I8, kernel
+
+@kernel(F8_1D, I8)
+def k0(x, n):
+    s = 0.0
+    for i in range(min(n, x.shape[0])):
+        s += np.sin(x[i]) * np.cos(x[i])
+    return s
+'''
+
+
+def _toy_modules(folder: Path, count: int) -> list[str]:
+    names = []
+    for i in range(count):
+        name = f"toy_kernels_{i}"
+        # distinct code per module, so that each is its own compile
+        (folder / f"{name}.py").write_text(_TOY.replace("s = 0.0", f"s = {float(i)}"))
+        names.append(name)
+    return names
+
+
+def _run(code: str, cache: Path | None, cwd: Path, **env: str) -> dict:
+    full = {**os.environ, "PYTHONPATH": str(cwd), **env}
+    if cache is not None:
+        full["NUMBA_CACHE_DIR"] = str(cache)
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=cwd, env=full,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+_MAIN = '''
+import importlib, json, sys
+import numpy as np
+from imunav import _jit
+mods = {mods!r}
+with _jit.compile_ahead(mods) as given:
+    x = np.linspace(0.0, 1.0, 50)
+    vals = [importlib.import_module(m).k0(x, 50) for m in mods]
+    specs = _jit.kernels(mods)
+    stats = [(sum(k.dispatcher.stats.cache_hits.values()),
+              sum(k.dispatcher.stats.cache_misses.values())) for k in specs]
+missing = len(_jit.missing_from_cache(specs))
+print(json.dumps(dict(given=given, stats=stats, missing=missing, vals=vals,
+                      sigs=[list(k.dispatcher.overloads) == [k.argtypes] for k in specs])))
+'''
+
+
+def test_helper_and_run_compile_each_kernel_once(tmp_path):
+    mods = _toy_modules(tmp_path, 6)
+    cache = tmp_path / "cache"
+    r = _run(_MAIN.format(mods=mods), cache, tmp_path)
+    assert r["given"] == 6  # all missing: all handed to the helper
+    assert all(h + m == 1 for h, m in r["stats"])  # each loaded or compiled, once
+    assert all(r["sigs"])  # the run's calls matched the declared signature
+    assert r["missing"] == 0  # everything is in the disk cache afterwards
+    index = sorted(cache.rglob("*.nbi"))
+    assert len(index) == 6
+    # a second run: warm, no helper, every kernel a cache hit, the same numbers
+    r2 = _run(_MAIN.format(mods=mods), cache, tmp_path)
+    assert r2["given"] == 0
+    assert r2["stats"] == [[1, 0]] * 6
+    assert r2["vals"] == r["vals"]
+
+
+def test_helper_off_by_environment(tmp_path):
+    mods = _toy_modules(tmp_path, 3)
+    r = _run(_MAIN.format(mods=mods), tmp_path / "cache", tmp_path, IMUNAV_COMPILE_AHEAD="0")
+    assert r["given"] == 0
+    assert r["stats"] == [[0, 1]] * 3  # the run compiled every one itself
+
+
+def test_demo_kernels_are_declared_planned_and_called_as_declared(tmp_path):
+    """Every kernel the analysis calls is in its compile-ahead plan (analyze.KERNEL_MODULES)
+    and was called with exactly its declared signature (else the helper would compile a
+    specialization the run does not use). A short demo in a fresh process."""
+    code = '''
+    import json, tempfile
+    from imunav import _jit
+    from imunav.analyze import KERNEL_MODULES
+    from imunav.cli import main
+    main(["demo", "-o", tempfile.mkdtemp(), "--quiet", "--no-figures", "--no-report",
+          "--duration", "120"])
+    used = [k for k in _jit.kernels() if k.dispatcher.overloads]
+    plan = {k.name for k in _jit.kernels(KERNEL_MODULES)}
+    print(json.dumps(dict(
+        used=[k.name for k in used],
+        unplanned=[k.name for k in used if k.name not in plan],
+        other_sig=[k.name for k in used if list(k.dispatcher.overloads) != [k.argtypes]])))
+    '''
+    r = _run(code, None, tmp_path)  # the package's usual cache: warm after the first run
+    assert len(r["used"]) >= 15
+    assert r["unplanned"] == []
+    assert r["other_sig"] == []
+
+
+def test_kernels_by_module_prefix():
+    import imunav.heading  # noqa: F401 - registers its kernels
+
+    ks = _jit.kernels(["imunav.heading"])
+    assert ks and all(k.name.startswith("imunav.heading.") for k in ks)
+    assert all(isinstance(k.argtypes, tuple) and k.argtypes for k in ks)
+    assert _jit.kernels(["imunav.no_such_module"]) == []
