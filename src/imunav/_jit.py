@@ -18,7 +18,8 @@ and the other process loads it from disk. A per-kernel file lock (``fcntl.flock`
 a process that reaches a kernel the other one is compiling wait for it and load the result,
 instead of compiling it a second time. With a warm cache (every planned kernel found on
 disk) nothing is forked. The helper is stopped when the run ends (what it finished stays
-cached). ``IMUNAV_COMPILE_AHEAD=0`` turns the helper off.
+cached). ``IMUNAV_COMPILE_AHEAD=0`` (or ``IMUNAV_FORK=0``, no forked process at all) turns
+the helper off.
 """
 
 from __future__ import annotations
@@ -28,13 +29,13 @@ import importlib
 import os
 import shutil
 import signal
-import sys
 import tempfile
-import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 from numba import njit, types
+
+from ._parallel import can_fork, fork
 
 __all__ = [
     "F8",
@@ -197,19 +198,13 @@ def _helper(specs: Sequence[KernelSpec], folder: str) -> None:
 
 
 def _can_fork() -> bool:
-    if os.environ.get("IMUNAV_COMPILE_AHEAD", "1").strip() in ("0", "no", "false", "off"):
-        return False
-    if not hasattr(os, "fork") or sys.platform == "win32":
+    if os.environ.get("IMUNAV_COMPILE_AHEAD", "1").strip().lower() in ("0", "no", "false", "off"):
         return False
     try:
         import fcntl  # noqa: F401
     except ImportError:  # pragma: no cover - POSIX has it
         return False
-    try:
-        ncpu = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - macOS
-        ncpu = os.cpu_count() or 1
-    return ncpu >= 2
+    return can_fork()
 
 
 @contextlib.contextmanager
@@ -231,15 +226,9 @@ def compile_ahead(modules: Sequence[str]) -> Iterator[int]:
         yield 0
         return
     folder = tempfile.mkdtemp(prefix="imunav-jit-")
-    sys.stdout.flush()
-    sys.stderr.flush()
     _LOCK_DIR.append(folder)  # the helper's nested compiles lock too
     try:
-        with warnings.catch_warnings():
-            # Python >= 3.12 warns on forking a process with threads (BLAS's pool here);
-            # the child only compiles with numba and leaves with os._exit
-            warnings.simplefilter("ignore", DeprecationWarning)
-            pid = os.fork()
+        pid = fork()
     except OSError:  # no process left to fork: compile in the run, as without a helper
         _LOCK_DIR.clear()
         shutil.rmtree(folder, ignore_errors=True)

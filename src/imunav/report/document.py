@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .._parallel import fork_map
 from .._version import __version__
 from ..units import GAUSS_PER_TESLA
 from . import figures as F
@@ -25,7 +26,7 @@ from .findings import findings
 from .html import FigureBlock, ReportDoc, Section, Table
 from .metrics import HEADING_LABELS, fmt
 
-__all__ = ["build_report", "FIGURE_KEYS"]
+__all__ = ["build_report", "render_figures", "FIGURE_KEYS"]
 
 FIGURE_KEYS = (
     "fig0_mag_xy", "fig1_mag_yaw", "fig2_gyro_yaw", "fig3_cf_panels", "fig4_velocity_imu",
@@ -49,8 +50,9 @@ def _missing(a: Any, *keys: str) -> str | None:
     return None
 
 
-def _fig(key: str, title: str, draw: Callable[[], tuple[Any, str]], missing: str | None,
-         pngs: dict[str, bytes]) -> FigureBlock:
+def _fig(job: tuple[str, str, Callable[[], tuple[Any, str]], str | None]) -> FigureBlock:
+    """One figure drawn and rendered: ``job`` is (key, title, draw, missing reason)."""
+    key, title, draw, missing = job
     if missing:
         return FigureBlock(key, title, "", None, missing)
     try:
@@ -60,8 +62,16 @@ def _fig(key: str, title: str, draw: Callable[[], tuple[Any, str]], missing: str
         return FigureBlock(key, title, "", None,
                            f"the figure could not be drawn ({type(err).__name__}: {err}); "
                            "please report it")
-    pngs[key] = png
     return FigureBlock(key, title, caption, png)
+
+
+def render_figures(jobs: list[tuple[str, str, Callable[[], tuple[Any, str]], str | None]],
+                   *, workers: int | None = None) -> list[FigureBlock]:
+    """The figure blocks of ``jobs`` ((key, title, draw, missing reason) each), drawn in
+    processes forked from this one, one per available CPU (:func:`imunav._parallel.fork_map`:
+    each figure is drawn by the same code on the same values as in one process, so the
+    PNGs are byte for byte the same; ``workers=1``: all here)."""
+    return fork_map(_fig, jobs, workers=workers)
 
 
 # --------------------------------------------------------------------------- figures
@@ -546,12 +556,13 @@ def _stages_table(a: Any) -> Table:
     return Table(("stage", "state", "time (s)", "notes"), rows)
 
 
-def build_report(a: Any, m: dict) -> tuple[ReportDoc, dict[str, bytes]]:
-    """(the report document, {figure key: PNG bytes})."""
+def build_report(a: Any, m: dict, *, workers: int | None = None
+                 ) -> tuple[ReportDoc, dict[str, bytes]]:
+    """(the report document, {figure key: PNG bytes}); the figures are drawn by
+    :func:`render_figures` (``workers`` processes, default one per CPU)."""
     from .series import trajectory_columns
 
     t_start = time.perf_counter()
-    pngs: dict[str, bytes] = {}
     tr = trajectory_columns(a)
     has_gps = a.gps_vel is not None
     no_gps = "the driving run has no GPS stream" if not has_gps else None
@@ -567,31 +578,38 @@ def build_report(a: Any, m: dict) -> tuple[ReportDoc, dict[str, bytes]]:
             return getattr(self._base, k)
 
     av = _A(a)
-    fig0 = _fig("fig0_mag_xy", "(0) Magnetometer X-Y before and after correction",
-                lambda: _fig0(a, m), miss_cal, pngs)
-    fig1 = _fig("fig1_mag_yaw", "(1) Magnetometer yaw before and after calibration (magnetic)",
-                lambda: _fig1(a, m), miss_head, pngs)
-    fig2 = _fig("fig2_gyro_yaw", "(2) Gyro-integrated yaw (magnetic)", lambda: _fig2(a, m),
-                miss_head, pngs)
-    fig3 = _fig("fig3_cf_panels",
-                "(3) Low-pass magnetometer, high-pass gyro, complementary filter, VN-100 yaw "
-                "(magnetic)", lambda: _fig3(a, m), miss_head, pngs)
-    fig8 = _fig("fig8_heading_error", "Heading error against the GPS course (true north)",
-                lambda: _fig8(a, m), miss_head or no_gps, pngs)
-    fig4 = _fig("fig4_velocity_imu",
-                "(4) Forward velocity from the accelerometer, before and after adjustment",
-                lambda: _fig4(a, m), _missing(a, "velocity"), pngs)
-    fig5 = _fig("fig5_velocity_gps", "(5) Forward velocity from GPS", lambda: _fig5(a, m),
-                no_gps, pngs)
-    fig7 = _fig("fig7_dynamics", "w X' against y''_obs (the lab's dynamics check)",
-                lambda: _fig7(a, m), _missing(a, "dynamics"), pngs)
-    fig6 = _fig("fig6_trajectory", "(6) Trajectory from GPS and from the IMU",
-                lambda: _fig6(av, m),
-                None if tr is not None else (_missing(a, "deadreckon") or "no track"), pngs)
-    fig9 = _fig("fig9_error_growth", "Dead-reckoning error growth against the datasheet",
-                lambda: _fig9(a, m),
-                _missing(a, "deadreckon") or (None if a.deadreckon is not None else
-                                              "no GPS to measure the error against"), pngs)
+    ts = _truth_section(m)
+    jobs = [
+        ("fig0_mag_xy", "(0) Magnetometer X-Y before and after correction",
+         lambda: _fig0(a, m), miss_cal),
+        ("fig1_mag_yaw", "(1) Magnetometer yaw before and after calibration (magnetic)",
+         lambda: _fig1(a, m), miss_head),
+        ("fig2_gyro_yaw", "(2) Gyro-integrated yaw (magnetic)", lambda: _fig2(a, m), miss_head),
+        ("fig3_cf_panels",
+         "(3) Low-pass magnetometer, high-pass gyro, complementary filter, VN-100 yaw "
+         "(magnetic)", lambda: _fig3(a, m), miss_head),
+        ("fig8_heading_error", "Heading error against the GPS course (true north)",
+         lambda: _fig8(a, m), miss_head or no_gps),
+        ("fig4_velocity_imu",
+         "(4) Forward velocity from the accelerometer, before and after adjustment",
+         lambda: _fig4(a, m), _missing(a, "velocity")),
+        ("fig5_velocity_gps", "(5) Forward velocity from GPS", lambda: _fig5(a, m), no_gps),
+        ("fig7_dynamics", "w X' against y''_obs (the lab's dynamics check)",
+         lambda: _fig7(a, m), _missing(a, "dynamics")),
+        ("fig6_trajectory", "(6) Trajectory from GPS and from the IMU", lambda: _fig6(av, m),
+         None if tr is not None else (_missing(a, "deadreckon") or "no track")),
+        ("fig9_error_growth", "Dead-reckoning error growth against the datasheet",
+         lambda: _fig9(a, m),
+         _missing(a, "deadreckon") or (None if a.deadreckon is not None else
+                                       "no GPS to measure the error against")),
+    ]
+    if ts is not None:
+        jobs.append(("fig10_truth_errors", "Errors against the simulation truth",
+                     lambda: _fig10(a, m), None))
+    blocks = {b.key: b for b in render_figures(jobs, workers=workers)}
+    pngs = {k: b.png for k, b in blocks.items() if b.png is not None}
+    fig0, fig1, fig2, fig3, fig8, fig4, fig5, fig7, fig6, fig9 = (
+        blocks[j[0]] for j in jobs[:10])
     qa = findings(a, m)
     sec_find = Section("findings", "Findings: the lab's questions answered",
                        tuple(f"**{q}** {ans}" for q, ans in qa))
@@ -609,11 +627,8 @@ def build_report(a: Any, m: dict) -> tuple[ReportDoc, dict[str, bytes]]:
                             (qa[6][1], qa[7][1]), (), (fig6, fig9)))
     sections.append(Section("datasheet", "Navigation without GPS: datasheet against measured",
                             (qa[8][1],)))
-    ts = _truth_section(m)
     if ts is not None:
-        fig10 = _fig("fig10_truth_errors", "Errors against the simulation truth",
-                     lambda: _fig10(a, m), None, pngs)
-        sections.append(replace(ts, figures=(fig10,)))
+        sections.append(replace(ts, figures=(blocks["fig10_truth_errors"],)))
     sections.append(_provenance(a, m))
     sections.append(Section("stages", "Pipeline stages", (
         "What ran, what was skipped and why. A stage that is missing or failed is named here "
