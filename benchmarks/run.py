@@ -42,7 +42,8 @@ from _common import Row, Seconds, best_of, format_table, make_imu_arrays, timed 
 __all__ = ["run_all", "main", "SECTIONS"]
 
 FS = 40.0
-SECTIONS = ("floor", "ahrs", "heading", "import", "parse", "allan", "analyze", "memory")
+SECTIONS = ("floor", "ahrs", "heading", "import", "parse", "allan", "analyze", "coldstart",
+            "memory")
 
 
 def _have(mod: str) -> bool:
@@ -654,6 +655,19 @@ def bench_memory(n: int) -> list[Row]:
     return rows
 
 
+# ----------------------------------------------------------------------------- coldstart
+
+
+def bench_coldstart(quick: bool, repeat: int) -> list[Row]:
+    """``imunav demo`` from an empty numba cache (fresh process) next to a warm one, and the
+    report/files writing time of the demo and of a one-hour drive (bench_coldstart.py;
+    ``quick``: no one-process cold row and no one-hour drive)."""
+    import bench_coldstart as bc
+
+    rows = bc.bench_demo_cold_warm(1 if quick else repeat, serial=not quick)
+    return rows + bc.bench_report(1 if quick else repeat, hour=not quick)
+
+
 # ----------------------------------------------------------------------------- driver
 
 
@@ -680,6 +694,7 @@ def run_all(
         ("parse", lambda: bench_parse(data, quick, repeat)),
         ("allan", lambda: bench_allan(data, repeat)),
         ("analyze", lambda: bench_analyze(n, repeat)),
+        ("coldstart", lambda: bench_coldstart(quick, repeat)),
         ("memory", lambda: bench_memory(n)),
     ]
     for key, fn in steps:

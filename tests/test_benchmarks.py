@@ -58,6 +58,9 @@ def test_every_section_runs_without_failure(rows, bench):
         "analyze: whole analysis, 40 Hz",
         "memory: Madgwick MARG + yaw",
         "memory: process",
+        "demo end to end, EMPTY numba cache",
+        "demo end to end, warm numba cache",
+        "report and files: demo",
     }
     assert expected <= tasks, sorted(expected - tasks)
 

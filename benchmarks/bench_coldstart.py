@@ -1,0 +1,166 @@
+"""First run and report writing: ``imunav demo`` from an empty numba cache against a warm
+one, and the time of writing the report and files (figures serial against forked).
+
+Run: ``.venv/bin/python benchmarks/bench_coldstart.py [--quick] [--repeat K]``.
+
+* cold: ``imunav demo -o DIR`` as a user starts it (the console script, a fresh process)
+  with ``NUMBA_CACHE_DIR`` an empty folder: every kernel the run calls is compiled (the
+  compile-ahead helper on a second core, :mod:`imunav._jit`); ``--serial`` rows add the
+  same with ``IMUNAV_FORK=0`` (one process, as before the helper).
+* warm: the same command again on the now filled cache (best of ``--repeat``).
+* report: ``write_outputs`` (CSV, metrics, figures, the self-contained report) of the
+  demo's analysis and of a one-hour 40 Hz drive's, figures drawn in one process and in
+  one per CPU (:func:`imunav.report.document.render_figures`).
+
+Wall and CPU seconds (the CPU of the command and every process it forked and waited for)
+and the load average: on a shared machine the wall time includes waiting for a core.
+Nothing here asserts a speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import Row, Seconds, format_table, timed  # noqa: E402
+
+__all__ = ["bench_demo_cold_warm", "bench_report", "main"]
+
+
+def _imunav_command() -> list[str]:
+    """The ``imunav`` console script of this interpreter's environment (as users start it),
+    else the same entry point through ``python -c``."""
+    script = Path(sys.executable).with_name("imunav")
+    if script.exists():
+        return [str(script)]
+    return [sys.executable, "-c", "import sys; from imunav.cli import main; sys.exit(main())"]
+
+
+def _run_child(args: list[str], env: dict[str, str]) -> Seconds:
+    """Wall and CPU seconds (user + system of the child and everything it waited for)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    out = subprocess.run(args, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if out.returncode != 0:
+        raise RuntimeError(f"{' '.join(args)} exited {out.returncode}: {out.stderr.strip()[-400:]}")
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return Seconds(wall, cpu)
+
+
+def _load() -> str:
+    if not hasattr(os, "getloadavg"):
+        return "load ?"
+    return f"load {os.getloadavg()[0]:.1f}"
+
+
+def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
+                         extra: tuple[str, ...] = ()) -> list[Row]:
+    """Rows: the demo end to end from an empty numba cache, then warm (best of
+    ``repeat``); with ``serial`` the cold run once more with IMUNAV_FORK=0."""
+    rows: list[Row] = []
+    cmd = _imunav_command()
+    variants = [("", {})] + ([(" (IMUNAV_FORK=0: one process)", {"IMUNAV_FORK": "0"})]
+                             if serial else [])
+    for label, env_extra in variants:
+        cache = tempfile.mkdtemp(prefix="imunav-bench-numba-")
+        out = tempfile.mkdtemp(prefix="imunav-bench-demo-")
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, **env_extra}
+        try:
+            note = _load()
+            cold = _run_child([*cmd, "demo", "-o", str(Path(out) / "cold"), "--quiet", *extra],
+                              env)
+            rows.append(Row("demo end to end, EMPTY numba cache" + label, "imunav demo -o DIR",
+                            1, cold, 1, note=f"cpu {cold.cpu:.1f} s (all processes); fresh process, "
+                            f"compiles every kernel; {note}",
+                            cpu_seconds=cold.cpu))
+            if label:
+                continue
+            warm = []
+            for i in range(max(repeat, 1)):
+                note = _load()
+                warm.append((_run_child([*cmd, "demo", "-o", str(Path(out) / f"w{i}"),
+                                         "--quiet", *extra], env), note))
+            best, note = min(warm, key=lambda w: float(w[0]))
+            rows.append(Row("demo end to end, warm numba cache", "imunav demo -o DIR", 1, best,
+                            1, note=f"cpu {best.cpu:.1f} s; best of {len(warm)}; {note}",
+                            cpu_seconds=best.cpu))
+        finally:
+            shutil.rmtree(cache, ignore_errors=True)
+            shutil.rmtree(out, ignore_errors=True)
+    return rows
+
+
+@contextlib.contextmanager
+def _env(**kv: str) -> Iterator[None]:
+    old = {k: os.environ.get(k) for k in kv}
+    os.environ.update(kv)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def bench_report(repeat: int = 3, *, hour: bool = True) -> list[Row]:
+    """Rows: ``write_outputs`` of the demo's analysis and (``hour``) of a one-hour 40 Hz
+    drive's, figures in one process and in one per CPU (best of ``repeat`` each)."""
+    from bench_analyze import long_drive
+
+    from imunav.analyze import analyze, write_outputs
+    from imunav.sim import simulate
+
+    rows: list[Row] = []
+    circles = simulate("circles", seed=0)
+    cases = [("demo", simulate("driving", seed=0))]
+    if hour:
+        cases.append(("one-hour 40 Hz drive", simulate(long_drive(3600.0), seed=1)))
+    for name, drive in cases:
+        a = analyze(circles.recording, drive.recording, truth=drive.truth)
+        n = len(drive.recording.imu)
+        with tempfile.TemporaryDirectory() as td:
+            write_outputs(a, Path(td) / "warm")  # imports, fonts
+            for k, (label, env) in enumerate((
+                    ("figures in one process", {"IMUNAV_FORK": "0"}),
+                    ("figures in one process per CPU", {"IMUNAV_FORK": "1"}))):
+                with _env(**env):
+                    runs = [timed(lambda a=a, d=Path(td) / f"out{k}_{i}": write_outputs(a, d))
+                            for i in range(max(repeat, 1))]
+                best = min(runs, key=float)
+                rows.append(Row(f"report and files: {name}", f"write_outputs, {label}", n,
+                                best, n, note=f"cpu {best.cpu:.2f} s (this process only); best of "
+                                f"{len(runs)}; {_load()}", cpu_seconds=best.cpu))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="no one-process cold row, no one-hour report, one repeat")
+    ap.add_argument("--repeat", type=int, default=3, help="warm runs (best reported)")
+    args = ap.parse_args(argv)
+    repeat = 1 if args.quick else args.repeat
+    rows = bench_demo_cold_warm(repeat, serial=not args.quick)
+    rows += bench_report(repeat, hour=not args.quick)
+    print(f"{os.cpu_count()} CPUs, {_load()} at the end")
+    print(format_table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
