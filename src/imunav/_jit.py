@@ -16,7 +16,10 @@ from the disk cache, starting from the **last** stage of the run, while the run 
 compiles from the first; both write the same numba cache, so each kernel is compiled once
 and the other process loads it from disk. A per-kernel file lock (``fcntl.flock``) makes
 a process that reaches a kernel the other one is compiling wait for it and load the result,
-instead of compiling it a second time. With a warm cache (every planned kernel found on
+instead of compiling it a second time. A kernel whose caller has a numpy twin (the same
+numbers: ``kernel(..., twin=True)``, :func:`compiled`) is not compiled by the run at all
+while it is missing: the twin runs, and the helper compiles the kernel for the next run
+after the ones the run needs. With a warm cache (every planned kernel found on
 disk) nothing is forked. The helper is stopped when the run ends (what it finished stays
 cached). ``IMUNAV_COMPILE_AHEAD=0`` (or ``IMUNAV_FORK=0``, no forked process at all) turns
 the helper off.
@@ -56,6 +59,7 @@ __all__ = [
     "kernel",
     "kernels",
     "missing_from_cache",
+    "compiled",
     "compile_ahead",
 ]
 
@@ -88,6 +92,9 @@ class KernelSpec:
     """numba types of the arguments, in order"""
     compile: Callable
     """the dispatcher's own ``compile`` (before :func:`kernel` wrapped it in the lock)"""
+    twin: bool = False
+    """the caller has a numpy twin (the same numbers) it takes while the kernel is not
+    compiled yet during a first run (:func:`compiled`); the helper compiles it last"""
 
     @property
     def name(self) -> str:
@@ -104,15 +111,17 @@ _LOCK_DIR: list[str] = []
 """The lock folder of the :func:`compile_ahead` in progress in this process (empty: none)."""
 
 
-def kernel(*argtypes, **options) -> Callable:
+def kernel(*argtypes, twin: bool = False, **options) -> Callable:
     """Decorator: ``numba.njit(cache=True, **options)`` with the kernel's one signature
     declared (``argtypes``: numba types, e.g. ``F8_1D, I8``). Compiled lazily on the first
     call (a call with other types still compiles, as a plain ``njit`` would); registered for
-    :func:`compile_ahead`."""
+    :func:`compile_ahead`. ``twin``: its caller asks :func:`compiled` first and has a numpy
+    path giving the same numbers."""
 
     def wrap(fn):
         disp = njit(cache=True, **options)(fn)
-        spec = KernelSpec(disp, tuple(argtypes), disp.compile)
+        spec = KernelSpec(disp, tuple(argtypes), disp.compile, twin)
+        disp._imunav_kernel = spec  # for compiled(): the dispatcher is what callers hold
 
         def compile_locked(sig):
             # the run's own compile of this kernel waits for the helper if it is compiling
@@ -160,6 +169,24 @@ def missing_from_cache(specs: Sequence[KernelSpec]) -> list[KernelSpec]:
             pass
         out.append(k)
     return out
+
+
+def compiled(dispatcher) -> bool:
+    """Whether a caller with a numpy twin should call the compiled kernel ``dispatcher``.
+
+    False while this process runs inside :func:`compile_ahead` with its helper and the
+    kernel is neither compiled here nor in numba's disk cache: then the twin computes the
+    same numbers at once, instead of the run waiting 0.1-1 s for the compiler (numpy is as
+    fast on a run of minutes; the compiled pass pays on hours), and the helper compiles
+    the kernel for the next run. Always False with ``IMUNAV_KERNELS=numpy`` (every twin;
+    for comparisons), always True outside a first run (the kernel compiles on its first
+    call, as any numba function)."""
+    if os.environ.get("IMUNAV_KERNELS", "").strip().lower() == "numpy":
+        return False
+    if not _LOCK_DIR or dispatcher.overloads:
+        return True
+    spec = getattr(dispatcher, "_imunav_kernel", None)
+    return spec is None or not missing_from_cache([spec])
 
 
 def _lock_path(folder: str, spec: KernelSpec) -> str:
@@ -241,7 +268,9 @@ def compile_ahead(modules: Sequence[str]) -> Iterator[int]:
             os.dup2(devnull, 1)
             os.dup2(devnull, 2)
             signal.signal(signal.SIGINT, signal.SIG_DFL)
-            _helper(todo[::-1], folder)
+            # the kernels the run must compile (no twin) first, last stage first
+            back = todo[::-1]
+            _helper([k for k in back if not k.twin] + [k for k in back if k.twin], folder)
         except BaseException:  # noqa: BLE001 - never run the parent's code after a fork
             code = 1
         os._exit(code)

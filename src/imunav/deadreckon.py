@@ -33,7 +33,7 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from ._arrays import kernel_array
-from ._jit import B1, B1_1D, F8, F8_1D, F8_2D, I8, I8_1D, kernel
+from ._jit import B1, B1_1D, F8, F8_1D, F8_2D, I8, I8_1D, compiled, kernel
 from ._stats import median as _median
 from .errors import InsufficientDataError
 from .filters import unwrap
@@ -362,12 +362,18 @@ def _interp_gap(t: np.ndarray, tk: np.ndarray, xk: np.ndarray, max_gap: float) -
     tk, xk = tk[ok], xk[ok]
     if tk.size < 2:
         return np.full(t.shape, np.nan)
+    if not compiled(_interp_gap_kernel):  # the twin: numpy's interp and searchsorted
+        t = np.asarray(t, float)
+        out = np.interp(t, tk, xk, left=np.nan, right=np.nan)
+        i = np.clip(np.searchsorted(tk, t), 1, tk.shape[0] - 1)
+        out[(tk[i] - tk[i - 1]) > max_gap] = np.nan
+        return out
     out = np.empty(t.shape[0])  # numpy's memory (see the top)
     _interp_gap_kernel(kernel_array(t, float), tk, xk, float(max_gap), out)
     return out
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8, F8_1D, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, F8, F8_1D, twin=True, nogil=True)
 def _interp_gap_kernel(t, tk, xk, max_gap, out):  # pragma: no cover - compiled
     """:func:`_interp_gap` in one walk over the sorted ``t``, interval by interval of ``tk``.
 
@@ -703,12 +709,14 @@ def _causal_bias(t, acc, still, tg, speed_g, starts_t, s: DeadReckonSettings) ->
 
 def _cumtrapz(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``scipy.integrate.cumulative_trapezoid(y, t, initial=0)``, bit for bit."""
+    if not compiled(_cumtrapz_kernel):  # the twin: scipy itself
+        return cumulative_trapezoid(np.asarray(y, float), np.asarray(t, float), initial=0)
     out = np.empty(t.shape[0])  # numpy's memory (see the top)
     _cumtrapz_kernel(kernel_array(t, float), kernel_array(y, float), out)
     return out
 
 
-@kernel(F8_1D, F8_1D, F8_1D, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, twin=True, nogil=True)
 def _cumtrapz_kernel(t, y, out):  # pragma: no cover - compiled
     """Into ``out``: ``cumulative_trapezoid(y, t, initial=0)`` in one pass, bit for bit
     scipy's ``cumsum(d * (y[1:] + y[:-1]) / 2.0)``."""

@@ -20,7 +20,7 @@ import numpy as np
 from scipy import signal
 
 from ._arrays import kernel_array
-from ._jit import F8, F8_1D, I8, kernel
+from ._jit import F8, F8_1D, I8, compiled, kernel
 from .errors import ImunavError
 
 __all__ = ["FilterKind", "lowpass", "highpass", "weighted_lowpass", "moving_average",
@@ -34,7 +34,7 @@ _PAD = 3
 """Odd padding of the zero-phase first-order filter (``filtfilt``'s ``padlen``)."""
 
 
-@kernel(F8_1D, F8_1D, F8, F8, F8, F8, nogil=True)
+@kernel(F8_1D, F8_1D, F8, F8, F8, F8, twin=True, nogil=True)
 def _filtfilt1_kernel(x1, x2, b0, b1, a1, zi):  # pragma: no cover (compiled)
     """``signal.filtfilt([b0], [1, a1], x, padtype="odd", padlen=3)`` of ``x1`` and, if not
     empty, of ``x2`` (same length; the two recursions interleaved, so that the second
@@ -96,7 +96,7 @@ def _filtfilt1_kernel(x1, x2, b0, b1, a1, zi):  # pragma: no cover (compiled)
     return y1[_PAD: _PAD + n], y2
 
 
-@kernel(F8_1D, I8, nogil=True)
+@kernel(F8_1D, I8, twin=True, nogil=True)
 def _moving_average_kernel(x, window):  # pragma: no cover (compiled)
     """:func:`moving_average` in one pass: numpy's sequential running sum ``c`` (kept in a
     ring of the last ``window + 1`` values, not as a second N-array) and the same
@@ -147,7 +147,7 @@ def _moving_average_kernel(x, window):  # pragma: no cover (compiled)
     return out
 
 
-@kernel(F8_1D, nogil=True, error_model="numpy")
+@kernel(F8_1D, twin=True, nogil=True, error_model="numpy")
 def _unwrap_kernel(a):  # pragma: no cover (compiled)
     """``np.unwrap(a)`` of a 1-D float64 array bit for bit: numpy's correction of each step
     of at least pi (or NaN), then ``a + cumsum(correction)`` (a sequential sum over exact
@@ -283,7 +283,7 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     x = np.asarray(x, float)
     if window <= 1 or x.shape[0] == 0:
         return x.copy()
-    if x.ndim != 1:
+    if x.ndim != 1 or not compiled(_moving_average_kernel):  # the twin: the same bits
         return _moving_average_array(x, window)
     return _moving_average_kernel(kernel_array(x), int(window))
 
@@ -304,6 +304,10 @@ def _filtfilt1(x1: np.ndarray, x2: np.ndarray | None, a: float
     b_coef, a_coef = np.array([a]), np.array([1.0, a - 1.0])
     zi = float(signal.lfilter_zi(b_coef, a_coef)[0])
     x1 = kernel_array(x1, dtype=float)
+    if not compiled(_filtfilt1_kernel):  # the twin: scipy's own steps, the same bits
+        def ff(x):
+            return signal.filtfilt(b_coef, a_coef, x, padtype="odd", padlen=_PAD)
+        return ff(x1), (None if x2 is None else ff(kernel_array(x2, dtype=float)))
     x2c = np.empty(0) if x2 is None else kernel_array(x2, dtype=float)
     y1, y2 = _filtfilt1_kernel(x1, x2c, float(b_coef[0]), 0.0, float(a_coef[1]), zi)
     return y1, (None if x2 is None else y2)
@@ -338,6 +342,8 @@ def unwrap(p: np.ndarray, axis: int = -1) -> np.ndarray:
     if a.dtype != np.float64 or a.ndim == 0 or a.shape[axis] < 2:
         return np.unwrap(a, axis=axis)
     if a.ndim == 1:
+        if not compiled(_unwrap_kernel):  # the twin: numpy itself
+            return np.unwrap(a)
         return _unwrap_kernel(kernel_array(a))
     dd = np.diff(a, axis=axis)
     ad = np.abs(dd)

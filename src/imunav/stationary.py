@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._arrays import kernel_array
-from ._jit import F8, F8_1D, I8, kernel
+from ._jit import F8, F8_1D, I8, compiled, kernel
 from ._memo import RecordMemo
 from ._stats import median as _median
 from .errors import InsufficientDataError
@@ -65,6 +65,8 @@ def moving_std(x: np.ndarray, window: int) -> np.ndarray:
     rows of an (N, K) array).
     """
     x = np.asarray(x, float)
+    if not compiled(_moving_std_kernel):  # the twin: the same running sums, as arrays
+        return _moving_std_reference(x, window)
     one = x.ndim == 1
     if one:
         x = x[:, None]
@@ -79,7 +81,7 @@ def moving_std(x: np.ndarray, window: int) -> np.ndarray:
     return out[:, 0] if one else out
 
 
-@kernel(F8_1D, F8, I8, I8)
+@kernel(F8_1D, F8, I8, I8, twin=True)
 def _moving_std_kernel(col: np.ndarray, med: float, half: int, window: int) -> np.ndarray:
     """One column of :func:`moving_std`: the same running sums (in the same order) as the
     array version :func:`_moving_std_reference`, in one pass and without temporaries."""

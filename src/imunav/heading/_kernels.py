@@ -119,7 +119,7 @@ def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled
     return out, sums
 
 
-@kernel(F8_1D, F8, nogil=True, error_model="numpy")
+@kernel(F8_1D, F8, twin=True, nogil=True, error_model="numpy")
 def _max_step_kernel(y, c):  # pragma: no cover (compiled)
     """max |(y[i + 1] + c) - (y[i] + c)|, the steps :func:`imunav.filters.unwrap` tests on
     ``y + c``, without forming it; NaN if a step is NaN or infinite. Four running maxima
@@ -149,7 +149,7 @@ def _max_step_kernel(y, c):  # pragma: no cover (compiled)
     return max(max(m0, m1), max(m2, m3))
 
 
-@kernel(F8_1D, F8_1D, F8, F8, nogil=True, error_model="numpy")
+@kernel(F8_1D, F8_1D, F8, F8, twin=True, nogil=True, error_model="numpy")
 def _trapezoid_kernel(t, r, yaw0, max_gap):  # pragma: no cover (compiled)
     """:func:`gyro_yaw`'s ``yaw0 + [0, cumsum(0.5 (r[1:] + r[:-1]) dt)]`` (``dt`` 0 across a
     gap or backwards) in one pass: the same products and numpy's sequential running sum."""

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._arrays import kernel_array
+from .._jit import compiled
 from ..filters import (
     moving_average,
     unwrap,
@@ -69,6 +70,9 @@ def _max_step(y: np.ndarray, c: float = 0.0) -> float:
     """max |step| of ``y + c`` (NaN if a sample is not finite)."""
     if y.shape[0] < 2:
         return float("nan")
+    if not compiled(_max_step_kernel):  # the twin: the same steps, as an array
+        d = np.abs(np.diff(np.asarray(y, float) + c))
+        return float(d.max()) if np.isfinite(d).all() else float("nan")
     return float(_max_step_kernel(kernel_array(y, dtype=float), float(c)))
 
 

@@ -7,6 +7,7 @@ import warnings
 import numpy as np
 
 from .._arrays import kernel_array
+from .._jit import compiled
 from .._stats import median as _median
 from ..calibration import level_field
 from ..errors import InsufficientDataError
@@ -61,7 +62,8 @@ def gyro_yaw(
         raise InsufficientDataError("gyro yaw: no finite gyro z rate")
     if not ok.all():
         r = np.interp(t, t[ok], r[ok])
-    if t.ndim != 1 or t.shape != r.shape or t.shape[0] < 2:
+    if (t.ndim != 1 or t.shape != r.shape or t.shape[0] < 2
+            or not compiled(_trapezoid_kernel)):  # the twin: the same sums
         dt = np.diff(t)
         dt = np.where((dt > max_gap_s) | (dt < 0), 0.0, dt)
         inc = 0.5 * (r[1:] + r[:-1]) * dt
