@@ -96,7 +96,11 @@ def new_figure(nrows: int = 1, ncols: int = 1, *, width_in: float = 9.0,
                         bottom=0.55 / height_in, top=1.0 - 0.32 / height_in,
                         wspace=0.75 * ncols / max(width_in, 1.0) + 0.05,
                         hspace=0.85 / max(row_h - 0.85, 0.5))
-    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=squeeze)
+    # titles at y = 1 (plus their pad): where matplotlib's automatic placement puts them
+    # when nothing is drawn above the axes (no top ticks or labels here), without measuring
+    # every tick label of every axes at each draw to find that out (a fifth of the drawing)
+    with matplotlib.rc_context({"axes.titley": 1.0}):
+        axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=squeeze)
     return fig, axes
 
 
