@@ -10,9 +10,10 @@ from dataclasses import replace
 
 from ..io.options import allowed_values
 from ._common import add_import_args, import_options
+from ._heading import add_tilt_arg, tilt_setting
 from ._options import BadOption, check_options, number_in
 
-__all__ = ["register", "run", "add_analysis_args", "settings_from_args", "number_in",
+__all__ = ["register", "run", "execute", "add_analysis_args", "settings_from_args", "number_in",
            "check_options", "BadOption"]
 
 
@@ -43,6 +44,15 @@ def add_analysis_args(p: argparse.ArgumentParser) -> None:
                    type=number_in(-5.0, 5.0, auto=True, flag="--gps-lag", what="the GPS latency", unit="s"),
                    help="seconds the GPS stamps are late (default auto: estimated once and "
                         "used for the heading scores, the velocity and the dead reckoning)")
+    g.add_argument("--velocity-method", choices=["auto", "lab", "interp", "gps_ls"],
+                   default="auto",
+                   help="forward-velocity bias removal (default auto: with --pitch auto, "
+                        "the method and pitch with the lowest RMS on held-out GPS fixes among "
+                        "the plausible ones)")
+    g.add_argument("--pitch", choices=["auto", "none", "ypr", "acc", "gps"], default="auto",
+                   help="pitch for the velocity's gravity leak (default auto: see "
+                        "--velocity-method)")
+    add_tilt_arg(g)
     g.add_argument("--dr-heading", choices=["acf", "cf", "gyro", "mag"], default="acf",
                    help="heading of the dead reckoning (default acf, as imunav deadreckon)")
     g.add_argument("--allan", default=None, metavar="ALLAN_JSON",
@@ -70,10 +80,17 @@ def settings_from_args(args: argparse.Namespace):
                         run_ahrs=not args.no_ahrs, swap_check=not args.no_swap_check,
                         gps_latency_s=None if args.gps_lag == "auto" else float(args.gps_lag),
                         deadreckon_heading=args.dr_heading)
-    if args.cutoff is not None:
-        from ..heading import HeadingSettings
+    from ..heading import HeadingSettings
 
-        s = replace(s, heading=HeadingSettings(cutoff_hz=args.cutoff))
+    hs = HeadingSettings(tilt_compensate=tilt_setting(args.tilt_compensate))
+    if args.cutoff is not None:
+        hs = replace(hs, cutoff_hz=args.cutoff)
+    s = replace(s, heading=hs)
+    if args.velocity_method != "auto" or args.pitch != "auto":
+        from ..velocity import VelocitySettings
+
+        s = replace(s, velocity=VelocitySettings(method=args.velocity_method,
+                                                 pitch_source=args.pitch))
     if args.allan is not None:
         s = replace(s, allan=load_allan_noise(args.allan), allan_source=str(args.allan))
     return s
@@ -125,17 +142,18 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    t_start = time.perf_counter()
-    from ..analyze import analyze, load_runs, summary_text, write_outputs
-    from ._progress import StageProgress
+def execute(args: argparse.Namespace, prog=None):
+    """Import, analyse and write exactly as ``imunav analyze`` does with these parsed
+    arguments; returns (:class:`~imunav.analyze.Analysis`, :class:`~imunav.analyze.OutputFiles`).
+    ``imunav batch`` runs each manifest entry through this, so a batch run is this command."""
+    from ..analyze import analyze, load_runs, write_outputs
 
     settings = settings_from_args(args)
     opts = import_options(args)
     copts = replace(opts, mag_units=args.circles_mag_units) if args.circles_mag_units else None
     dopts = replace(opts, mag_units=args.driving_mag_units) if args.driving_mag_units else None
-    prog = StageProgress.from_args(args)
-    prog.note("importing the two runs")
+    if prog is not None:
+        prog.note("importing the two runs")
     t_imp = time.perf_counter()
     circles, driving = load_runs(args.circles, args.driving, opts, circles_options=copts,
                                  driving_options=dopts)
@@ -143,6 +161,16 @@ def run(args: argparse.Namespace) -> int:
     a = replace(analyze(circles, driving, settings, progress=prog), import_seconds=t_imp)
     files = write_outputs(a, args.out, figures=not args.no_figures,
                           report=not args.no_report, progress=prog)
+    return a, files
+
+
+def run(args: argparse.Namespace) -> int:
+    t_start = time.perf_counter()
+    from ..analyze import summary_text
+    from ._progress import StageProgress
+
+    prog = StageProgress.from_args(args)
+    a, files = execute(args, prog)
     prog.done("analysis written")
     if not args.quiet:
         print(summary_text(a, files, wall_s=time.perf_counter() - t_start), file=sys.stdout)
