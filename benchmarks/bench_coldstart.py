@@ -3,7 +3,7 @@ one, and the time of writing the report and files (figures serial against forked
 
 Run: ``.venv/bin/python benchmarks/bench_coldstart.py [--quick] [--repeat K]``.
 
-* cold: ``imunav demo -o DIR`` as a user starts it (the console script, a fresh process)
+* cold: ``imunav demo -o DIR`` as a user starts it (its entry point in a fresh process)
   with ``NUMBA_CACHE_DIR`` an empty folder: every kernel the run calls is compiled (the
   compile-ahead helper on a second core, :mod:`imunav._jit`); ``--serial`` rows add the
   same with ``IMUNAV_FORK=0`` (one process, as before the helper).
@@ -12,8 +12,10 @@ Run: ``.venv/bin/python benchmarks/bench_coldstart.py [--quick] [--repeat K]``.
   demo's analysis and of a one-hour 40 Hz drive's, figures drawn in one process and in
   one per CPU (:func:`imunav.report.document.render_figures`).
 
-Wall and CPU seconds (the CPU of the command and every process it forked and waited for)
-and the load average: on a shared machine the wall time includes waiting for a core.
+Wall and CPU seconds (the CPU of the command and every process it forked and waited for,
+and apart: the run's own, its critical path, and the forked processes') and the load
+average: on a shared machine the wall time includes waiting for a core, so the CPU
+seconds are the figures to compare (the warm row is the run of least CPU).
 Nothing here asserts a speed.
 """
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import resource
 import shutil
@@ -38,26 +41,36 @@ from _common import Row, Seconds, format_table, timed  # noqa: E402
 __all__ = ["bench_demo_cold_warm", "bench_report", "main"]
 
 
-def _imunav_command() -> list[str]:
-    """The ``imunav`` console script of this interpreter's environment (as users start it),
-    else the same entry point through ``python -c``."""
-    script = Path(sys.executable).with_name("imunav")
-    if script.exists():
-        return [str(script)]
-    return [sys.executable, "-c", "import sys; from imunav.cli import main; sys.exit(main())"]
+_WRAPPER = (
+    "import json, resource, sys\n"
+    "from imunav.cli import main\n"
+    "rc = main(sys.argv[1:])\n"
+    "me = resource.getrusage(resource.RUSAGE_SELF)\n"
+    "kids = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
+    "print(json.dumps(dict(main=me.ru_utime + me.ru_stime,\n"
+    "                      forked=kids.ru_utime + kids.ru_stime)), file=sys.stderr)\n"
+    "sys.exit(rc)\n"
+)
+"""``imunav``'s entry point (what the console script calls) in a fresh interpreter, which
+reports its own CPU seconds and those of the processes it forked (the compile-ahead
+helper, the figure processes) apart: the run's own CPU is its critical path."""
 
 
-def _run_child(args: list[str], env: dict[str, str]) -> Seconds:
-    """Wall and CPU seconds (user + system of the child and everything it waited for)."""
+def _run_child(args: list[str], env: dict[str, str]) -> tuple[Seconds, float, float]:
+    """(wall and total CPU seconds, the main process' CPU s, its forked processes' CPU s)
+    of ``imunav ARGS`` in a fresh process."""
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    out = subprocess.run(args, env=env, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", _WRAPPER, *args], env=env,
+                         capture_output=True, text=True)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if out.returncode != 0:
-        raise RuntimeError(f"{' '.join(args)} exited {out.returncode}: {out.stderr.strip()[-400:]}")
+        raise RuntimeError(f"imunav {' '.join(args)} exited {out.returncode}: "
+                           f"{out.stderr.strip()[-400:]}")
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    return Seconds(wall, cpu)
+    own = json.loads(out.stderr.strip().splitlines()[-1])
+    return Seconds(wall, cpu), float(own["main"]), float(own["forked"])
 
 
 def _load() -> str:
@@ -71,7 +84,6 @@ def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
     """Rows: the demo end to end from an empty numba cache, then warm (best of
     ``repeat``); with ``serial`` the cold run once more with IMUNAV_FORK=0."""
     rows: list[Row] = []
-    cmd = _imunav_command()
     variants = [("", {})] + ([(" (IMUNAV_FORK=0: one process)", {"IMUNAV_FORK": "0"})]
                              if serial else [])
     for label, env_extra in variants:
@@ -80,22 +92,22 @@ def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, **env_extra}
         try:
             note = _load()
-            cold = _run_child([*cmd, "demo", "-o", str(Path(out) / "cold"), "--quiet", *extra],
-                              env)
+            cold, own, forked = _run_child(["demo", "-o", str(Path(out) / "cold"), "--quiet",
+                                            *extra], env)
             rows.append(Row("demo end to end, EMPTY numba cache" + label, "imunav demo -o DIR",
-                            1, cold, 1, note=f"cpu {cold.cpu:.1f} s (all processes); fresh process, "
-                            f"compiles every kernel; {note}",
-                            cpu_seconds=cold.cpu))
+                            1, cold, 1, note=f"cpu {cold.cpu:.1f} s: run {own:.1f} + forked "
+                            f"{forked:.1f}; fresh process; {note}", cpu_seconds=cold.cpu))
             if label:
                 continue
             warm = []
             for i in range(max(repeat, 1)):
                 note = _load()
-                warm.append((_run_child([*cmd, "demo", "-o", str(Path(out) / f"w{i}"),
-                                         "--quiet", *extra], env), note))
-            best, note = min(warm, key=lambda w: float(w[0]))
+                warm.append((*_run_child(["demo", "-o", str(Path(out) / f"w{i}"), "--quiet",
+                                          *extra], env), note))
+            best, own, forked, note = min(warm, key=lambda w: float(w[0].cpu))
             rows.append(Row("demo end to end, warm numba cache", "imunav demo -o DIR", 1, best,
-                            1, note=f"cpu {best.cpu:.1f} s; best of {len(warm)}; {note}",
+                            1, note=f"cpu {best.cpu:.1f} s: run {own:.1f} + forked "
+                            f"{forked:.1f}; least cpu of {len(warm)}; {note}",
                             cpu_seconds=best.cpu))
         finally:
             shutil.rmtree(cache, ignore_errors=True)
@@ -138,13 +150,18 @@ def bench_report(repeat: int = 3, *, hour: bool = True) -> list[Row]:
             for k, (label, env) in enumerate((
                     ("figures in one process", {"IMUNAV_FORK": "0"}),
                     ("figures in one process per CPU", {"IMUNAV_FORK": "1"}))):
+                runs = []
                 with _env(**env):
-                    runs = [timed(lambda a=a, d=Path(td) / f"out{k}_{i}": write_outputs(a, d))
-                            for i in range(max(repeat, 1))]
-                best = min(runs, key=float)
+                    for i in range(max(repeat, 1)):
+                        k0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                        sec = timed(lambda a=a, d=Path(td) / f"out{k}_{i}": write_outputs(a, d))
+                        k1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                        runs.append((sec, (k1.ru_utime - k0.ru_utime) + (k1.ru_stime - k0.ru_stime)))
+                best, kids = min(runs, key=lambda r: float(r[0]))
                 rows.append(Row(f"report and files: {name}", f"write_outputs, {label}", n,
-                                best, n, note=f"cpu {best.cpu:.2f} s (this process only); best of "
-                                f"{len(runs)}; {_load()}", cpu_seconds=best.cpu))
+                                best, n, note=f"cpu: this process {best.cpu:.2f} s + forked "
+                                f"{kids:.2f} s; best of {len(runs)}; {_load()}",
+                                cpu_seconds=best.cpu))
     return rows
 
 

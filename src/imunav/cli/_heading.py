@@ -79,7 +79,11 @@ def run(args: argparse.Namespace) -> int:
     check_units(rec, imu, ", ".join(str(p) for p in args.paths))
     if rec.gps is None:
         warn("no GPS stream: the estimates are not scored (pass the GPS file too)")
-    res = estimate_headings(imu, rec.gps, cal, settings)
+    from .._jit import compile_ahead
+
+    # a first run compiles the heading's kernels on a second core meanwhile (imunav._jit)
+    with compile_ahead(("imunav.gpsvel", "imunav.heading", "imunav.filters")):
+        res = estimate_headings(imu, rec.gps, cal, settings)
     n = res.stamp_s.shape[0]
     nan = np.full(n, np.nan)
     d = np.degrees
