@@ -50,6 +50,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import sim
+from ._jit import compile_ahead
 from .ahrs import madgwick, mahony
 from .calibration import (
     EARTH_FIELD_MAX_T,
@@ -812,9 +813,16 @@ def analyze(circles: Recording, driving: Recording,
     few hundred unknowns) or a memory-bound dot product, and OpenBLAS's thread pool spins
     on a busy machine (1M samples: 2.2 CPU s with it, 1.9 without).
     """
-    with threadpool_limits(limits=1, user_api="blas"):
+    with threadpool_limits(limits=1, user_api="blas"), compile_ahead(KERNEL_MODULES):
         return _analyze(circles, driving, settings or AnalyzeSettings(), truth=truth,
                         progress=progress)
+
+
+KERNEL_MODULES = ("imunav.gpsvel", "imunav.heading", "imunav.filters", "imunav.ahrs",
+                  "imunav.stationary", "imunav.velocity", "imunav.deadreckon")
+"""The modules whose compiled kernels the analysis calls, in the order it first reaches them:
+a first run (empty numba cache) compiles them on a second core from the last one back
+(:func:`imunav._jit.compile_ahead`) while the stages compile from the first."""
 
 
 def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
