@@ -43,8 +43,7 @@ __all__ = ["run_all", "main", "SECTIONS"]
 
 FS = 40.0
 SECTIONS = ("floor", "ahrs", "heading", "import", "parse", "allan", "analyze", "commands",
-            "coldstart",
-            "memory")
+            "coldstart", "memory")
 
 
 def _have(mod: str) -> bool:
