@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_import_args, import_options, warn
+from ._common import add_common_args, import_options, set_result, warn
 
 __all__ = ["register", "run"]
 
@@ -38,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("--no-adaptive", action="store_true",
                    help="do not gate disturbed magnetometer samples")
     add_tilt_arg(p)
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -79,7 +79,11 @@ def run(args: argparse.Namespace) -> int:
     check_units(rec, imu, ", ".join(str(p) for p in args.paths))
     if rec.gps is None:
         warn("no GPS stream: the estimates are not scored (pass the GPS file too)")
-    res = estimate_headings(imu, rec.gps, cal, settings)
+    from .._jit import compile_ahead
+
+    # a first run compiles the heading's kernels on a second core meanwhile (imunav._jit)
+    with compile_ahead(("imunav.gpsvel", "imunav.heading", "imunav.filters")):
+        res = estimate_headings(imu, rec.gps, cal, settings)
     n = res.stamp_s.shape[0]
     nan = np.full(n, np.nan)
     d = np.degrees
@@ -107,6 +111,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {'estimate':<22} {'RMS deg':>8} {'mean deg':>9} {'n':>5}  scored on")
         for name, sc in res.scores.items():
             print(f"  {name:<22} {sc.rms_deg:8.2f} {sc.mean_deg:9.2f} {sc.n:5d}  {sc.note}")
+    set_result(args, {
+        "file": str(args.output), "samples": n, "cutoff_hz": res.cutoff_hz,
+        "declination_deg": float(d(res.declination_rad)),
+        "declination_source": res.declination_source, "notes": list(res.notes),
+        "scores_vs_gps_course": {name: {"rms_deg": sc.rms_deg, "mean_deg": sc.mean_deg,
+                                        "std_deg": sc.std_deg, "p95_deg": sc.p95_deg,
+                                        "n": sc.n, "note": sc.note}
+                                 for name, sc in res.scores.items()}})
     return 0
 
 
