@@ -61,7 +61,7 @@ def test_demo_writes_every_output(demo):
                  "velocity.csv", "gps.csv", "trajectory.csv"):
         assert (demo / name).is_file(), name
     figs = sorted(p.name for p in (demo / "figures").glob("*.png"))
-    assert len(figs) == 11  # the ten of the lab + errors against the truth
+    assert len(figs) == 12  # the ten of the lab + errors against the truth + fusion
     for p in (demo / "figures").glob("*.png"):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     m = json.loads((demo / "metrics.json").read_text())
@@ -138,7 +138,7 @@ def test_report_numbers_come_from_metrics(demo):
     html = (demo / "report.html").read_text()
     m = json.loads((demo / "metrics.json").read_text())
     assert "http://" not in html and "https://" not in html and "<script" not in html
-    assert html.count('src="data:image/png;base64,') == 11
+    assert html.count('src="data:image/png;base64,') == 12
     hi = "[" + ", ".join(f"{v:+.3f}" for v in m["calibration"]["hard_iron_gauss"]) + "]"
     assert hi in html
     assert f"{m['heading']['cf']['rms_vs_gps_course_deg']:.1f} deg" in html
@@ -166,7 +166,7 @@ def test_summary_and_progress(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "heading vs GPS course" in cap.out and "metrics:" in cap.out
     assert len(cap.out.splitlines()) < 40  # one screen
-    assert "[1/11]" in cap.err and "[11/11]" in cap.err and "written" in cap.err
+    assert "[1/12]" in cap.err and "[12/12]" in cap.err and "written" in cap.err
     assert not (tmp_path / "o" / "figures").exists()
     assert not (tmp_path / "o" / "report.html").exists()
     assert (tmp_path / "o" / "metrics.json").exists()
@@ -663,3 +663,22 @@ def test_allan_budget_next_to_the_datasheet(tmp_path, capsys):
     rc = main(["demo", "-o", str(out), "--allan", str(out / "metrics.json")])
     err = capsys.readouterr().err
     assert rc == 2 and "--allan" in err and len(err.strip().splitlines()) == 1
+
+
+def test_demo_metrics_have_the_fusion(tmp_path):
+    """metrics.json fusion.*: position RMS vs GPS, heading RMS vs the GPS course, outage
+    medians per duration next to the IMU alone, checked against the simulation truth."""
+    from imunav.analyze import run_demo
+
+    a, _ = run_demo(tmp_path / "demo")
+    m = json.loads((tmp_path / "demo" / "metrics.json").read_text())
+    f = m["fusion"]
+    assert m["stages"]["fusion"]["state"] == "ok"
+    assert f["position_rms_vs_gps_m"] < 3.0
+    assert f["heading_rms_vs_gps_course_deg"] < 2.0
+    assert f["position_rms_vs_truth_m"] < 3.0
+    assert set(f["outage_median_m"]) == {"10", "30", "60"}
+    assert f["outage_median_m"]["60"] < f["outage_imu_only_median_m"]["60"]
+    assert f["quality"] == "ok"
+    html = (tmp_path / "demo" / "report.html").read_text()
+    assert "GPS/INS fusion and the outage test" in html

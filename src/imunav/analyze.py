@@ -126,6 +126,7 @@ STAGES = (
     ("velocity", "forward velocity"),
     ("dynamics", "dynamics check (w X' vs y''_obs)"),
     ("deadreckon", "dead reckoning vs GPS"),
+    ("fusion", "GPS/INS fusion and outage test"),
     ("noise", "VN-100 datasheet navigation budget"),
     ("truth", "comparison with the simulation truth"),
 )
@@ -171,6 +172,11 @@ class AnalyzeSettings:
     budget; None: the datasheet only."""
     allan_source: str = ""
     """Where the measured noise came from (file name), for the report."""
+    run_fusion: bool = True
+    """Also run the GPS/INS filter and smoother (:func:`imunav.fusion.fuse`, default
+    settings, this analysis's GPS latency and measured noise) and its outage test."""
+    fusion_outages_s: tuple[float, ...] = (10.0, 30.0, 60.0)
+    """Outage durations of the fusion's outage test, s."""
     max_field_mismatch: float = 0.30
     """Largest relative difference of the calibrated horizontal field radius between the
     driving run and the circles run (the larger over the smaller, minus 1) before the
@@ -293,6 +299,12 @@ class Analysis:
     heading_errors: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     """Estimate -> (GPS stamps UNIX s, error deg) against the GPS course
     (:func:`heading_errors_vs_course`), for the report's heading-error figure."""
+    fusion: Any = None
+    """:class:`imunav.fusion.FusionResult` of the driving run (None: not run or failed)."""
+    fusion_outages: Any = None
+    """:class:`imunav.fusion.OutageResult` of its outage test."""
+    fusion_summary: dict = field(default_factory=dict)
+    """:func:`imunav.fusion.summary.fusion_summary` of it (``metrics.json`` ``fusion``)."""
     seconds: float = 0.0
     """Wall time of :func:`analyze`, s."""
     import_seconds: float = float("nan")
@@ -733,6 +745,20 @@ def _stage_deadreckon(drive: PreparedDrive | None, heading: HeadingResult | None
     return cmp, (cmp.stamp_s, cmp.e_m, cmp.n_m)
 
 
+def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive | None):
+    """(FusionResult, OutageResult, summary dict) of the driving run."""
+    if drive is None or not drive.has_gps:
+        raise StageSkipped("no GPS in the driving run")
+    if not s.run_fusion:
+        raise StageSkipped("not asked for")
+    from .fusion import FusionSettings, evaluate_outages, fuse
+    from .fusion.summary import fusion_summary
+
+    res = fuse(driving, FusionSettings(noise=s.allan, latency_s=drive.latency_s))
+    out = evaluate_outages(res, tuple(s.fusion_outages_s))
+    return res, out, fusion_summary(res, driving.require_gps(), out)
+
+
 def _stage_noise(velocity: VelocityResult | None, gps_vel: GpsVelocity | None,
                  measured: ImuNoise | None = None
                  ) -> tuple[NavigationBudget, NavigationBudget | None]:
@@ -892,6 +918,11 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics,
                                               replace(s, deadreckon_heading=dr_key))
 
+    fusion = fusion_out = None
+    fusion_sum: dict = {}
+    with stages.run("fusion"):
+        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive)
+
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None
     with stages.run("noise"):
@@ -927,6 +958,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         field_mismatch=mismatch, field_radius_ratio=float(ratio),
         quality=quality, velocity_choice=vchoice, velocity_heldout_rms_mps=float(v_heldout),
         mean_speed_mps=_mean_speed(drive), heading_errors=heading_errors,
+        fusion=fusion, fusion_outages=fusion_out, fusion_summary=fusion_sum,
         seconds=time.perf_counter() - t_start,
     )
 

@@ -31,7 +31,7 @@ __all__ = ["build_report", "render_figures", "FIGURE_KEYS"]
 FIGURE_KEYS = (
     "fig0_mag_xy", "fig1_mag_yaw", "fig2_gyro_yaw", "fig3_cf_panels", "fig4_velocity_imu",
     "fig5_velocity_gps", "fig6_trajectory", "fig7_dynamics", "fig8_heading_error",
-    "fig9_error_growth", "fig10_truth_errors",
+    "fig9_error_growth", "fig10_truth_errors", "fig11_fusion",
 )
 """File stems of the figures (``fig10_truth_errors`` only for simulated runs)."""
 
@@ -406,6 +406,66 @@ def _fig10(a: Any, m: dict):
     return fig, cap
 
 
+def _fig11(a: Any, m: dict):
+    """GPS/INS fusion: the fused track over the GPS fixes; the outage test's error at the
+    end of each window next to the IMU alone from the same starts; the gyro-bias and
+    mounting estimates with their 1-sigma bands."""
+    r, out = a.fusion, a.fusion_outages
+    f = m.get("fusion") or {}
+    fig, axes = F.new_figure(1, 3, width_in=13, height_in=4.2)
+    ax = axes[0]
+    g = a.driving.gps
+    if g is not None and len(g):
+        ax.plot(g.utm_e_m, g.utm_n_m, ".", ms=2.5, color="0.55", label="GPS fixes")
+    ax.plot(r.utm_e_m, r.utm_n_m, "-", lw=1.0, color="C0",
+            label="fused (smoothed)" if r.smoothed else "fused (forward filter)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("UTM east (m)")
+    ax.set_ylabel("UTM north (m)")
+    ax.set_title("Fused track over the GPS fixes")
+    ax.legend(loc="best", fontsize=8)
+    ax = axes[1]
+    if out is not None:
+        dur = [s.duration_s for s in out.stats if s.windows]
+        fu = [np.median(s.error_m) for s in out.stats if s.windows]
+        fu90 = [np.percentile(s.error_m, 90) for s in out.stats if s.windows]
+        io = [np.median(s.imu_only_error_m) for s in out.stats if s.windows]
+        ax.plot(dur, fu, "o-", color="C0", label="GPS/INS, car constraints (median)")
+        ax.plot(dur, fu90, "o--", color="C0", alpha=0.6, label="GPS/INS (p90)")
+        ax.plot(dur, io, "s-", color="C3", label="IMU alone (median)")
+        ax.set_yscale("log")
+    ax.set_xlabel("GPS outage (s)")
+    ax.set_ylabel(f"horizontal error at the end (m), vs {out.reference if out else 'GPS'}")
+    ax.set_title("Outage test: error growth")
+    ax.legend(loc="best", fontsize=8)
+    ax = axes[2]
+    t = r.epoch_t_s
+    for k, axis in enumerate("xyz"):
+        b = np.degrees(r.states[:, 10 + k]) * 3600.0
+        sb = np.degrees(r.states_sigma[:, 9 + k]) * 3600.0
+        ax.plot(t, b, color=f"C{k + 2}", label=f"gyro {axis} bias")
+        ax.fill_between(t, b - sb, b + sb, color=f"C{k + 2}", alpha=0.25)
+    ax.set_xlabel("time since first IMU sample (s)")
+    ax.set_ylabel("gyro bias (deg/h), 1-sigma band")
+    ax.set_title("Gyro bias estimates with 1-sigma bands")
+    ax.legend(loc="best", fontsize=8)
+    med = f.get("outage_median_m") or {}
+    imed = f.get("outage_imu_only_median_m") or {}
+    parts = [f"{k} s: {fmt(v, '.1f')} m (IMU alone {fmt(imed.get(k), '.0f')} m)"
+             for k, v in med.items()]
+    mt = f.get("mounting") or {}
+    cap = (f"The error-state filter's {'smoothed ' if r.smoothed else ''}trajectory is "
+           f"{fmt(f.get('position_rms_vs_gps_m'), '.2f')} m RMS from the GPS fixes, its heading "
+           f"{fmt(f.get('heading_rms_vs_gps_course_deg'), '.2f')} deg RMS from the GPS course. "
+           "Outage test (GPS withheld in windows along the drive, error at each window's end): "
+           "median " + "; ".join(parts) + f". Mounting ({mt.get('source')}): roll "
+           f"{fmt(mt.get('roll_deg'), '.1f')}, pitch {fmt(mt.get('pitch_deg'), '.2f')} +/- "
+           f"{fmt(mt.get('pitch_sigma_deg'), '.2f')}, yaw {fmt(mt.get('yaw_deg'), '.2f')} +/- "
+           f"{fmt(mt.get('yaw_sigma_deg'), '.2f')} deg. Quality: {f.get('quality')}"
+           + (f" ({f.get('quality_reason')})" if f.get("quality_reason") else "") + ".")
+    return fig, cap
+
+
 # --------------------------------------------------------------------------- sections
 
 
@@ -584,6 +644,10 @@ def build_report(a: Any, m: dict, *, workers: int | None = None
     if ts is not None:
         jobs.append(("fig10_truth_errors", "Errors against the simulation truth",
                      lambda: _fig10(a, m), None))
+    fusion_ok = getattr(a, "fusion", None) is not None
+    jobs.append(("fig11_fusion", "GPS/INS fusion: track, outage error growth, estimates",
+                 lambda: _fig11(a, m), None if fusion_ok else (
+                     _missing(a, "fusion") or "the fusion did not run")))
     blocks = {b.key: b for b in render_figures(jobs, workers=workers)}
     pngs = {k: b.png for k, b in blocks.items() if b.png is not None}
     fig0, fig1, fig2, fig3, fig8, fig4, fig5, fig7, fig6, fig9 = (
@@ -605,6 +669,13 @@ def build_report(a: Any, m: dict, *, workers: int | None = None
                             (qa[6][1], qa[7][1]), (), (fig6, fig9)))
     sections.append(Section("datasheet", "Navigation without GPS: datasheet against measured",
                             (qa[8][1],)))
+    sections.append(Section("fusion", "GPS/INS fusion and the outage test", (
+        "An error-state Kalman filter over a strapdown mechanisation (position, velocity, "
+        "attitude, gyro and accelerometer biases, the GPS's slow error, the mounting) with "
+        "the GPS, the car's no-sideways/no-vertical constraint and the stops, then an RTS "
+        "smoother (imunav fuse; docs/fusion.md). The outage test withholds the GPS in windows "
+        "along the drive and measures how far the car is off at each window's end.",),
+        (), (blocks["fig11_fusion"],)))
     if ts is not None:
         sections.append(replace(ts, figures=(blocks["fig10_truth_errors"],)))
     sections.append(_provenance(a, m))
@@ -617,6 +688,9 @@ def build_report(a: Any, m: dict, *, workers: int | None = None
         notices.insert(0, a.field_mismatch)
     if getattr(a, "quality", None) is not None:  # the self-checks' banner, worst first
         notices[:0] = a.quality.banner_lines()
+    fq = m.get("fusion") or {}
+    if fq.get("quality") == "doubtful":
+        notices.append(f"GPS/INS fusion doubtful: {fq.get('quality_reason')}")
     if not has_gps:
         notices.append("The driving run has no GPS: heading, velocity and trajectory are not "
                        "compared with GPS in this report.")
@@ -644,6 +718,11 @@ def build_report(a: Any, m: dict, *, workers: int | None = None
                        f"(lab comparison, track rotated {fmt(dr['rotation_deg'], '+.1f')} deg onto "
                        f"the first straight: {fmt(dr['time_within_2m_s'], '.1f')} s; scale factor "
                        f"{fmt(dr['scale'], '.3f')}).")
+    om = fq.get("outage_median_m") or {}
+    if om:
+        summary.append("GPS/INS fusion through GPS outages: median "
+                       + ", ".join(f"**{fmt(v, '.1f')} m** after {k} s" for k, v in om.items())
+                       + " (outage test).")
     ds = m.get("datasheet") or {}
     if ds.get("time_to_2m_s") is not None:
         summary.append(f"VN-100 datasheet: 2 m after {fmt(ds['time_to_2m_s'], '.0f')} s without a fix.")

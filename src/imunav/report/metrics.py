@@ -253,6 +253,17 @@ def _deadreckon(a: Any) -> dict:
     return out
 
 
+def _fusion(a: Any) -> dict:
+    """``fusion.*``: the GPS/INS filter's numbers (imunav.fusion.summary), the outage
+    medians per duration next to the IMU alone, and on simulated runs the truth."""
+    f = dict(a.fusion_summary)
+    tr, r = a.truth, a.fusion
+    if tr is not None and r is not None and len(tr.pos_e_m) == len(r.utm_e_m):
+        d = np.hypot(r.utm_e_m - tr.pos_e_m, r.utm_n_m - tr.pos_n_m)
+        f["position_rms_vs_truth_m"] = _rms(d)
+    return f
+
+
 MEAN_SPEED_DEFINITION = "mean GPS speed while moving (fixes faster than 1 m/s; stops excluded)"
 """What every "mean speed" of the report and metrics.json is."""
 
@@ -433,6 +444,8 @@ def collect_metrics(a: Any) -> dict:
         except Exception as err:  # noqa: BLE001 - a result of an unexpected shape
             m[key] = {}
             errors[key] = f"{type(err).__name__}: {err}"
+    if getattr(a, "fusion_summary", None):
+        m["fusion"] = _fusion(a)
     if getattr(a, "quality", None) is not None:
         m["quality"] = a.quality.to_json()  # status ok/doubtful/failed, per stage
     if errors:
