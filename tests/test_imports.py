@@ -167,10 +167,11 @@ def test_a_deliberate_cycle_is_found(tmp_path, closing_import):
 
 def test_the_report_reads_the_analysis_and_computes_nothing_of_the_stages():
     """report/ depends on the Analysis value and plotting only: besides its own modules it
-    imports the unit constants and the version, no stage (what a figure needs is computed
-    by the stage that owns it and kept in the Analysis)."""
+    imports the unit constants, the version and the process helper that draws figures in
+    parallel (imunav._parallel, a utility that knows no stage), no stage (what a figure
+    needs is computed by the stage that owns it and kept in the Analysis)."""
     graph = import_graph(SRC)
-    allowed = {"imunav.units", "imunav._version"}
+    allowed = {"imunav.units", "imunav._version", "imunav._parallel"}
     for mod, deps in graph.items():
         if mod == "imunav.report" or mod.startswith("imunav.report."):
             outside = {d for d in deps if not d.startswith("imunav.report")} - allowed
