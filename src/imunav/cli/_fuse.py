@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_import_args, import_options, warn
+from ._common import add_common_args, import_options, set_result, warn
 from ._options import number_in
 
 __all__ = ["register", "run"]
@@ -48,9 +48,7 @@ def register(sub) -> None:
                    "'none' skips it)")
     p.add_argument("--no-smooth", action="store_true",
                    help="the forward filter only (what a real-time system has)")
-    p.add_argument("--json", default=None, metavar="PATH",
-                   help="also write fuse.json's content to PATH")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -149,8 +147,7 @@ def run(args: argparse.Namespace) -> int:
         + "\n", encoding="utf-8")
     doc = {"sources": list(rec.sources), "settings": settings.to_json(), **summary}
     (out / "fuse.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-    if args.json:
-        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    set_result(args, doc)
     for note in res.notes:
         warn(note)
     _print(summary, out)
