@@ -502,7 +502,7 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
     earth = earth_model(origin[0], origin[2])
     al = align(t, gyro, acc, still, tv, _alignment_velocity(rec, vel), earth)
     ifx = int(np.flatnonzero(status == FIX_UNUSED)[0])
-    pos0 = pos[ifx] - (tv[ifx] - 0.0) * 0.0
+    pos0 = pos[ifx]  # the first usable fix (its 5 m initial sigma covers the offset)
     vel0 = np.zeros(3) if still[0] else np.array([*np.nan_to_num(vel[ifx]), 0.0])
 
     # --- the mounting
