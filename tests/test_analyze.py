@@ -344,9 +344,9 @@ def test_ruggles_real_recordings(tmp_path):
     for name in ("report.html", "metrics.json", "calibration.json", "heading.csv",
                  "velocity.csv", "gps.csv", "trajectory.csv"):
         assert (out / name).is_file(), name
-    assert len(list((out / "figures").glob("*.png"))) == 10
+    assert len(list((out / "figures").glob("*.png"))) == 11
     html = (out / "report.html").read_text()
-    assert html.count('src="data:image/png;base64,') == 10 and "data-missing" not in html
+    assert html.count('src="data:image/png;base64,') == 11 and "data-missing" not in html
     m = json.loads((out / "metrics.json").read_text())
     assert all(s["state"] == "ok" for k, s in m["stages"].items() if k not in ("truth", "ahrs"))
     hi = np.asarray(m["calibration"]["hard_iron_gauss"])
