@@ -328,3 +328,22 @@ def test_speed_scale_seen_by_the_imu_alone():
     assert speed_scale_flag(dyn(1 / 1.5)).level == "doubtful"  # symmetric
     assert check_dynamics(dyn(3.0)).level == "failed"
     assert speed_scale_flag(SimpleNamespace(used=np.zeros(5, bool))) is None
+
+
+def test_speed_scale_not_telling_where_turning_does_not_explain_the_lateral_acceleration():
+    """A drive that barely turns: the lateral acceleration is vibration, any velocity gives a
+    tiny ratio; the check says it is not telling instead of failing a good velocity (a
+    truncated 34 s simulated drive gave 0.04 and 'no plausible velocity'). A scaled but
+    correlated velocity is still caught (the correlation does not see the scale)."""
+    from imunav.quality import speed_scale_flag
+
+    rng = np.random.default_rng(2)
+    ay = rng.normal(0.0, 1.0, 500)
+    wx = 0.05 * rng.normal(0.0, 1.0, 500)  # uncorrelated with ay, 20x smaller
+    flag = speed_scale_flag(SimpleNamespace(used=np.ones(500, bool), wx_mps2=wx,
+                                            ay_obs_mps2=ay))
+    assert flag.level == "ok" and "not telling" in flag.reason
+    noisy = 3.0 * (ay + 0.5 * rng.normal(0.0, 1.0, 500))  # 3x, correlated ~0.9
+    flag = speed_scale_flag(SimpleNamespace(used=np.ones(500, bool), wx_mps2=noisy,
+                                            ay_obs_mps2=ay))
+    assert flag.level == "failed"

@@ -339,6 +339,20 @@ def speed_scale_flag(dynamics: Any, *, limits: QualityLimits | None = None
     if not den > 0:
         return None
     ratio = float(np.sqrt(np.nanmean(wx * wx))) / den
+    # The ratio measures the velocity's scale only where turning explains the lateral
+    # acceleration: a drive that barely turns (a short or straight one) has a lateral
+    # acceleration of vibration and noise, and any velocity gives a tiny ratio. The
+    # correlation is scale-free, so a velocity off by a factor (a GPS speed in the wrong
+    # unit) still correlates and is still caught.
+    fin = np.isfinite(wx) & np.isfinite(ay)
+    corr = (float(np.corrcoef(wx[fin], ay[fin])[0, 1])
+            if fin.sum() >= 20 and np.std(wx[fin]) > 0 and np.std(ay[fin]) > 0 else float("nan"))
+    if not corr >= lim.dynamics_min_correlation:
+        return QualityFlag(
+            "speed_scale", "ok",
+            f"not telling: yaw rate x velocity is {ratio:.2f} times the measured lateral "
+            f"acceleration, but the two correlate only {_fmt(corr)} (turning does not explain "
+            "the lateral acceleration here)", ratio, lim.speed_scale_doubtful)
     off = _ratio_off(ratio)
     level: Level = ("failed" if off > lim.speed_scale_failed else
                     "doubtful" if off > lim.speed_scale_doubtful else "ok")
