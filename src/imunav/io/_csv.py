@@ -249,7 +249,10 @@ def _rows(text: str) -> tuple[list[list[str]], str]:
         if len(counts) == 1 and len(lines) > 2:
             return _Flat.of(lines, delim, counts.pop() + 1), delim  # type: ignore[return-value]
         return [ln.split(delim) for ln in lines], delim
-    rows = [r for r in csv.reader(io.StringIO(text), delimiter=delim) if any(c.strip() for c in r)]
+    # blank lines dropped (a one-cell row of spaces too); a row of empty cells is kept
+    # and counted later as a record without a stamp
+    rows = [r for r in csv.reader(io.StringIO(text), delimiter=delim)
+            if len(r) > 1 or (r and r[0].strip())]
     return rows, delim
 
 

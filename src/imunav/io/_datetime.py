@@ -97,6 +97,29 @@ def _fields(cells: list[str]) -> tuple[np.ndarray, list[str | None], np.ndarray]
     return parts, zone, ok
 
 
+_FAST = re.compile(r"^[ \t]*(\d{4})[-/.](\d{2})[-/.](\d{2})[ T/_-](\d{2}):(\d{2}):(\d{2}(?:\.\d{1,9})?)[ \t\r]*$",
+                   re.M)
+
+
+def _fast(cells: list[str]) -> np.ndarray | None:
+    """Seconds of zero-padded ISO-like text without a zone (MATLAB's, pandas' naive
+    index), by one regex substitution to ISO and numpy's own date-time parser; None when
+    any cell is not of that form."""
+    n = len(cells)
+    text = "\n".join(cells)
+    if n == 0 or text.count("\n") != n - 1:
+        return None
+    iso, k = _FAST.subn(r"\1-\2-\3T\4:\5:\6", text)
+    if k != n:
+        return None
+    try:
+        t = np.array(iso.split("\n"), dtype="datetime64[ns]")
+    except ValueError:
+        return None
+    ns = t.astype(np.int64)
+    return (ns // 1_000_000_000) + (ns % 1_000_000_000) * 1e-9  # one rounding
+
+
 def parse_datetimes(cells: list[str]) -> tuple[np.ndarray, np.ndarray | None, int]:
     """(seconds as if the wall-clock time were UTC, stated UTC offset s or None, bad count).
 
@@ -105,6 +128,9 @@ def parse_datetimes(cells: list[str]) -> tuple[np.ndarray, np.ndarray | None, in
     it is UNIX time.
     """
     n = len(cells)
+    fast = _fast(cells)
+    if fast is not None:
+        return fast, None, 0
     parts, zone, ok = _fields(cells)
     y, mo, d = (parts[:, k].astype(np.int64) for k in range(3))
     valid = ok & (mo >= 1) & (mo <= 12) & (d >= 1) & (d <= 31) & (parts[:, 3] < 24) \
