@@ -8,18 +8,26 @@
    what to do, e.g. swap ``--circles`` and ``--driving``);
 2. the hard/soft-iron calibration on the circles (:mod:`imunav.calibration`);
 3. the declination (WMM at the driving run's first fix, or ``declination_deg``);
-4. the GPS velocity and true course (:mod:`imunav.gpsvel`);
+4. the prepared drive (:func:`imunav.prepare.prepare_drive`, stage key ``gps``): the GPS
+   velocity and true course, the one GPS latency, the stops, the GPS speed at the IMU
+   stamps, the pitch reference and w^2, computed once and passed to every later stage;
 5. the heading estimates on the driving run (:mod:`imunav.heading`) and, next to them,
-   Madgwick and Mahony (:mod:`imunav.ahrs`) on the calibrated field;
-6. the forward velocity and the lab's dynamics check (:mod:`imunav.velocity`);
+   Madgwick and Mahony (:mod:`imunav.ahrs`) on the calibrated field (computed once);
+6. the forward velocity, its 'auto' method chosen by the held-out score
+   (:mod:`imunav.selection`), and the lab's dynamics check (:mod:`imunav.velocity`);
 7. dead reckoning and its comparison with GPS (:mod:`imunav.deadreckon`);
-8. the VN-100 datasheet's navigation budget (:mod:`imunav.noise`).
+8. the VN-100 datasheet's navigation budget (:mod:`imunav.noise`);
+9. the self-checks of every result (:mod:`imunav.quality`).
 
-A stage whose module is not installed, or that cannot run on this data (no GPS, a
-stage error), is recorded in :attr:`Analysis.stages` with the reason; the report then says
-so plainly instead of showing a figure. :func:`write_outputs` is the thin I/O edge that
-writes ``report.html``, ``metrics.json``, ``calibration.json``, the CSV time series and
-``figures/*.png``; :func:`run_demo` does all of it on simulated runs with known truth.
+:func:`_analyze` is that list as code: one ``with stages.run(key):`` block per stage around
+one call of a typed stage function (``_stage_calibration``, ``_stage_prepare``,
+``_stage_heading``, ...), whose result is passed on by name. A stage that cannot run on
+this data (no GPS, a stage error) is recorded in :attr:`Analysis.stages` with the reason
+(:class:`StageSkipped`, or the error); the report then says so plainly instead of showing
+a figure. :func:`write_outputs` is the thin I/O edge that writes ``report.html``,
+``metrics.json``, ``calibration.json``, the CSV time series and ``figures/*.png`` from the
+:class:`Analysis` alone (:mod:`imunav.report` computes nothing of the stages);
+:func:`run_demo` does all of it on simulated runs with known truth.
 
 Time: ``t`` is seconds since the driving run's first IMU sample; ``stamp`` is UNIX seconds
 on the clock the importer chose. Heading: every yaw here is **magnetic** (clockwise from
@@ -42,6 +50,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import sim
+from ._jit import compile_ahead
 from .ahrs import madgwick, mahony
 from .calibration import (
     EARTH_FIELD_MAX_T,
@@ -53,14 +62,21 @@ from .calibration import (
 from .deadreckon import DeadReckoningResult, DeadReckonSettings, compare_with_gps, dead_reckon
 from .errors import CalibrationError, ImunavError, StreamNotFoundError
 from .gpsvel import GpsLatency, GpsVelocity
-from .heading import HeadingResult, HeadingSettings, estimate_headings, heading_error_vs_course
+from .heading import (
+    HeadingResult,
+    HeadingScore,
+    HeadingSettings,
+    estimate_headings,
+    heading_error_vs_course,
+    score_heading,
+)
 from .io import ImportOptions, load
 from .magmodel import earth_field
 from .model import ImuData, Recording
 from .noise import ImuNoise, NavigationBudget, datasheet_noise, navigation_budget
 from .prepare import PreparedDrive, PrepareSettings, prepare_recording
 from .quality import DriveQuality, assess
-from .selection import VelocityChoice, choose_velocity, heldout_rms_mps
+from .selection import VelocityChoice, choose_heading, choose_velocity, heldout_rms_mps
 from .units import GAUSS_PER_TESLA
 from .velocity import (
     DynamicsResult,
@@ -89,6 +105,7 @@ __all__ = [
     "check_runs",
     "analyze",
     "heading_error_vs_course",
+    "heading_errors_vs_course",
     "write_outputs",
     "run_demo",
     "truth_from_sim",
@@ -144,8 +161,10 @@ class AnalyzeSettings:
     """How late the GPS stamps are on the IMU clock, s; None: estimated once
     (:func:`imunav.gpsvel.estimate_gps_latency`) and the same value used by the heading
     scores, the velocity and the dead reckoning."""
-    deadreckon_heading: Literal["acf", "cf", "gyro", "mag"] = "acf"
-    """Heading the dead reckoning uses (as ``imunav deadreckon --heading``)."""
+    deadreckon_heading: Literal["auto", "acf", "cf", "gyro", "mag"] = "auto"
+    """Heading the dead reckoning uses (as ``imunav deadreckon --heading``); 'auto': the
+    one of acf, cf and mag with the lowest RMS against the GPS course
+    (:func:`imunav.selection.choose_heading`; acf without GPS)."""
     allan: ImuNoise | None = None
     """Measured IMU noise (:class:`imunav.noise.ImuNoise`, e.g. from ``imunav allan``'s
     JSON via :meth:`imunav.allan.AllanAnalysis.imu_noise`), shown next to the datasheet
@@ -268,6 +287,12 @@ class Analysis:
     method was given or without GPS)."""
     velocity_heldout_rms_mps: float = float("nan")
     """RMS of the velocity on GPS fixes held out of its fit, m/s (NaN when not scored)."""
+    mean_speed_mps: float = float("nan")
+    """The drive's moving mean GPS speed (:func:`imunav.velocity.moving_mean_speed_mps`),
+    m/s: the one "mean speed" of the whole report (NaN without GPS)."""
+    heading_errors: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    """Estimate -> (GPS stamps UNIX s, error deg) against the GPS course
+    (:func:`heading_errors_vs_course`), for the report's heading-error figure."""
     seconds: float = 0.0
     """Wall time of :func:`analyze`, s."""
     import_seconds: float = float("nan")
@@ -548,15 +573,45 @@ def _stage_heading(driving: Recording, calibration: MagCalibration | None,
                              calibration, hs)
 
 
-def _stage_ahrs(driving: Recording, mag_cal_b_t: np.ndarray) -> dict[str, AhrsHeading]:
-    """Madgwick and Mahony on the calibrated field ``mag_cal_b_t`` (N, 3), tesla."""
+def _stage_ahrs(driving: Recording, mag_cal_b_t: np.ndarray,
+               heading: HeadingResult | None) -> dict[str, AhrsHeading]:
+    """Madgwick and Mahony on the calibrated field ``mag_cal_b_t`` (N, 3), tesla, each
+    scored against the heading stage's GPS course (``heading.truth``) when there is one."""
     imu = driving.require_imu()
     out = {}
     for name, fn in (("madgwick", madgwick), ("mahony", mahony)):
         res = fn(imu.acc_b, imu.gyro_b, mag_cal_b_t, imu.stamp_s)
+        score = None
+        if heading is not None and heading.truth is not None:
+            score = score_heading(heading.stamp_s, np.unwrap(res.yaw) + heading.declination_rad,
+                                  heading.truth, note="whole drive, no offset; calibrated field")
         out[name] = AhrsHeading(method=res.method, yaw=res.yaw, used_mag=res.used_mag,
-                                counts=dict(res.counts))
+                                counts=dict(res.counts), score=score)
     return out
+
+
+def heading_errors_vs_course(heading: HeadingResult, gps_vel: GpsVelocity | None,
+                             min_speed_mps: float
+                             ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Estimate name -> (GPS stamps, heading error in degrees) of the calibrated
+    magnetometer, the integrated gyro, the (adaptive) complementary filter and the unit's
+    own yaw against the heading stage's own GPS course (latency-corrected stamps,
+    speed-filtered) when it has one, so that the plotted errors are the ones its RMS
+    scores are made of; else against ``gps_vel`` above ``min_speed_mps``."""
+    h = heading
+    course = h.truth if h.truth is not None else gps_vel
+    if course is None:
+        return {}
+    ms = h.truth.min_speed_mps if h.truth is not None else min_speed_mps
+    series = {"calibrated magnetometer": h.yaw_mag, "integrated gyro": h.yaw_gyro}
+    if getattr(h, "yaw_acf", None) is not None:
+        series["adaptive complementary filter"] = h.yaw_acf
+    else:
+        series["complementary filter"] = h.yaw_cf
+    if h.yaw_imu is not None:
+        series["VN-100 yaw"] = h.yaw_imu
+    return {name: heading_error_vs_course(h.stamp_s, y, course, h.declination_rad, ms)
+            for name, y in series.items()}
 
 
 @dataclass(frozen=True, eq=False)
@@ -573,6 +628,9 @@ class AhrsHeading:
     """Whether the magnetometer was used."""
     counts: dict[str, int] = field(default_factory=dict)
     """Steps not fully used, by reason (see :class:`imunav.ahrs.AhrsResult`)."""
+    score: HeadingScore | None = None
+    """Its heading (declination added) against the heading stage's GPS course, whole
+    drive, no offset (None without GPS course)."""
 
 
 def _stage_velocity(settings: AnalyzeSettings, drive: PreparedDrive | None
@@ -755,9 +813,16 @@ def analyze(circles: Recording, driving: Recording,
     few hundred unknowns) or a memory-bound dot product, and OpenBLAS's thread pool spins
     on a busy machine (1M samples: 2.2 CPU s with it, 1.9 without).
     """
-    with threadpool_limits(limits=1, user_api="blas"):
+    with threadpool_limits(limits=1, user_api="blas"), compile_ahead(KERNEL_MODULES):
         return _analyze(circles, driving, settings or AnalyzeSettings(), truth=truth,
                         progress=progress)
+
+
+KERNEL_MODULES = ("imunav.gpsvel", "imunav.heading", "imunav.filters", "imunav.ahrs",
+                  "imunav.stationary", "imunav.velocity", "imunav.deadreckon")
+"""The modules whose compiled kernels the analysis calls, in the order it first reaches them:
+a first run (empty numba cache) compiles them on a second core from the last one back
+(:func:`imunav._jit.compile_ahead`) while the stages compile from the first."""
 
 
 def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
@@ -791,13 +856,16 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         heading = _stage_heading(driving, cal, s, decl_rad,
                                  drive.latency_s if drive is not None and drive.has_gps
                                  else None)
+    heading_errors = (heading_errors_vs_course(
+        heading, drive.gps_vel if drive is not None else None, s.min_speed_mps)
+        if heading is not None else {})
     ratio, mismatch = field_mismatch(circles, driving, cal, s.max_field_mismatch,
                                      driving_mag_cal_b_t=mag_cal)
 
     ahrs: dict[str, AhrsHeading] = {}
     if s.run_ahrs:
         with stages.run("ahrs"):
-            ahrs = _stage_ahrs(driving, mag_cal)
+            ahrs = _stage_ahrs(driving, mag_cal, heading)
     else:
         stages.skip("ahrs", "not asked for")
     del mag_cal
@@ -817,8 +885,12 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
 
     deadreckon: DeadReckoningResult | None = None
     track: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    dr_key, dr_note = s.deadreckon_heading, ""
+    if dr_key == "auto":  # a heading worse than another is not the one dead-reckoned
+        dr_key, dr_note = choose_heading(heading)
     with stages.run("deadreckon"):
-        deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics, s)
+        deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics,
+                                              replace(s, deadreckon_heading=dr_key))
 
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None
@@ -834,8 +906,10 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
 
     quality = assess(
         calibration=cal, field_mismatch=mismatch, heading=heading,
-        heading_key=s.deadreckon_heading, velocity=velocity, velocity_heldout_rms_mps=v_heldout,
+        heading_key=dr_key, heading_choice_note=dr_note, velocity=velocity,
+        velocity_heldout_rms_mps=v_heldout,
         velocity_choice_note=vchoice.note if vchoice is not None else "",
+        velocity_choice_plausible=vchoice.plausible if vchoice is not None else True,
         mean_speed_mps=_mean_speed(drive), dynamics=dynamics, deadreckon=deadreckon)
     has_gps = drive is not None and drive.has_gps
     return Analysis(
@@ -849,9 +923,10 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         gps_latency=drive.latency if drive is not None else None,
         gps_latency_s=drive.latency_s if drive is not None else 0.0,
         gps_latency_source=drive.latency_source if has_gps else "no GPS",
-        deadreckon_heading=s.deadreckon_heading if track is not None else "",
+        deadreckon_heading=dr_key if track is not None else "",
         field_mismatch=mismatch, field_radius_ratio=float(ratio),
         quality=quality, velocity_choice=vchoice, velocity_heldout_rms_mps=float(v_heldout),
+        mean_speed_mps=_mean_speed(drive), heading_errors=heading_errors,
         seconds=time.perf_counter() - t_start,
     )
 
