@@ -44,7 +44,14 @@ def test_twins_switch_with_the_environment(monkeypatch):
     monkeypatch.setenv("IMUNAV_KERNELS", "numpy")
     assert not _jit.compiled(filters._unwrap_kernel)
     monkeypatch.delenv("IMUNAV_KERNELS")
+    monkeypatch.setattr(_jit, "_FIRST_RUN", [])  # this test process is no first run
+    monkeypatch.setattr(_jit, "_LOCK_DIR", [])
     assert _jit.compiled(filters._unwrap_kernel)  # outside a first run: always compiled
+    monkeypatch.setattr(_jit, "_FIRST_RUN", [True])  # after a first run's helper started:
+    spec = next(k for k in _jit.kernels() if k.name == "imunav.filters._unwrap_kernel")
+    missing = bool(_jit.missing_from_cache([spec]))
+    assert _jit.compiled(filters._unwrap_kernel) is (not missing
+                                                     or bool(filters._unwrap_kernel.overloads))
     twins = {k.name for k in _jit.kernels() if k.twin}
     assert {"imunav.filters._unwrap_kernel", "imunav.stationary._moving_std_kernel",
             "imunav.deadreckon._cumtrapz_kernel"} <= twins

@@ -110,6 +110,11 @@ package's kernels, filled once at import like numba's own registries."""
 _LOCK_DIR: list[str] = []
 """The lock folder of the :func:`compile_ahead` in progress in this process (empty: none)."""
 
+_FIRST_RUN: list[bool] = []
+"""Non-empty once a :func:`compile_ahead` of this process found kernels missing: the rest
+of the process (the report after the analysis) keeps taking the numpy twins of kernels
+still missing from the cache instead of compiling them."""
+
 
 def kernel(*argtypes, twin: bool = False, **options) -> Callable:
     """Decorator: ``numba.njit(cache=True, **options)`` with the kernel's one signature
@@ -174,8 +179,9 @@ def missing_from_cache(specs: Sequence[KernelSpec]) -> list[KernelSpec]:
 def compiled(dispatcher) -> bool:
     """Whether a caller with a numpy twin should call the compiled kernel ``dispatcher``.
 
-    False while this process runs inside :func:`compile_ahead` with its helper and the
-    kernel is neither compiled here nor in numba's disk cache: then the twin computes the
+    False while this process runs inside (or, for the rest of the process, after) a
+    :func:`compile_ahead` that started its helper, and the kernel is neither compiled here
+    nor in numba's disk cache: then the twin computes the
     same numbers at once, instead of the run waiting 0.1-1 s for the compiler (numpy is as
     fast on a run of minutes; the compiled pass pays on hours), and the helper compiles
     the kernel for the next run. Always False with ``IMUNAV_KERNELS=numpy`` (every twin;
@@ -183,7 +189,7 @@ def compiled(dispatcher) -> bool:
     call, as any numba function)."""
     if os.environ.get("IMUNAV_KERNELS", "").strip().lower() == "numpy":
         return False
-    if not _LOCK_DIR or dispatcher.overloads:
+    if not (_LOCK_DIR or _FIRST_RUN) or dispatcher.overloads:
         return True
     spec = getattr(dispatcher, "_imunav_kernel", None)
     return spec is None or not missing_from_cache([spec])
@@ -254,6 +260,8 @@ def compile_ahead(modules: Sequence[str]) -> Iterator[int]:
         return
     folder = tempfile.mkdtemp(prefix="imunav-jit-")
     _LOCK_DIR.append(folder)  # the helper's nested compiles lock too
+    if not _FIRST_RUN:
+        _FIRST_RUN.append(True)
     try:
         pid = fork()
     except OSError:  # no process left to fork: compile in the run, as without a helper
