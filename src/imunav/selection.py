@@ -18,8 +18,10 @@ regardless of gaps and repeated fixes, tried first, opened gaps of 3-4 s around 
 Ruggles puck's 83 repeated fixes, where the GPS-aided pitch switches off: 0.85 m/s for it
 there, a score of the folds, not of the method.)
 
-Cost: three velocity fits per candidate (all GPS, and the two folds); the lever arm is
-iterated only for the chosen one.
+Cost: three velocity fits per GPS-fitted candidate (all GPS, and the two folds), one for
+'lab' and 'interp' (they never fit the GPS speed, so their fit with every fix predicts
+each of them); the lever arm is iterated only for the chosen one. A one-hour drive at
+40 Hz: about 1.2 s on top of the chosen fit's 0.7 s.
 """
 
 from __future__ import annotations
@@ -32,11 +34,12 @@ from typing import Any
 import numpy as np
 
 from .model import GpsData, ImuData
-from .quality import QualityLimits, check_velocity
+from .quality import QualityLimits, StageQuality, check_velocity, speed_scale_flag
 
 __all__ = ["VelocityCandidate", "VelocityChoice", "velocity_candidates", "heldout_folds",
+           "heldout_training",
            "heldout_rms_mps",
-           "choose_velocity", "TILT_SCORE_CUTOFF_HZ", "gyro_consistency_rad", "tilt_sources"]
+           "choose_velocity", "choose_heading", "TILT_SCORE_CUTOFF_HZ", "gyro_consistency_rad", "tilt_sources"]
 
 
 @dataclass(frozen=True)
@@ -127,25 +130,45 @@ def heldout_folds(gps: GpsData, *, max_spacing_s: float = 1.5) -> np.ndarray:
     return np.where(ok, np.cumsum(ok) % 2, -1)
 
 
+def heldout_training(gps: GpsData, drive: Any = None
+                     ) -> tuple[tuple[GpsData, Any], tuple[GpsData, Any]]:
+    """For fold 0 and 1 of :func:`heldout_folds`: (the GPS without that fold's fixes, the
+    prepared drive with that GPS or None), computed once for every candidate (the
+    drive's IMU answers are shared, :func:`imunav.prepare.with_gps`)."""
+    from .prepare import with_gps
+
+    fold = heldout_folds(gps)
+    out = []
+    for k in (0, 1):
+        g = gps.select(np.flatnonzero(fold != k))
+        out.append((g, with_gps(drive, g) if drive is not None else None))
+    return out[0], out[1]
+
+
 def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
-                    drive: Any = None) -> float:
+                    drive: Any = None, folds: Any = None) -> float:
     """RMS of the forward velocity of ``settings`` on GPS fixes held out of its fit, m/s:
     two folds of alternate fixes (:func:`heldout_folds`), each predicted by the fit on the
-    others. ``full`` is
-    the fit with every fix (its lag-corrected GPS speed is the reference). ``drive``: the
-    :class:`imunav.prepare.PreparedDrive` of ``imu`` (its IMU answers, computed once)."""
+    others. ``full`` is the fit with every fix (its lag-corrected GPS speed is the
+    reference). ``drive``: the :class:`imunav.prepare.PreparedDrive` of ``imu`` and
+    ``gps``; ``folds``: :func:`heldout_training` of it (computed here when None)."""
     from .velocity import forward_velocity
 
     lag = float(settings.gps_lag_s or 0.0)
     fold = heldout_folds(gps)
+    if folds is None:
+        folds = heldout_training(gps, drive)
     # the reference: the full fit's GPS speed at its (lag-corrected) fix times
     t_ref = np.asarray(full.gps_stamp_s, float)
     v_ref = np.asarray(full.gps_speed_mps, float)
     t_fix = np.asarray(gps.stamp_s, float) - lag
     sq, n = 0.0, 0
     for k in (0, 1):
-        res = forward_velocity(imu, gps.select(np.flatnonzero(fold != k)), settings,
-                               drive=drive)
+        # 'lab' and 'interp' never fit the GPS speed (GPS only vetoes stops): their fit
+        # with every fix is their prediction of any of them (saves two fits each)
+        train_gps, train_drive = folds[k]
+        res = full if full.method in ("lab", "interp") else forward_velocity(
+            imu, train_gps, settings, drive=train_drive)
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
         if not ok.any():
@@ -154,6 +177,24 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
         sq += float(d @ d)
         n += int(ok.sum())
     return math.sqrt(sq / n) if n else float("nan")
+
+
+def _lateral_check(channels: Any, velocity: Any) -> Any:
+    """What :func:`imunav.quality.speed_scale_flag` reads of a dynamics check (w X',
+    y''_obs, the samples used), for one candidate velocity: the dynamics check's own
+    definitions (:func:`imunav.velocity.dynamics_check`) without its lever-arm fit, which
+    the choice does not need (0.16 s of a one-hour drive per candidate)."""
+    from types import SimpleNamespace
+
+    from ._signals import _fill_nan, _lowpass
+    from .velocity import DynamicsSettings
+
+    ds = DynamicsSettings()
+    t = np.asarray(velocity.stamp_s, float)
+    vl = _lowpass(_fill_nan(t, np.asarray(velocity.v_mps, float))[0], ds.lowpass_hz,
+                  channels.dt_s)
+    return SimpleNamespace(used=vl > ds.min_speed_mps, wx_mps2=channels.yaw_rate_rps * vl,
+                           ay_obs_mps2=channels.acc_y_mps2)
 
 
 def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
@@ -169,12 +210,14 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     shares: stops, GPS speed, pitch reference, w^2, computed once).
     """
     from .errors import ImunavError
-    from .velocity import forward_velocity
+    from .velocity import DynamicsSettings, dynamics_channels, forward_velocity
 
     if gps is None or len(gps) < 6:
         return VelocityChoice("interp", "none", (), "no GPS to score the candidates: "
                               "'interp' (bias from the stops), pitch none", True)
     base = replace(settings, gps_fit_scale=False)
+    folds = heldout_training(gps, drive)  # the two training GPS sets, once
+    channels = dynamics_channels(imu, DynamicsSettings().lowpass_hz)  # and the IMU's
     cands: list[VelocityCandidate] = []
     for method, pitch in velocity_candidates(imu):
         s = replace(base, method=method, pitch_source=pitch)
@@ -187,12 +230,17 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
                         method, pitch, float("nan"), float("nan"), "failed",
                         f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
                     continue
-                held = heldout_rms_mps(imu, gps, s, full, drive=drive)
+                held = heldout_rms_mps(imu, gps, s, full, drive=drive, folds=folds)
         except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
             cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
                                            "failed", f"cannot run here: {err}"))
             continue
         q = check_velocity(full, mean_speed_mps, heldout_rms_mps=held, limits=limits)
+        # and by the IMU alone: w v against the lateral acceleration (a GPS-fitted velocity
+        # follows a wrong GPS speed; this does not)
+        scale = speed_scale_flag(_lateral_check(channels, full), limits=limits)
+        if scale is not None:
+            q = StageQuality("velocity", (*q.flags, scale))
         cands.append(VelocityCandidate(method, pitch, float(full.score.rms_mps), held,
                                        q.level, q.reason))
     scored = [c for c in cands if math.isfinite(c.rms_heldout_mps)]
@@ -207,12 +255,41 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     note = (f"{best.method} with pitch {best.pitch_source} chosen by the lowest RMS on "
             f"GPS fixes held out of the fit ({best.rms_heldout_mps:.2f} m/s; in-sample "
             f"{best.rms_in_sample_mps:.2f} m/s) among {len(scored)} candidates")
-    if rejected:
+    if not good:
+        note = ("NO PLAUSIBLE FORWARD VELOCITY: every candidate is far off the GPS speed "
+                "(the IMU's forward axis, its units or the GPS speed may be wrong); the least "
+                "bad kept: " + note)
+    elif rejected:
         note += "; not chosen as implausible: " + ", ".join(
             f"{c.method}/{c.pitch_source}" + (f" ({c.rms_heldout_mps:.1f} m/s held out)"
                                               if math.isfinite(c.rms_heldout_mps) else "")
             for c in rejected)
     return VelocityChoice(best.method, best.pitch_source, tuple(cands), note, bool(good))
+
+
+# --------------------------------------------------------------------------- heading
+
+
+HEADING_CANDIDATES = ("acf", "cf", "mag")
+"""Headings with an absolute reference the dead reckoning may use (the integrated gyro
+drifts without bound, the low-pass branch lags)."""
+
+
+def choose_heading(heading: Any, candidates: tuple[str, ...] = HEADING_CANDIDATES
+                   ) -> tuple[str, str]:
+    """(key, sentence): the heading estimate of a :class:`imunav.heading.HeadingResult`
+    with the lowest RMS against the GPS course among ``candidates`` (none of them is
+    fitted to the course, so the score is not in-sample); ties keep the earlier one
+    (the adaptive filter first). Without scores: 'acf'."""
+    scores = getattr(heading, "scores", {}) or {}
+    rms = {k: float(scores[k].rms_deg) for k in candidates
+           if k in scores and math.isfinite(scores[k].rms_deg)}
+    if not rms:
+        return "acf", "no GPS course to score the headings: the adaptive filter (acf)"
+    low = min(rms.values())
+    key = next(k for k, v in rms.items() if v <= low + 1e-6)  # the first of equal ones
+    return key, (f"dead-reckoning heading {key} chosen by the lowest RMS against the GPS "
+                 "course (" + ", ".join(f"{k} {v:.1f} deg" for k, v in rms.items()) + ")")
 
 
 # --------------------------------------------------------------------------- tilt
