@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import pickle
 import sys
+import threading
 import warnings
 from collections.abc import Callable, Sequence
 from typing import TypeVar
@@ -34,10 +35,14 @@ def cpus_available() -> int:
 
 def can_fork() -> bool:
     """Whether work can be shared with forked processes here: POSIX ``fork``, at least two
-    CPUs, and not turned off by ``IMUNAV_FORK=0``."""
+    CPUs, this process running one Python thread (a child inherits no other thread, so a
+    lock another one holds at the fork, numba's compiler lock or a logging lock, would
+    never be released in it: in a threaded host such as a Dask worker, everything stays
+    in this process), and not turned off by ``IMUNAV_FORK=0``."""
     if os.environ.get("IMUNAV_FORK", "1").strip().lower() in ("0", "no", "false", "off"):
         return False
-    return hasattr(os, "fork") and sys.platform != "win32" and cpus_available() >= 2
+    return (hasattr(os, "fork") and sys.platform != "win32" and cpus_available() >= 2
+            and threading.active_count() == 1)
 
 
 def fork() -> int:

@@ -63,3 +63,18 @@ def test_fork_map_serial_when_forking_is_off(monkeypatch):
     monkeypatch.setenv("IMUNAV_FORK", "0")
     pids = fork_map(lambda _x: os.getpid(), list(range(6)), workers=3)
     assert set(pids) == {os.getpid()}
+
+
+def test_no_fork_from_a_threaded_process():
+    import threading
+
+    stop = threading.Event()
+    th = threading.Thread(target=stop.wait)
+    th.start()
+    try:
+        assert not can_fork()  # another thread could hold a lock the child would need
+        pids = fork_map(lambda _x: os.getpid(), list(range(4)), workers=2)
+        assert set(pids) == {os.getpid()}
+    finally:
+        stop.set()
+        th.join()
