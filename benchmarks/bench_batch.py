@@ -101,6 +101,7 @@ def main() -> int:
                 wall = time.perf_counter() - t0
             status = table.column("status").to_pylist()
             inside = float(sum(table.column("seconds").to_pylist()))
+            inside_cpu = float(sum(table.column("cpu_seconds").to_pylist()))
             walls[w] = wall
             print(f"batch, {w} worker(s): {wall:.1f} s wall, {n / wall * 60:.2f} runs/min "
                   f"(cluster start-up {start:.1f} s not included; "
@@ -109,7 +110,8 @@ def main() -> int:
             print(f"  time of a worker outside analyze_run, per task: "
                   f"{(wall * w - inside) / n:.2f} s (hashing, scheduling, transfers, the "
                   f"worker's first numba load, summary and cohort page; analyze_run itself "
-                  f"{inside / n:.1f} s per run in the workers)")
+                  f"{inside / n:.1f} s wall, {inside_cpu / n:.1f} CPU s per run in the "
+                  f"workers)")
         if 1 in walls:
             print(f"overhead per task (1 worker vs direct): {(walls[1] - direct) / n:+.2f} s "
                   f"({(walls[1] / direct - 1) * 100:+.1f} %)")

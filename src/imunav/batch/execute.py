@@ -75,6 +75,9 @@ class RunOutcome:
     """True when the result was taken from an earlier invocation (nothing recomputed)."""
     seconds: float = 0.0
     """Wall time of the analysis (of the original computation when reused), s."""
+    cpu_seconds: float = 0.0
+    """CPU time of the worker process meanwhile (all its threads: the analysis and the
+    worker's own event loop), s; on a busy machine a steadier cost than ``seconds``."""
     out_dir: str = ""
     """``OUT/runs/NAME``."""
     report: str = ""
@@ -190,7 +193,7 @@ def run_one(spec: RunSpec, run_dir: str | Path, options: Sequence[str] = (), *,
     if out.exists():  # OUT/runs/NAME belongs to the batch: nothing of an older run lingers
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     # the run's warnings go into its row, not into a worker's log nobody reads
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -200,11 +203,12 @@ def run_one(spec: RunSpec, run_dir: str | Path, options: Sequence[str] = (), *,
             metrics, failure = None, err
         else:
             failure = None
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     if failure is not None or metrics is None:
         line = _one_line(failure) if failure is not None else "no metrics"
         outcome = RunOutcome(name=spec.name, status="failed", error=line, reasons=(line,),
-                             input_key=key, seconds=seconds, out_dir=str(out))
+                             input_key=key, seconds=seconds, cpu_seconds=cpu,
+                             out_dir=str(out))
     else:
         status, reasons = assess(metrics)
         said = " ".join(map(str, metrics.get("warnings") or ()))
@@ -218,7 +222,7 @@ def run_one(spec: RunSpec, run_dir: str | Path, options: Sequence[str] = (), *,
         outcome = RunOutcome(name=spec.name, status=status, reasons=reasons,
                              error=reasons[0] if status == "failed" and reasons else "",
                              metrics=metrics, input_key=key, seconds=seconds,
-                             out_dir=str(out),
+                             cpu_seconds=cpu, out_dir=str(out),
                              report=str(report) if report.is_file() else "")
     record = {k: v for k, v in asdict(outcome).items() if k not in ("metrics", "reused")}
     tmp = out / (BATCH_JSON + ".tmp")

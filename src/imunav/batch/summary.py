@@ -38,10 +38,11 @@ __all__ = [
 ]
 
 LEAD_COLUMNS = ("name", "status", "error", "reason", "doubtful_reasons", "reused",
-                "seconds", "report")
+                "seconds", "report", "cpu_seconds")
 """The columns every summary starts with: ``reason`` is the error with file names and
 numbers masked (failures with the same cause share it); ``report`` is the run's
-``report.html`` relative to OUT; ``seconds`` the wall time of its analysis, s."""
+``report.html`` relative to OUT; ``seconds`` the wall time of its analysis and
+``cpu_seconds`` the worker's CPU time meanwhile, s."""
 
 KEY_COLUMNS = (
     "quality.**",
@@ -180,6 +181,7 @@ def _row(o: Any, out_dir: Path) -> dict[str, Any]:
             "reason": failure_reason(o.error) if o.error else "",
             "doubtful_reasons": " | ".join(o.reasons) if o.status == "doubtful" else "",
             "reused": bool(o.reused), "seconds": float(o.seconds), "report": rep,
+            "cpu_seconds": float(o.cpu_seconds),
             **key_numbers(o.metrics)}
 
 
