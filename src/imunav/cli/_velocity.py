@@ -6,7 +6,7 @@ import argparse
 import sys
 from dataclasses import replace
 
-from ._common import add_import_args, import_options, warn
+from ._common import add_common_args, import_options, set_result, warn
 
 __all__ = ["register", "run", "COLUMNS"]
 
@@ -44,9 +44,7 @@ def register(sub) -> None:
                    help="IMU offset ahead of the rotation centre in m, or auto (fitted "
                    "with the dynamics check and the velocity iterated); 0 to ignore")
     p.add_argument("--clamp", action="store_true", help="clamp the velocity to >= 0")
-    p.add_argument("--json", default=None, metavar="PATH",
-                   help="also write the summary numbers as JSON")
-    add_import_args(p)
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
@@ -62,10 +60,13 @@ def _number_or_auto(text: str, flag: str) -> float | None:
 
 
 def velocity_from_args(args: argparse.Namespace):
-    """(recording, VelocityResult, DynamicsResult) for the shared velocity flags."""
+    """(recording, VelocityResult, DynamicsResult, PreparedDrive) for the shared velocity
+    flags: the drive is prepared once (:func:`imunav.prepare.prepare_drive`) and passed to
+    the velocity, as the analysis does."""
     import warnings
 
     from ..io import load
+    from ..prepare import PrepareSettings, prepare_drive
     from ..velocity import (
         VelocitySettings,
         dynamics_check,
@@ -88,40 +89,40 @@ def velocity_from_args(args: argparse.Namespace):
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # printed below, once each
-        settings, choice = _auto_choice(imu, rec.gps, settings)
+        drive = prepare_drive(imu, rec.gps, PrepareSettings.from_velocity(settings))
+        settings, choice = _auto_choice(imu, rec.gps, settings, drive)
         if lever is None:
-            vel, dyn = forward_velocity_with_lever_arm(imu, rec.gps, settings)
+            vel, dyn = forward_velocity_with_lever_arm(imu, rec.gps, settings, drive=drive)
         else:
-            vel = forward_velocity(imu, rec.gps, settings)
+            vel = forward_velocity(imu, rec.gps, settings, drive=drive)
             dyn = dynamics_check(imu, vel.v_mps)
     for w in vel.warnings:
         warn(w)
     if choice is not None:
         print(f"velocity: {choice.note}", file=sys.stderr)
-    return rec, vel, dyn
+    return rec, vel, dyn, drive
 
 
-def _auto_choice(imu, gps, settings):
+def _auto_choice(imu, gps, settings, drive):
     """(settings, VelocityChoice or None): method and pitch 'auto' with GPS are chosen by
-    their held-out score (:func:`imunav.selection.choose_velocity`), with the GPS latency
-    of a first fit."""
-    if settings.method != "auto" or settings.pitch_source != "auto" or gps is None:
+    their held-out score (:func:`imunav.selection.choose_velocity`), with the prepared
+    drive's GPS latency."""
+    if settings.method != "auto" or settings.pitch_source != "auto" or not drive.has_gps:
         return settings, None
-    from ..gpsvel import gps_velocity
     from ..selection import choose_velocity
-    from ..velocity import forward_velocity, moving_mean_speed_mps
+    from ..velocity import moving_mean_speed_mps
 
     if settings.gps_lag_s is None:
-        settings = replace(settings, gps_lag_s=forward_velocity(imu, gps, settings).gps_lag_s)
-    choice = choose_velocity(imu, gps, settings,
-                             mean_speed_mps=moving_mean_speed_mps(gps_velocity(gps).speed_mps))
+        settings = replace(settings, gps_lag_s=drive.latency_s)
+    choice = choose_velocity(imu, gps, settings, drive=drive,
+                             mean_speed_mps=moving_mean_speed_mps(drive.gps_vel.speed_mps))
     return replace(settings, method=choice.method, pitch_source=choice.pitch_source), choice
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    rec, vel, dyn = velocity_from_args(args)
+    rec, vel, dyn, _ = velocity_from_args(args)
     t = vel.stamp_s
     n = t.shape[0]
     v_gps = np.full(n, np.nan)
@@ -153,11 +154,5 @@ def run(args: argparse.Namespace) -> int:
             print("  (gps_ls was fitted to this GPS: the score is in-sample)")
     print(f"  dynamics check: corr(w X', y''_obs) {dyn.correlation:.3f}, RMS difference "
           f"{dyn.rms_diff_mps2:.2f} m/s^2 over {dyn.n_used} samples")
-    if args.json:
-        import json
-        from pathlib import Path
-
-        Path(args.json).write_text(json.dumps(
-            {"velocity": vel.to_json(), "dynamics": dyn.to_json()}, indent=2) + "\n",
-            encoding="utf-8")
+    set_result(args, {"velocity": vel.to_json(), "dynamics": dyn.to_json()})
     return 0
