@@ -171,5 +171,3 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     m.write_text("name,circles,driving\na,c.bag,d.bag\n")
     assert main(["batch", str(m), "-o", str(tmp_path / "o"), "--workers", "0"]) == 2
     assert "--workers" in capsys.readouterr().err
-    assert main(["batch", str(m), "-o", str(tmp_path / "o"), "--fuse"]) == 2
-    assert "--fuse" in capsys.readouterr().err

@@ -158,3 +158,28 @@ def test_bad_run_options_are_that_runs_failure(tmp_path):
     with pytest.raises(ImunavError, match="--min-speed -1: out of range"):
         run(Manifest((spec,)), tmp_path / "o", options=["--min-speed", "-1"])
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_run_one_with_fuse_adds_the_filters_numbers(tmp_path):
+    """--fuse: imunav fuse of the drive next to the analysis; its fuse.json and outage
+    test become metrics["fusion"] (and summary columns), also when reused."""
+    from cohort_runs import write_good
+
+    from imunav.batch._adapter import fusion_metrics
+
+    c, d = write_good(tmp_path / "data", "f", 11, "mcap", 1.0, 1.2)
+    spec = RunSpec("f", tuple(c), tuple(d))
+    o = run_one(spec, tmp_path / "out" / "f", ["--no-report"], fuse=True)
+    assert o.status in ("ok", "doubtful"), o.reasons
+    want = fusion_metrics(tmp_path / "out" / "f" / "fusion")
+    assert want and o.metrics["fusion"] == want
+    assert math.isfinite(want["position_rms_vs_gps_m"])
+    row = summary_table([o], tmp_path / "out").to_pylist()[0]
+    assert row["fusion.position_rms_vs_gps_m"] == want["position_rms_vs_gps_m"]
+    assert any(k.startswith("fusion.outage_") for k in row)
+    again = run_one(spec, tmp_path / "out" / "f", ["--no-report"], fuse=True)
+    assert again.reused and again.metrics["fusion"] == want
+    # without --fuse the key differs: the run is redone, without fusion numbers
+    plain = run_one(spec, tmp_path / "out" / "f", ["--no-report"])
+    assert not plain.reused and "fusion" not in plain.metrics

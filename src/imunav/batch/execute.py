@@ -127,13 +127,13 @@ def _hash_path(h: Any, p: Path) -> None:
         h.update(f"unreadable:{p.name}:{err.errno}\n".encode())
 
 
-def input_key(spec: RunSpec, options: Sequence[str] = ()) -> str:
+def input_key(spec: RunSpec, options: Sequence[str] = (), *, fuse: bool = False) -> str:
     """SHA-256 (hex) of what decides a run's result: the imunav version, the options
-    (batch-wide, then the run's) and the contents of every input file, in order. Paths
+    (batch-wide, then the run's), ``fuse`` and the contents of every input file, in order. Paths
     do not enter it: moving the data elsewhere does not redo the run."""
     h = hashlib.sha256()
     head = {"imunav": __version__, "options": [*options, *spec.options],
-            "n": [len(spec.circles), len(spec.driving)]}
+            "n": [len(spec.circles), len(spec.driving)], **({"fuse": True} if fuse else {})}
     h.update(json.dumps(head, sort_keys=True).encode())
     for role, paths in (("circles", spec.circles), ("driving", spec.driving)):
         for p in paths:
@@ -175,19 +175,24 @@ def _reuse(run_dir: Path, key: str) -> RunOutcome | None:
 
 
 def run_one(spec: RunSpec, run_dir: str | Path, options: Sequence[str] = (), *,
-            force: bool = False) -> RunOutcome:
+            force: bool = False, fuse: bool = False) -> RunOutcome:
     """One batch task: ``imunav analyze`` of ``spec`` into ``run_dir`` (or the stored
-    outcome when its inputs and settings are unchanged); never raises for a bad run."""
-    from ._adapter import analyze_run
+    outcome when its inputs and settings are unchanged); never raises for a bad run.
+    ``fuse``: also ``imunav fuse`` of the driving run into ``run_dir/fusion/``; its numbers
+    are the outcome's ``metrics["fusion"]``."""
+    from ._adapter import analyze_run, fuse_run, fusion_metrics
     from .summary import assess
 
     out = Path(run_dir)
-    key = input_key(spec, options)
+    key = input_key(spec, options, fuse=fuse)
     if not force:
         old = _reuse(out, key)
         if old is not None:  # paths as they are now (OUT may have been moved)
             report = out / "report.html"
+            fused = fusion_metrics(out / "fusion") if fuse else {}
+            metrics = {**old.metrics, "fusion": fused} if fused else old.metrics
             return RunOutcome(**{**asdict(old), "reasons": old.reasons, "reused": True,
+                                 "metrics": metrics,
                                  "out_dir": str(out),
                                  "report": str(report) if report.is_file() else ""})
     if out.exists():  # OUT/runs/NAME belongs to the batch: nothing of an older run lingers
@@ -203,6 +208,13 @@ def run_one(spec: RunSpec, run_dir: str | Path, options: Sequence[str] = (), *,
             metrics, failure = None, err
         else:
             failure = None
+        fuse_error = ""
+        if fuse and failure is None and metrics is not None:
+            try:
+                metrics = {**metrics, "fusion": fuse_run(spec.driving, out / "fusion",
+                                                         [*options, *spec.options])}
+            except Exception as err:  # noqa: BLE001 - the analysis stands; say why
+                fuse_error = f"fusion failed: {_one_line(err)}"
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     if failure is not None or metrics is None:
         line = _one_line(failure) if failure is not None else "no metrics"
@@ -215,6 +227,11 @@ def run_one(spec: RunSpec, run_dir: str | Path, options: Sequence[str] = (), *,
         extra = [" ".join(str(w.message).split()) for w in caught  # imunav's own, not
                  if f"{os.sep}imunav{os.sep}" in str(w.filename)]     # libraries' notices
         extra = [f"warning: {w}" for w in dict.fromkeys(extra) if w and w not in said]
+        fq = metrics.get("fusion") or {}
+        if fq.get("quality") == "doubtful":
+            extra.append(f"fusion: {fq.get('quality_reason') or 'doubtful'}")
+        if fuse_error:
+            extra.append(fuse_error)
         if extra and status == "ok":
             status = "doubtful"
         reasons = (*reasons, *extra)
@@ -276,7 +293,7 @@ def _lost(spec: RunSpec, run_dir: Path, err: BaseException) -> RunOutcome:
 def run(manifest: Manifest | str | Path, out_dir: str | Path, *,
         options: Sequence[str] = (), workers: int = 2, scheduler: str | None = None,
         client: Any = None, progress: Callable[[BatchProgress], None] | None = None,
-        force: bool = False) -> Any:
+        force: bool = False, fuse: bool = False) -> Any:
     """Analyse every run of ``manifest`` on Dask into ``out_dir``; returns the summary as
     a :class:`pyarrow.Table` (one row per run, manifest order, see
     :func:`imunav.batch.summary.summary_table`) after writing ``summary.csv``,
@@ -286,7 +303,9 @@ def run(manifest: Manifest | str | Path, out_dir: str | Path, *,
     come after them and win). ``client``: a :class:`distributed.Client` to use (it is
     left open); otherwise ``scheduler`` (``tcp://HOST:PORT``, the workers must see the
     input paths and ``out_dir``) or a local cluster of ``workers`` processes.
-    ``force``: recompute runs whose stored results are still valid.
+    ``force``: recompute runs whose stored results are still valid. ``fuse``: also run
+    ``imunav fuse`` (the GPS/INS filter) on every drive; its numbers become ``fusion.*``
+    columns.
     """
     from ._adapter import analyze_args
     from .summary import summary_table, write_outputs
@@ -303,7 +322,7 @@ def run(manifest: Manifest | str | Path, out_dir: str | Path, *,
 
         tag = uuid.uuid4().hex[:8]
         futures = {
-            c.submit(run_one, spec, str(runs_dir / spec.name), opts, force=force,
+            c.submit(run_one, spec, str(runs_dir / spec.name), opts, force=force, fuse=fuse,
                      key=f"imunav-run-{spec.name}-{tag}", pure=False): spec
             for spec in m.runs
         }

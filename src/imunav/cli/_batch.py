@@ -42,7 +42,9 @@ def register(sub) -> None:
                    help="use the Dask cluster at tcp://HOST:PORT instead of a local one (its "
                         "workers must see the recordings and OUT at the same paths)")
     b.add_argument("--fuse", action="store_true",
-                   help="also run the GPS/INS filter (imunav.fusion) on every run")
+                   help="also run `imunav fuse` (the GPS/INS filter and its outage test) on "
+                        "every drive, into OUT/runs/NAME/fusion/; its numbers join the "
+                        "summary as fusion.*")
     b.add_argument("--force", action="store_true",
                    help="recompute every run, even those whose stored results are current")
     b.add_argument("--discover", default=None, metavar="DIR",
@@ -121,15 +123,6 @@ def run(args: argparse.Namespace) -> int:
         raise ImunavError("no MANIFEST; give a manifest file (or --discover DIR to write one)")
     if not args.out:
         raise ImunavError("no output folder; give -o OUT")
-    if args.fuse:
-        import importlib.util
-
-        if importlib.util.find_spec("imunav.fusion") is None:
-            raise ImunavError("--fuse: the GPS/INS filter (imunav.fusion) is not in this "
-                              "installation yet; run without --fuse (its numbers join the "
-                              "summary once the analysis writes them)")
-        raise ImunavError("--fuse: imunav.fusion exists but the analysis does not run it "
-                          "yet; run without --fuse")
     from ..batch import run as run_batch
 
     tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
@@ -139,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     options = absolute_path_options(analyze_tokens(args), Path.cwd())
     table = run_batch(args.manifest, args.out, options=options,
                       workers=int(args.workers), scheduler=args.scheduler, progress=show,
-                      force=args.force)
+                      force=args.force, fuse=args.fuse)
     status = table.column("status").to_pylist()
     reused = sum(bool(v) for v in table.column("reused").to_pylist())
     set_result(args, {"runs": len(status), "ok": status.count("ok"),
