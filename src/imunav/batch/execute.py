@@ -167,8 +167,9 @@ def _reuse(run_dir: Path, key: str) -> RunOutcome | None:
         if d.get("input_key") != key:
             return None
         metrics = {}
-        if d.get("status") != "failed":
-            metrics = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
+        mj = run_dir / "metrics.json"  # also of a run its quality checks failed
+        if d.get("status") != "failed" or mj.is_file():
+            metrics = json.loads(mj.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
     return _outcome_from_json(d, metrics)
@@ -237,7 +238,7 @@ def run_one(spec: RunSpec, run_dir: str | Path, options: Sequence[str] = (), *,
         reasons = (*reasons, *extra)
         report = out / "report.html"
         outcome = RunOutcome(name=spec.name, status=status, reasons=reasons,
-                             error=reasons[0] if status == "failed" and reasons else "",
+                             error="; ".join(reasons) if status == "failed" else "",
                              metrics=metrics, input_key=key, seconds=seconds,
                              cpu_seconds=cpu, out_dir=str(out),
                              report=str(report) if report.is_file() else "")
