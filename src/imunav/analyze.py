@@ -756,7 +756,8 @@ def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive |
 
     res = fuse(driving, FusionSettings(noise=s.allan, latency_s=drive.latency_s))
     out = evaluate_outages(res, tuple(s.fusion_outages_s))
-    return res, out, fusion_summary(res, driving.require_gps(), out)
+    summary = fusion_summary(res, driving.require_gps(), out)
+    return res.slim(), out, summary
 
 
 def _stage_noise(velocity: VelocityResult | None, gps_vel: GpsVelocity | None,

@@ -337,8 +337,10 @@ class FusionResult:
     """(M,) time of validity of every fix, s since the first IMU sample."""
     smoothed: bool
     settings: FusionSettings
-    problem: FilterProblem
-    forward: ForwardRun
+    problem: FilterProblem | None
+    """The filter's inputs (None after :meth:`slim`)."""
+    forward: ForwardRun | None
+    """The forward run's stored epochs (None after :meth:`slim`)."""
     notes: tuple[str, ...] = ()
     """What was inferred or doubtful, one sentence each."""
 
@@ -351,6 +353,13 @@ class FusionResult:
                 "stale": int((s == FIX_STALE).sum()),
                 "invalid": int((s == FIX_INVALID).sum()),
                 "unused": int((s == FIX_UNUSED).sum())}
+
+    def slim(self) -> FusionResult:
+        """The same result without what only the outage test reads (the filter's inputs
+        and its stored epochs: covariances, the forward track), for keeping."""
+        from dataclasses import replace
+
+        return replace(self, problem=None, forward=None)
 
     @property
     def mount_ypr_deg(self) -> np.ndarray:
@@ -517,6 +526,7 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
         x0, p0 = _initial(al, pos0, vel0, lay1, s, np.zeros(3))
         fw1 = _run_forward(pb1, x0, p0)
         mount = estimate_mounting(t, fw1.nav, gyro, acc, still)
+        del fw1, pb1  # the first pass's N x 10 track and covariances: not kept
         if mount.source == "assumed":
             notes.append("the car never drove straight fast enough to find the mounting; "
                          "the IMU's x axis is taken as forward (give --mount)")
