@@ -21,6 +21,7 @@ at the IMU stamps and the pitch reference are computed from.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from ._signals import _fill_nan, _lowpass, _median_dt
 from .gpsvel import GpsLatency, GpsVelocity, estimate_gps_latency, gps_speed_at, gps_velocity
 from .model import GpsData, ImuData, Recording
 from .stationary import StationarySettings, detect_stationary, imu_stop_test, stationary_periods
+
+if TYPE_CHECKING:  # the velocity reads the prepared drive, not the other way round
+    from .velocity import VelocitySettings
 
 __all__ = [
     "PrepareSettings",
@@ -58,7 +62,8 @@ class PrepareSettings:
     """Stop detection settings (both stop masks)."""
 
     @staticmethod
-    def from_velocity(velocity, *, latency_min_speed_mps: float = 3.0) -> PrepareSettings:
+    def from_velocity(velocity: VelocitySettings, *, latency_min_speed_mps: float = 3.0
+                      ) -> PrepareSettings:
         """The settings a :class:`imunav.velocity.VelocitySettings` implies (its stops,
         GPS gap, latency search and given latency)."""
         return PrepareSettings(gps_latency_s=velocity.gps_lag_s,
