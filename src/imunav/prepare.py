@@ -44,6 +44,11 @@ __all__ = [
 ]
 
 
+_DEFAULT_GAP_S = 3.5
+"""The GPS gap of :func:`imunav.gpsvel.gps_speed_at`'s default, s (the stop test's and the
+pitch reference's)."""
+
+
 @dataclass(frozen=True)
 class PrepareSettings:
     """How the shared answers are computed (the analysis derives them from its own
@@ -151,13 +156,18 @@ def yaw_rate_squared(imu: ImuData, dt_s: float) -> np.ndarray:
     return w * w
 
 
-def gps_pitch_reference(imu: ImuData, gps: GpsData | None, dt_s: float) -> PitchReference:
+def gps_pitch_reference(imu: ImuData, gps: GpsData | None, dt_s: float, *,
+                        gps_speed_imu_mps: np.ndarray | None = None) -> PitchReference:
     """The GPS acceleration reference of the GPS-aided pitch (see :class:`PitchReference`),
-    from the GPS speed at the IMU stamps (``gps`` on the IMU clock)."""
+    from the GPS speed at the IMU stamps (``gps`` on the IMU clock; ``gps_speed_imu_mps``:
+    that speed, default gap, when already computed)."""
     use = gps is not None and len(gps) >= 3
     t = np.asarray(imu.stamp_s, float)
     n = t.shape[0]
-    sp = gps_speed_at(t, gps) if use else np.full(n, np.nan)
+    if not use:
+        sp = np.full(n, np.nan)
+    else:
+        sp = gps_speed_at(t, gps) if gps_speed_imu_mps is None else gps_speed_imu_mps
     known = np.isfinite(sp)
     frac = float(known.mean())
     if frac < 0.2:
@@ -211,19 +221,24 @@ def prepare_drive(imu: ImuData, gps: GpsData | None = None,
     stops_imu = detect_stationary(imu, settings=s.stationary, imu_test=imu_test)
     extra: dict = {}
     gps_clock = None
+    speed_default_gap = None  # the GPS speed at the IMU stamps with the default gap, once
     if gps is not None and len(gps) >= 2:
         est, lat, source = _latency(imu, gps, ax, s)
         gps_clock = gps if lat == 0.0 else replace(
             gps, stamp_s=np.asarray(gps.stamp_s, float) - lat)
         tg = np.asarray(gps_clock.stamp_s, float)
+        speed_imu = gps_speed_at(t, gps_clock, max_gap_s=s.gps_max_gap_s)
+        speed_default_gap = speed_imu if s.gps_max_gap_s == _DEFAULT_GAP_S else None
         extra = dict(
             gps_vel=gps_velocity(gps),
             latency=est, latency_s=lat, latency_source=source, gps_on_imu_clock=gps_clock,
             gps_speed_fix_mps=gps_speed_at(tg, gps_clock, max_gap_s=s.gps_max_gap_s),
-            gps_speed_imu_mps=gps_speed_at(t, gps_clock, max_gap_s=s.gps_max_gap_s),
-            pitch_reference=gps_pitch_reference(imu, gps_clock, dt),
+            gps_speed_imu_mps=speed_imu,
+            pitch_reference=gps_pitch_reference(imu, gps_clock, dt,
+                                                gps_speed_imu_mps=speed_default_gap),
         )
-    stops = detect_stationary(imu, gps=gps_clock, settings=s.stationary, imu_test=imu_test)
+    stops = detect_stationary(imu, gps=gps_clock, settings=s.stationary, imu_test=imu_test,
+                              gps_speed_imu_mps=speed_default_gap)
     starts, ends = stationary_periods(stops)
     drive = PreparedDrive(
         imu=imu, gps=gps if gps_clock is not None else None, settings=s, t_s=t, dt_s=dt,

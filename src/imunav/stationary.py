@@ -215,6 +215,7 @@ def detect_stationary(
     gps: GpsData | None = None,
     settings: StationarySettings | None = None,
     imu_test: np.ndarray | None = None,
+    gps_speed_imu_mps: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N,) bool: True where the car stands still.
 
@@ -222,7 +223,8 @@ def detect_stationary(
     ``settings.window_s``, a small mean yaw rate, and (where GPS speed is known) a GPS
     speed below ``settings.gps_speed_max_mps``; runs shorter than ``min_duration_s`` are
     dropped. ``imu_test``: the result of :func:`imu_stop_test` with the same settings,
-    when already computed (otherwise it is computed here).
+    when already computed (otherwise it is computed here); ``gps_speed_imu_mps``: likewise
+    ``gps_speed_at(imu.stamp_s, gps)`` (default gap).
     """
     s = settings or StationarySettings()
     t = np.asarray(imu.stamp_s, float)
@@ -236,11 +238,13 @@ def detect_stationary(
     elif np.shape(imu_test) != (n,):
         raise ValueError(f"imu_test must have shape ({n},), got {np.shape(imu_test)}")
     use_gps = gps is not None and len(gps) >= 2
-    return _detect_stationary(np.array(imu_test, bool), t, gps if use_gps else None, s)
+    return _detect_stationary(np.array(imu_test, bool), t, gps if use_gps else None, s,
+                              gps_speed_imu_mps)
 
 
 def _detect_stationary(still: np.ndarray, t: np.ndarray, gps: GpsData | None,
-                       s: StationarySettings) -> np.ndarray:
+                       s: StationarySettings, speed_imu: np.ndarray | None = None
+                       ) -> np.ndarray:
     """The GPS veto and the short runs dropped, on ``still`` (a copy, changed in place)."""
     with np.errstate(invalid="ignore"):
         if gps is not None:
@@ -254,6 +258,8 @@ def _detect_stationary(still: np.ndarray, t: np.ndarray, gps: GpsData | None,
             ok = np.isfinite(spg)
             if ok.sum() >= 2:
                 sp = np.interp(t, tg[ok], spg[ok], left=np.nan, right=np.nan)
-                sp[np.isnan(gps_speed_at(t, gps))] = np.nan  # not across gaps
+                if speed_imu is None:
+                    speed_imu = gps_speed_at(t, gps)
+                sp[np.isnan(speed_imu)] = np.nan  # not across gaps
                 still &= ~(sp > s.gps_speed_max_mps)  # NaN speed: no veto
     return _drop_short_runs(still, t, s.min_duration_s)

@@ -234,11 +234,20 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
             notes.append(f"GPS has only {int(np.isfinite(sg).sum())} usable speed values")
     have_gps = bool((np.isfinite(sg) & (tg >= t[0]) & (tg <= t[-1])).sum() >= 3)
 
+    # the GPS speed at the IMU stamps: the drive's, or computed once here (the stop test,
+    # the coverage and the pitch reference all read it)
+    sp_imu = None
+    if own is not None and own.has_gps:
+        sp_imu = own.gps_speed_imu_mps
+    elif gps is not None and len(gps) >= 2:
+        sp_imu = gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s)
+    sp_default = sp_imu if s.gps_max_gap_s == 3.5 else None  # gps_speed_at's default gap
     if own is not None:
         still, starts, stops = own.stops, own.stop_starts, own.stop_ends
     else:
         still = detect_stationary(imu, gps=gps, settings=s.stationary,
-                                  imu_test=drive.imu_stop_test if drive is not None else None)
+                                  imu_test=drive.imu_stop_test if drive is not None else None,
+                                  gps_speed_imu_mps=sp_default)
         starts, stops = stationary_periods(still)
 
     method = s.method
@@ -270,11 +279,10 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
         if method == "gps_ls" and not s.gps_fit_scale:
             # coverage inside the GPS span (an IMU that starts earlier is not a gap)
             inside = (t >= tg[0]) & (t <= tg[-1])
-            sp_t = (gps_speed_at(t, gps, max_gap_s=s.gps_max_gap_s) if own is None
-                    else own.gps_speed_imu_mps)[inside]
+            sp_t = sp_imu[inside]
             cover = float(np.isfinite(sp_t).mean()) if sp_t.size else 0.0
             if cover > 0.97 and ref is None:
-                ref = gps_pitch_reference(imu, gps, dt)
+                ref = gps_pitch_reference(imu, gps, dt, gps_speed_imu_mps=sp_default)
             whole = ref.known_fraction if cover > 0.97 else 0.0
             if cover > 0.97 and whole >= 0.2:
                 psource = "gps"
