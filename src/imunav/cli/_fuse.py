@@ -48,7 +48,7 @@ def register(sub) -> None:
                    "'none' skips it)")
     p.add_argument("--no-smooth", action="store_true",
                    help="the forward filter only (what a real-time system has)")
-    add_common_args(p, imports=True)  # --json [PATH]: fuse.json's content
+    add_common_args(p, imports=True)
     p.set_defaults(func=run)
 
 
