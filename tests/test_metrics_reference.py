@@ -7,7 +7,9 @@ recording) comes from the code before the pipeline was restructured (issue 13), 
 bag: first commit 31a636d (the restructured code gave its numbers, every field), then
 main at 3fc7574 (31a636d plus the quality checks, the velocity's held-out choice and the
 import's inference texts, merged in parallel: only new fields and one inference sentence
-differ from 31a636d), which the restructured code merged with main reproduces. Every
+differ from 31a636d), which the restructured code merged with main reproduces; since
+then regenerated for the other developers' intended changes (the tilt choice, the GPS/INS
+filter's new ``fusion.*`` fields and stage: every other field unchanged). Every
 field is compared on its own, numbers to 1e-9 relative, and a failure lists each field
 that moved with both values.
 
