@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from .._jit import B1, I8, I8_1D, I8_2D, U1_1D, U1_1D_RO, kernel
 from ..errors import FormatError
 from ._bulk import Payloads, concat_payloads, grouped_messages, map_file
 from ._scankernels import Walk, readonly
@@ -83,7 +84,7 @@ def _int_value(buf, p, st):  # pragma: no cover - compiled
     return v
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8, I8, I8, I8, B1, I8_1D, I8_1D, I8_1D, I8_1D, I8_2D)
 def _walk(buf, page_size, usable, root, npages, fill, tid, ts, q, n, ovf):  # pragma: no cover
     """Leaf cells of the table B-tree at ``root`` in rowid order. Per row: topic id,
     timestamp, blob start in ``buf`` and length (``fill``: written into arrays sized by
@@ -166,7 +167,7 @@ def _walk(buf, page_size, usable, root, npages, fill, tid, ts, q, n, ovf):  # pr
     return m, k, _OK
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8, I8, I8, I8_2D, I8_1D, U1_1D)
 def _overflow(buf, page_size, usable, npages, ovf, dest, out):  # pragma: no cover
     """Each overflowing payload ``ovf[k]`` copied whole to ``out[dest[k]:]`` (its local
     part, then the overflow chain: u32 next page, ``usable - 4`` bytes). False if a chain

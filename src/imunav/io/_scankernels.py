@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import B1, B1_1D, I8, I8_1D, I8_2D, U1_1D_RO, U1_2D, kernel
+
 __all__ = [
     "WALK_OK",
     "WALK_END",
@@ -61,7 +63,7 @@ def _u64(buf, p):  # pragma: no cover - compiled
     return _u32(buf, p) | (_u32(buf, p + 4) << 32)
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8, I8, B1, B1_1D, B1, *([I8_1D] * 7))
 def _mcap(buf, start, end, top, keep, fill, ch, t, q, n, oop, opos, olen):  # pragma: no cover
     m = 0
     k = 0
@@ -95,7 +97,7 @@ def _mcap(buf, start, end, top, keep, fill, ch, t, q, n, oop, opos, olen):  # pr
     return m, k, p, WALK_OK
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8, I8, B1_1D, B1, *([I8_1D] * 7))
 def _ros1(buf, start, end, keep, fill, ch, t, q, n, oop, opos, olen):  # pragma: no cover
     m = 0
     k = 0
@@ -194,7 +196,7 @@ def walk_ros1(buf: np.ndarray, start: int, end: int) -> Walk:
     return _run(_ros1, readonly(buf), np.int64(start), np.int64(end), _ROS1_KEEP)
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8_1D, U1_2D)
 def gather_rows(buf, pos, out):  # pragma: no cover - compiled
     """``out[i, :] = buf[pos[i] : pos[i] + out.shape[1]]`` for every i (bounds checked by
     the caller); ``buf`` read-only (:func:`readonly`) so that one specialisation serves."""
@@ -205,7 +207,7 @@ def gather_rows(buf, pos, out):  # pragma: no cover - compiled
             out[i, k] = buf[p + k]
 
 
-@njit(cache=True)
+@kernel(U1_1D_RO, I8_1D, I8_1D, I8_1D, I8_2D, I8_1D, I8_1D, U1_2D)
 def gather_fields(buf, base, relc, reli, rels, widths, offs, out):  # pragma: no cover
     """For every message i and field j: ``widths[j]`` bytes from ``buf[base[i] + rel]``
     (``rel`` = ``relc[j]``, or ``rels[reli[j], i]`` when ``reli[j] >= 0``: a position that
