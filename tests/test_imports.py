@@ -170,7 +170,7 @@ def test_the_report_reads_the_analysis_and_computes_nothing_of_the_stages():
     imports the unit constants and the version, no stage (what a figure needs is computed
     by the stage that owns it and kept in the Analysis)."""
     graph = import_graph(SRC)
-    allowed = {"imunav.units", "imunav._version"}
+    allowed = {"imunav.units", "imunav._version", "imunav._parallel"}  # _parallel: forking, no stage
     for mod, deps in graph.items():
         if mod == "imunav.report" or mod.startswith("imunav.report."):
             outside = {d for d in deps if not d.startswith("imunav.report")} - allowed
