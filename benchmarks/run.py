@@ -43,7 +43,7 @@ __all__ = ["run_all", "main", "SECTIONS"]
 
 FS = 40.0
 SECTIONS = ("floor", "ahrs", "heading", "import", "parse", "allan", "analyze", "commands",
-            "coldstart", "memory")
+            "coldstart", "fusion", "memory")
 
 
 def _have(mod: str) -> bool:
@@ -665,6 +665,17 @@ def _bench_analyze_one(analyze, circles, drive, rate: float, repeat: int) -> lis
 # ----------------------------------------------------------------------------- memory
 
 
+def bench_fusion(n: int, quick: bool, repeat: int) -> list[Row]:
+    """GPS/INS filter + RTS smoother, the outage test, a filterpy EKF (bench_fusion.py)."""
+    here = Path(__file__).resolve().parent
+    spec = importlib.util.spec_from_file_location("bench_fusion", here / "bench_fusion.py")
+    if spec is None or spec.loader is None or not _have("imunav.fusion"):
+        return []
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.fusion_rows(n, quick, repeat)
+
+
 def bench_memory(n: int) -> list[Row]:
     """tracemalloc peak of one Madgwick MARG run vs the input size, at N/10 and N."""
     from imunav import ahrs as A
@@ -745,6 +756,7 @@ def run_all(
         ("analyze", lambda: bench_analyze(n, repeat)),
         ("commands", lambda: bench_commands(quick)),
         ("coldstart", lambda: bench_coldstart(quick, repeat)),
+        ("fusion", lambda: bench_fusion(n, quick, repeat)),
         ("memory", lambda: bench_memory(n)),
     ]
     for key, fn in steps:
