@@ -21,6 +21,7 @@ at the IMU stamps and the pitch reference are computed from.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from ._signals import _fill_nan, _lowpass, _median_dt
 from .gpsvel import GpsLatency, GpsVelocity, estimate_gps_latency, gps_speed_at, gps_velocity
 from .model import GpsData, ImuData, Recording
 from .stationary import StationarySettings, detect_stationary, imu_stop_test, stationary_periods
+
+if TYPE_CHECKING:  # the velocity reads the prepared drive, not the other way round
+    from .velocity import VelocitySettings
 
 __all__ = [
     "PrepareSettings",
@@ -39,6 +43,11 @@ __all__ = [
     "yaw_rate_squared",
     "gps_pitch_reference",
 ]
+
+
+_DEFAULT_GAP_S = 3.5
+"""The GPS gap of :func:`imunav.gpsvel.gps_speed_at`'s default, s (the stop test's and the
+pitch reference's)."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +68,8 @@ class PrepareSettings:
     """Stop detection settings (both stop masks)."""
 
     @staticmethod
-    def from_velocity(velocity, *, latency_min_speed_mps: float = 3.0) -> PrepareSettings:
+    def from_velocity(velocity: VelocitySettings, *, latency_min_speed_mps: float = 3.0
+                      ) -> PrepareSettings:
         """The settings a :class:`imunav.velocity.VelocitySettings` implies (its stops,
         GPS gap, latency search and given latency)."""
         return PrepareSettings(gps_latency_s=velocity.gps_lag_s,
@@ -147,13 +157,18 @@ def yaw_rate_squared(imu: ImuData, dt_s: float) -> np.ndarray:
     return w * w
 
 
-def gps_pitch_reference(imu: ImuData, gps: GpsData | None, dt_s: float) -> PitchReference:
+def gps_pitch_reference(imu: ImuData, gps: GpsData | None, dt_s: float, *,
+                        gps_speed_imu_mps: np.ndarray | None = None) -> PitchReference:
     """The GPS acceleration reference of the GPS-aided pitch (see :class:`PitchReference`),
-    from the GPS speed at the IMU stamps (``gps`` on the IMU clock)."""
+    from the GPS speed at the IMU stamps (``gps`` on the IMU clock; ``gps_speed_imu_mps``:
+    that speed, default gap, when already computed)."""
     use = gps is not None and len(gps) >= 3
     t = np.asarray(imu.stamp_s, float)
     n = t.shape[0]
-    sp = gps_speed_at(t, gps) if use else np.full(n, np.nan)
+    if not use:
+        sp = np.full(n, np.nan)
+    else:
+        sp = gps_speed_at(t, gps) if gps_speed_imu_mps is None else gps_speed_imu_mps
     known = np.isfinite(sp)
     frac = float(known.mean())
     if frac < 0.2:
@@ -234,20 +249,24 @@ def _with_gps(drive: PreparedDrive, gps: GpsData | None,
     s, imu, t = drive.settings, drive.imu, drive.t_s
     extra: dict = {}
     gps_clock = None
+    speed_default_gap = None  # the GPS speed at the IMU stamps with the default gap, once
     if latency is not None and gps is not None and len(gps) >= 2:
         est, lat, source = latency
         gps_clock = gps if lat == 0.0 else replace(
             gps, stamp_s=np.asarray(gps.stamp_s, float) - lat)
         tg = np.asarray(gps_clock.stamp_s, float)
+        speed_imu = gps_speed_at(t, gps_clock, max_gap_s=s.gps_max_gap_s)
+        speed_default_gap = speed_imu if s.gps_max_gap_s == _DEFAULT_GAP_S else None
         extra = dict(
             gps_vel=gps_velocity(gps),
             latency=est, latency_s=lat, latency_source=source, gps_on_imu_clock=gps_clock,
             gps_speed_fix_mps=gps_speed_at(tg, gps_clock, max_gap_s=s.gps_max_gap_s),
-            gps_speed_imu_mps=gps_speed_at(t, gps_clock, max_gap_s=s.gps_max_gap_s),
-            pitch_reference=gps_pitch_reference(imu, gps_clock, drive.dt_s),
+            gps_speed_imu_mps=speed_imu,
+            pitch_reference=gps_pitch_reference(imu, gps_clock, drive.dt_s,
+                                                gps_speed_imu_mps=speed_default_gap),
         )
     stops = detect_stationary(imu, gps=gps_clock, settings=s.stationary,
-                              imu_test=drive.imu_stop_test)
+                              imu_test=drive.imu_stop_test, gps_speed_imu_mps=speed_default_gap)
     starts, ends = stationary_periods(stops)
     base = dict(gps_vel=None, latency=None, latency_s=0.0, latency_source="no GPS",
                 gps_on_imu_clock=None, gps_speed_fix_mps=np.zeros(0),
