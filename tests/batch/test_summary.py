@@ -180,6 +180,9 @@ def test_run_one_with_fuse_adds_the_filters_numbers(tmp_path):
     assert any(k.startswith("fusion.outage_") for k in row)
     again = run_one(spec, tmp_path / "out" / "f", ["--no-report"], fuse=True)
     assert again.reused and again.metrics["fusion"] == want
-    # without --fuse the key differs: the run is redone, without fusion numbers
+    # without --fuse the key differs: the run is redone, and its fusion numbers are the
+    # analysis' own fusion stage (imunav analyze runs the filter too), not fuse.json's
     plain = run_one(spec, tmp_path / "out" / "f", ["--no-report"])
-    assert not plain.reused and "fusion" not in plain.metrics
+    assert not plain.reused
+    own = json.loads((tmp_path / "out" / "f" / "metrics.json").read_text())
+    assert plain.metrics.get("fusion") == own.get("fusion")
