@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .ekf import N_PIECES, build_transition
+from .ekf import N_PIECES, build_transition, propagate
 from .states import E_ATT, E_POS, E_VEL
 from .strapdown import q_from_rotvec, q_mul, q_normalize
 
@@ -93,24 +93,9 @@ def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
             pieces[j] = ep_m[e + 1, j]
         build_transition(pieces, prm, n, i_mount, i_lever, phi, qd)
         pf = ep_p[e]
-        # Phi Pf (sparse Phi), then Pp = (Phi Pf) Phi^T + Qd
-        for i in range(n):
-            for j in range(n):
-                phi_pf[i, j] = 0.0
-            for k in range(n):
-                c = phi[i, k]
-                if c != 0.0:
-                    for j in range(n):
-                        phi_pf[i, j] += c * pf[k, j]
-        for i in range(n):
-            for j in range(i, n):
-                acc = qd[i, j]
-                for k in range(n):
-                    c = phi[j, k]
-                    if c != 0.0:
-                        acc += phi_pf[i, k] * c
-                pp[i, j] = acc
-                pp[j, i] = acc
+        # Phi Pf (sparse Phi) into phi_pf, then Pp = (Phi Pf) Phi^T + Qd: the filter's own
+        # covariance propagation, the same arithmetic as the forward pass
+        propagate(pf, phi, qd, phi_pf, pp)
         # A^T = Pp^-1 (Phi Pf)
         for i in range(n):
             for j in range(n):
