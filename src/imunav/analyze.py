@@ -846,7 +846,8 @@ def analyze(circles: Recording, driving: Recording,
 
 
 KERNEL_MODULES = ("imunav.gpsvel", "imunav.heading", "imunav.filters", "imunav.ahrs",
-                  "imunav.stationary", "imunav.velocity", "imunav.deadreckon")
+                  "imunav.stationary", "imunav.velocity", "imunav.deadreckon",
+                  "imunav.fusion")
 """The modules whose compiled kernels the analysis calls, in the order it first reaches them:
 a first run (empty numba cache) compiles them on a second core from the last one back
 (:func:`imunav._jit.compile_ahead`) while the stages compile from the first."""

@@ -129,8 +129,13 @@ def run(args: argparse.Namespace) -> int:
     rec = load(args.paths, import_options(args))
     for w in rec.warnings:
         warn(w)
-    res = fuse(rec, settings)
-    outages = evaluate_outages(res, durations) if durations else None
+    from .._jit import compile_ahead
+    from ..fusion._compiled import KERNEL_MODULES
+
+    # a first run compiles the fusion's kernels on a second core meanwhile (imunav._jit)
+    with compile_ahead(KERNEL_MODULES):
+        res = fuse(rec, settings)
+        outages = evaluate_outages(res, durations) if durations else None
     summary = fusion_summary(res, rec.require_gps(), outages)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -33,8 +33,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from .._jit import B1, B1_1D, F8, F8_1D, F8_2D, I1_1D, I8, I8_1D, kernel
+from ._compiled import F8_3D, OPTIONS, helper
 from .measurements import (
     gps_position,
     gps_velocity,
@@ -67,8 +68,6 @@ __all__ = [
     "FIX_UNUSED", "FIX_USED", "FIX_REJECTED", "FIX_WITHHELD", "FIX_STALE", "FIX_INVALID",
     "build_epochs", "filter_run", "build_transition", "propagate", "mount_matrix",
 ]
-
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 PRM = {name: i for i, name in enumerate((
     "q_acc", "q_gyro", "q_bg", "q_ba", "gb_sigma", "gb_tau", "nhc_lat", "nhc_lat_per_rate",
@@ -125,16 +124,29 @@ def build_epochs(t_s: np.ndarray, fix_valid_s: np.ndarray, epoch_s: float, i_sta
     return idx, fix_of
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_2D, F8, F8, **OPTIONS)
 def mount_matrix(c_vb0, dm0, dm1):  # pragma: no cover - compiled
     """``C_vb = exp(-[dm x]) C_vb0`` with ``dm = (0, dm0, dm1)`` (pitch, yaw)."""
     q = q_from_rotvec(0.0, -dm0, -dm1)
     r = np.empty((3, 3))
     q_to_dcm(q, r)
-    return r @ c_vb0
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = r[i, 0] * c_vb0[0, j] + r[i, 1] * c_vb0[1, j] + r[i, 2] * c_vb0[2, j]
+    return out
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
+def _copy_2d(src, dst):  # pragma: no cover - compiled
+    """``dst[:, :] = src`` as a loop: numba's slice assignment compiles its shape-mismatch
+    error path (string formatting), about 5 CPU s per call site."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@helper
 def _skew_into(m, r0, c0, a0, a1, a2, scale):  # pragma: no cover - compiled
     """m[r0:r0+3, c0:c0+3] += scale * [a x]."""
     m[r0 + 0, c0 + 1] += -scale * a2
@@ -145,7 +157,7 @@ def _skew_into(m, r0, c0, a0, a1, a2, scale):  # pragma: no cover - compiled
     m[r0 + 2, c0 + 1] += scale * a0
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no cover
     """Fill ``phi`` (n, n) and ``qd`` (n, n) for one epoch interval from its ``pieces``.
 
@@ -193,7 +205,7 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
             qd[i_lever + i, i_lever + i] = prm[_Q_LEVER] * tt
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def propagate(p_mat, phi, qd, tmp, out):  # pragma: no cover - compiled
     """``out = Phi P Phi^T + Qd`` skipping the zeros of ``Phi`` (about a quarter of it is
     non-zero); ``tmp`` (n, n) scratch; symmetric by construction. ``out`` may be
@@ -218,7 +230,7 @@ def propagate(p_mat, phi, qd, tmp, out):  # pragma: no cover - compiled
             out[j, i] = acc
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def _inject(x, dx, i_mount, i_lever):  # pragma: no cover - compiled
     for i in range(3):
         x[X_POS + i] += dx[E_POS + i]
@@ -240,13 +252,13 @@ def _inject(x, dx, i_mount, i_lever):  # pragma: no cover - compiled
             x[X_LEVER + i] += dx[i_lever + i]
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def _apply_rows(p_mat, dx, h, z, r, rows, ph):  # pragma: no cover - compiled
     for k in range(rows):
         scalar_update(p_mat, dx, h[k], z[k], r[k], ph)
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def _nis(p_mat, h, z, r, rows, ph):  # pragma: no cover - compiled
     """Normalised innovation squared of ``rows`` rows together (at most 2, zero dx)."""
     n = p_mat.shape[0]
@@ -271,7 +283,9 @@ def _nis(p_mat, h, z, r, rows, ph):  # pragma: no cover - compiled
     return (s[1, 1] * z[0] * z[0] - 2.0 * s[0, 1] * z[0] * z[1] + s[0, 0] * z[1] * z[1]) / det
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_1D, F8_2D, F8_2D, I8_1D, I8_1D, B1_1D, F8_1D, F8_2D, F8_1D, F8_1D, F8_2D, B1_1D,
+        F8_1D, F8_1D, I8, I8, I8, F8_2D, F8_1D, F8_2D, I8, I8, I8, B1, F8_2D, F8_2D, F8_3D,
+        F8_2D, F8_2D, I1_1D, F8_1D, **OPTIONS)
 def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h, fix_sig_v,
                fix_vel, fix_ok, earth, prm, n, i_mount, i_lever, c_vb0, x0, p0, e0, e1,
                aiding, store, nav_out, ep_x, ep_p, ep_m, ep_u, fix_status,
@@ -311,7 +325,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
             nav_out[i, j] = x[j]
         for j in range(NX):
             ep_x[e0, j] = x[j]
-        ep_p[e0] = p_mat
+        _copy_2d(p_mat, ep_p[e0])
     for e in range(e0 + 1, e1 + 1):
         i_next = ep_idx[e]
         for j in range(N_PIECES):
@@ -373,7 +387,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
             for j in range(3):
                 w0[j] = w1[j]
                 f0[j] = f1[j]
-            c0[:, :] = c1
+            c0, c1 = c1, c0  # C_nb(k+1) is the next step's start
         wen0 = vel[1] / earth[5]
         wen1 = -vel[0] / earth[4]
         wen2 = -vel[1] * earth[6] / earth[5]
@@ -462,7 +476,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 nav_out[i, j] = x[j]
             for j in range(NX):
                 ep_x[e, j] = x[j]
-            ep_p[e] = p_mat
+            _copy_2d(p_mat, ep_p[e])
             for j in range(n):
                 ep_u[e, j] = dx[j]
     return x, p_mat

@@ -19,17 +19,15 @@ every other state additive. ``[a x]`` is the cross-product matrix.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ._compiled import helper
 from .states import E_ATT, E_BG, E_GB, E_POS, E_VEL
 
 __all__ = ["gps_position", "gps_velocity", "nonholonomic", "zero_velocity", "zero_rotation",
            "scalar_update"]
 
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
-
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def _clear(h, z, r, rows):  # pragma: no cover - compiled
     for i in range(rows):
         z[i] = 0.0
@@ -38,7 +36,7 @@ def _clear(h, z, r, rows):  # pragma: no cover - compiled
             h[i, j] = 0.0
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_lever,
                  h, z, r):  # pragma: no cover - compiled
     """Rows 0-2 (N, E, D). ``dt_back``: epoch time minus the fix's time of validity, s;
@@ -70,7 +68,7 @@ def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_
     return 3
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def gps_velocity(vel, c_nb, w_b, lever_b, fix_vel, sig, h, z, r):  # pragma: no cover
     """Rows 0-1 (N, E): ``fix_vel`` (2,) NED m/s, ``w_b`` the bias-corrected body rate.
     Returns 2."""
@@ -86,7 +84,7 @@ def gps_velocity(vel, c_nb, w_b, lever_b, fix_vel, sig, h, z, r):  # pragma: no 
     return 2
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragma: no cover
     """Rows 0-1: the car's lateral (y) and vertical (z) velocity, zero. ``c_vb`` the
     current IMU-to-car rotation; ``i_mount`` the first mounting error state or -1.
@@ -119,7 +117,7 @@ def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragm
     return 2
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def zero_velocity(vel, sig, h, z, r):  # pragma: no cover - compiled
     """Rows 0-2: ``v = 0`` (NED). Returns 3."""
     _clear(h, z, r, 3)
@@ -130,7 +128,7 @@ def zero_velocity(vel, sig, h, z, r):  # pragma: no cover - compiled
     return 3
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def zero_rotation(bg, c_nb, w_ie_n, gyro_mean_b, sig, h, z, r):  # pragma: no cover
     """Rows 0-2: ``gyro_mean_b = b_g + C_nb^T w_ie`` (body). Returns 3."""
     _clear(h, z, r, 3)
@@ -142,7 +140,7 @@ def zero_rotation(bg, c_nb, w_ie_n, gyro_mean_b, sig, h, z, r):  # pragma: no co
     return 3
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def scalar_update(p_mat, dx, h_row, z_i, r_i, ph):  # pragma: no cover - compiled
     """One scalar Kalman update in place (``p_mat``, ``dx``); ``ph`` scratch (n,).
     Returns the normalised innovation squared of the row."""

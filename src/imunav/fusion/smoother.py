@@ -19,18 +19,17 @@ nominal is
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from .._jit import F8_1D, F8_2D, I8, I8_1D, kernel
+from ._compiled import F8_3D, OPTIONS, helper
 from .ekf import N_PIECES, build_transition, propagate
 from .states import E_ATT, E_POS, E_VEL
 from .strapdown import q_from_rotvec, q_mul, q_normalize
 
 __all__ = ["rts", "smoothed_trajectory"]
 
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
-
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def _cholesky_solve(a, b, l_mat):  # pragma: no cover - compiled
     """Solve ``a x = b`` in place of ``b`` (n, n) for symmetric positive definite ``a``;
     ``l_mat`` (n, n) scratch for the factor. Returns False if ``a`` is not positive
@@ -69,7 +68,50 @@ def _cholesky_solve(a, b, l_mat):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
+def _lu_solve(a, b, lu):  # pragma: no cover - compiled
+    """Solve ``a x = b`` in place of ``b`` (n, m) by Gaussian elimination with partial
+    pivoting (``lu`` (n, n) scratch): the fallback when ``a`` is not numerically positive
+    definite. Loops rather than ``np.linalg.solve``, whose LAPACK binding costs seconds
+    to compile; a singular pivot leaves its row's solution at zero."""
+    n = a.shape[0]
+    m = b.shape[1]
+    for i in range(n):
+        for j in range(n):
+            lu[i, j] = a[i, j]
+    for c in range(n):
+        p = c
+        best = abs(lu[c, c])
+        for i in range(c + 1, n):
+            if abs(lu[i, c]) > best:
+                best = abs(lu[i, c])
+                p = i
+        if p != c:
+            for j in range(n):
+                lu[c, j], lu[p, j] = lu[p, j], lu[c, j]
+            for j in range(m):
+                b[c, j], b[p, j] = b[p, j], b[c, j]
+        d = lu[c, c]
+        if d == 0.0:
+            continue
+        for i in range(c + 1, n):
+            f = lu[i, c] / d
+            if f != 0.0:
+                for j in range(c, n):
+                    lu[i, j] -= f * lu[c, j]
+                for j in range(m):
+                    b[i, j] -= f * b[c, j]
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, n):
+            c = lu[i, k]
+            for j in range(m):
+                b[i, j] -= c * b[k, j]
+        d = lu[i, i]
+        for j in range(m):
+            b[i, j] = b[i, j] / d if d != 0.0 else 0.0
+
+
+@kernel(F8_3D, F8_2D, F8_2D, F8_1D, I8, I8, I8, I8, I8, F8_2D, F8_2D, **OPTIONS)
 def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
         sig_out):  # pragma: no cover - compiled
     """Backward pass from epoch ``e1`` to ``e0``: smoothed corrections ``ds_out`` (E, n)
@@ -101,7 +143,10 @@ def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
             for j in range(n):
                 at[i, j] = phi_pf[i, j]
         if not _cholesky_solve(pp, at, l_mat):
-            at[:, :] = np.linalg.solve(pp, phi_pf)
+            for i in range(n):
+                for j in range(n):
+                    at[i, j] = phi_pf[i, j]
+            _lu_solve(pp, at, l_mat)
         # ds = A (ds + u)
         for j in range(n):
             nxt[j] = ds[j] + ep_u[e + 1, j]
@@ -139,7 +184,7 @@ def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
             sig_out[e, j] = np.sqrt(max(ps[j, j], 0.0))
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_1D, F8_2D, I8_1D, F8_2D, F8_2D, I8, I8, F8_2D, **OPTIONS)
 def smoothed_trajectory(t, nav, ep_idx, ep_u, ds, e0, e1, out):  # pragma: no cover
     """The forward nominal ``nav`` (N, 10) corrected by the smoothed errors, interpolated
     between epochs, into ``out`` (N, 10)."""

@@ -28,9 +28,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from .._arrays import kernel_array
+from .._jit import F8_1D, F8_2D, I8, kernel
+from ._compiled import OPTIONS, helper
 from .earth import earth_rate_ned, normal_gravity, radii_of_curvature_m
 
 __all__ = [
@@ -42,8 +43,6 @@ __all__ = [
     "euler_to_mat",
     "mat_to_euler",
 ]
-
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 @dataclass(frozen=True)
@@ -73,7 +72,7 @@ def earth_model(lat_deg: float, alt_m: float = 0.0) -> EarthModel:
 
 
 # ----------------------------------------------------------------- rotations (compiled)
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def q_mul(a, b):  # pragma: no cover - compiled
     """Hamilton product a * b of scalar-first quaternions."""
     out = np.empty(4)
@@ -84,7 +83,7 @@ def q_mul(a, b):  # pragma: no cover - compiled
     return out
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def q_from_rotvec(r0, r1, r2):  # pragma: no cover - compiled
     """Quaternion of a rotation vector (exact exponential map)."""
     a = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
@@ -101,7 +100,7 @@ def q_from_rotvec(r0, r1, r2):  # pragma: no cover - compiled
     return out
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def _rotvec_q(r0, r1, r2):  # pragma: no cover - compiled
     """(w, x, y, z) of a rotation vector, as scalars."""
     a2 = r0 * r0 + r1 * r1 + r2 * r2
@@ -115,7 +114,7 @@ def _rotvec_q(r0, r1, r2):  # pragma: no cover - compiled
     return w, r0 * s, r1 * s, r2 * s
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def q_normalize(q):  # pragma: no cover - compiled
     s = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if q[0] < 0.0:
@@ -124,7 +123,7 @@ def q_normalize(q):  # pragma: no cover - compiled
         q[i] *= s
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def q_to_dcm(q, c):  # pragma: no cover - compiled
     """Write the rotation matrix of ``q`` (body -> nav) into ``c`` (3, 3)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -139,7 +138,7 @@ def q_to_dcm(q, c):  # pragma: no cover - compiled
     c[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1):  # pragma: no cover
     """One mechanisation step in place (``pos``, ``vel``, ``q``); ``w0, w1, f0, f1``: the
     bias-corrected body rates and specific forces at both ends; ``dw``, ``df`` the
@@ -192,7 +191,7 @@ def mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1):  # pragma
         vel[i] = v_new
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def end_correction(x, k, dt, out):  # pragma: no cover - compiled
     """Euler-Maclaurin end correction of the trapezoid over samples ``k, k+1`` of
     ``x`` (N, 3): ``-dt^2/12 (x'(k+1) - x'(k))`` with central-difference derivatives,
@@ -208,7 +207,8 @@ def end_correction(x, k, dt, out):  # pragma: no cover - compiled
         out[j] = c * (x[k + 2, j] - x[k + 1, j] - x[k, j] + x[k - 1, j])
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_1D, F8_2D, F8_2D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8_2D, F8_2D,
+        F8_2D, **OPTIONS)
 def _strapdown_kernel(t, gyro, acc, pos0, vel0, q0, bg, ba, earth, i0, i1,
                       pos_out, vel_out, q_out):  # pragma: no cover - compiled
     pos = pos0.copy()
@@ -247,7 +247,7 @@ def _strapdown_kernel(t, gyro, acc, pos0, vel0, q0, bg, ba, earth, i0, i1,
             f0[j] = f1[j]
         for j in range(4):
             q_out[r, j] = q[j]
-        c0[:, :] = c1
+        c0, c1 = c1, c0  # C_nb(k+1) is the next step's start (a swap, not a slice copy)
 
 
 def strapdown(

@@ -1,0 +1,50 @@
+"""How the fusion's compiled code is declared: the options of its kernels and helpers.
+
+The kernels the package calls from Python (``filter_run``, ``_strapdown_kernel``, ``rts``,
+``smoothed_trajectory``, ``mount_matrix``) are declared with :func:`imunav._jit.kernel`
+(one signature, disk cache, compiled ahead by a first run's helper). The functions they
+call are :func:`helper`: compiled when their caller is, and *not* cached on their own,
+because numba's cache of a kernel holds the machine code of everything it calls (a warm
+run loads the kernel without compiling a helper), so a helper's own cache entry would only
+be written, never read, for about a third of its compile time.
+
+What a first run's compile costs, and why the code is written the way it is (measured with
+an empty ``NUMBA_CACHE_DIR``; ``benchmarks/bench_fusion.py --compile``):
+
+* numba types and lowers every operation in Python, so the cost follows the amount of
+  code: small helpers cost 0.1-0.4 s each, and inlining them at numba's IR level
+  (``inline="always"``) made ``filter_run`` cost more (30 s instead of 14 s: every call
+  site is typed again);
+* a slice assignment (``a[:, :] = b``, ``a[i] = b``) compiles numba's shape-mismatch error
+  path with its message formatting: about 5 CPU s per call site. The kernels copy with
+  loops or swap references instead;
+* ``np.linalg.solve`` and ``@`` on small matrices bind LAPACK/BLAS (seconds of compile);
+  the kernels use loops;
+* ``error_model="numpy"``: a division does not compile a ``ZeroDivisionError`` branch
+  (the kernels guard their divisions; a zero gives inf/NaN, which the plausibility checks
+  of the results report).
+"""
+
+from __future__ import annotations
+
+from numba import njit, types
+
+__all__ = ["FASTMATH", "OPTIONS", "F8_3D", "KERNEL_MODULES", "helper"]
+
+FASTMATH = frozenset({"nsz", "arcp", "contract", "afn", "reassoc"})
+"""LLVM fast-math flags of every fusion kernel (no ``nnan``/``ninf``: NaN checks stay)."""
+OPTIONS = {"fastmath": set(FASTMATH), "error_model": "numpy"}
+"""numba options of every fusion kernel and helper."""
+
+
+KERNEL_MODULES = ("imunav.stationary", "imunav.gpsvel", "imunav.fusion")
+"""The modules whose kernels :func:`imunav.fusion.fuse` and the outage test call, in the
+order they reach them (stops, GPS latency, then the fusion's own): ``imunav fuse`` runs in
+:func:`imunav._jit.compile_ahead` of them, as ``imunav analyze`` does of its own plan."""
+F8_3D = types.Array(types.float64, 3, "C")
+"""A C-contiguous float64 array of 3 dimensions (the per-epoch covariances)."""
+
+
+def helper(fn):
+    """A function the fusion's kernels call: ``numba.njit(**OPTIONS)``, not cached."""
+    return njit(**OPTIONS)(fn)
