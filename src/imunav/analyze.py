@@ -745,8 +745,11 @@ def _stage_deadreckon(drive: PreparedDrive | None, heading: HeadingResult | None
     return cmp, (cmp.stamp_s, cmp.e_m, cmp.n_m)
 
 
-def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive | None):
-    """(FusionResult, OutageResult, summary dict) of the driving run."""
+def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive | None,
+                  calibration: MagCalibration | None = None, declination_rad: float = 0.0):
+    """(FusionResult, OutageResult, summary dict) of the driving run; the analysis'
+    calibration and declination for the magnetic heading update (used where the data
+    says it helps: :class:`imunav.fusion.MagAiding`)."""
     if drive is None or not drive.has_gps:
         raise StageSkipped("no GPS in the driving run")
     if not s.run_fusion:
@@ -754,7 +757,9 @@ def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive |
     from .fusion import FusionSettings, evaluate_outages, fuse
     from .fusion.summary import fusion_summary
 
-    res = fuse(driving, FusionSettings(noise=s.allan, latency_s=drive.latency_s))
+    res = fuse(driving, FusionSettings(noise=s.allan, latency_s=drive.latency_s,
+                                       mag_calibration=calibration,
+                                       declination_deg=math.degrees(declination_rad)))
     out = evaluate_outages(res, tuple(s.fusion_outages_s))
     summary = fusion_summary(res, driving.require_gps(), out)
     return res.slim(), out, summary
@@ -922,7 +927,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
     fusion = fusion_out = None
     fusion_sum: dict = {}
     with stages.run("fusion"):
-        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive)
+        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive, cal, decl_rad)
 
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None

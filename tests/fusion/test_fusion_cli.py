@@ -79,7 +79,37 @@ def test_fuse_standard_messages_forward_only_given_mount(drive_files, tmp_path):
     assert json.loads((out / "outages.json").read_text())["durations"] == []
 
 
+def test_fuse_with_calibration_reports_the_magnetometer(drive_files, tmp_path, capsys):
+    """--calibration (a calibration.json of `imunav calibrate` on the simulated circles)
+    adds the magnetic heading; fuse.json says whether it was used, its score and the
+    declination."""
+    _, paths = drive_files
+    bag = next(p for p in paths if str(p).endswith(".bag"))
+    circles = simulate("circles", seed=0)
+    cpaths = write_run(circles, tmp_path / "circles", ("ros1",))
+    cbag = next(p for p in cpaths if str(p).endswith(".bag"))
+    cal = tmp_path / "calibration.json"
+    assert main(["calibrate", str(cbag), "-o", str(cal)]) == 0
+    out = tmp_path / "om"
+    assert main(["fuse", str(bag), "-o", str(out), "--calibration", str(cal),
+                 "--outages", "none", "--lever-arm=-0.9,0,-1.4"]) == 0
+    assert "magnetic heading: used" in capsys.readouterr().out
+    doc = json.loads((out / "fuse.json").read_text())
+    m = doc["magnetometer"]
+    assert m["available"] and m["used"] and m["mode"] == "auto"
+    assert m["mean_nis"] <= m["nis_limit"] and m["tested"] > 300
+    assert abs(m["declination_deg"] + 14.1) < 0.5
+    assert doc["settings"]["mag_calibration"]
+    assert main(["fuse", str(bag), "-o", str(tmp_path / "om2"), "--calibration",
+                 str(cal), "--mag-aiding", "off", "--outages", "none"]) == 0
+    doc = json.loads((tmp_path / "om2" / "fuse.json").read_text())
+    assert not doc["magnetometer"]["used"] and doc["magnetometer"]["reason"] == "turned off"
+
+
 @pytest.mark.parametrize("args,needle", [
+    (["--calibration", "nope.json"], "nope.json"),
+    (["--mag-aiding", "maybe"], "--mag-aiding"),
+    (["--declination", "400"], "--declination"),
     (["--mount", "1,2"], "--mount"),
     (["--withhold", "50:20"], "--withhold"),
     (["--outages", "ten"], "--outages"),

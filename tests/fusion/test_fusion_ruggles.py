@@ -63,3 +63,32 @@ def test_same_trajectory_without_mag_and_upside_down(ruggles, drop_mag, flip_x):
         roll = res.mount_ypr_deg[2]
         assert abs(abs(roll) - 180.0) < 5.0
         assert not res.notes or all("mounting" not in n for n in res.notes)
+
+
+def test_magnetometer_aiding_with_the_circles_calibration(ruggles):
+    """With the calibration of the circles run the magnetic heading is offered; the town's
+    field (steel, other cars) makes its innovations inconsistent, so 'auto' keeps the
+    trajectory without it, says so, and the outage medians hold."""
+    from imunav.calibration import fit_calibration
+    from imunav.fusion import FusionSettings
+
+    rec, ref = ruggles
+    circles = load([real_path("ruggles-2024-ros1", "circles", "circle_imu.bag")])
+    cal = fit_calibration(circles.require_imu())
+    res = fuse(rec, FusionSettings(mag_calibration=cal))
+    m = res.magnetometer
+    assert m.available and m.tested > 100
+    assert np.isfinite(m.mean_nis) and np.isfinite(m.nis_limit)
+    assert m.used == (m.mean_nis <= m.nis_limit)
+    assert ("used: " if m.used else "not used: ") in m.reason
+    assert abs(m.declination_deg + 14.1) < 0.5  # WMM, Boston 2024
+    out = evaluate_outages(res, (30.0, 60.0))
+    s30, s60 = out.stats
+    assert np.median(s30.error_m) <= 6.0
+    assert np.median(s60.error_m) <= 15.0
+    # forced on, the gate keeps the worst of the town's field out: still within bounds
+    on = fuse(rec, FusionSettings(mag_calibration=cal, mag_aiding="on"))
+    assert on.magnetometer.used and on.magnetometer.rejected > 0
+    s30, s60 = evaluate_outages(on, (30.0, 60.0)).stats
+    assert np.median(s30.error_m) <= 6.0
+    assert np.median(s60.error_m) <= 15.0

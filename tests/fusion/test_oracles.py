@@ -22,6 +22,7 @@ from imunav.fusion.ekf import (
 from imunav.fusion.measurements import (
     gps_position,
     gps_velocity,
+    magnetic_heading,
     nonholonomic,
     scalar_update,
     zero_rotation,
@@ -176,9 +177,22 @@ def test_jacobians_against_finite_differences():
     def gvel(x, h, z, r):
         gps_velocity(x[3:6], quat_to_mat(x[6:10]), np.zeros(3), x[20:23], fv, 0.3, h, z, r)
 
+    # a field of Boston's dip (66 deg) as the body sees it, 1 mG off
+    field_n = np.array([19.0, -5.0, 46.0]) * 1e-6
+    mag_b = quat_to_mat(x[6:10]).T @ field_n + rng.normal(0, 1e-7, 3)
+    decl = np.arctan2(field_n[1], field_n[0])
+
+    def mag3d(x, h, z, r):
+        magnetic_heading(quat_to_mat(x[6:10]), mag_b, decl, np.nan, 0.05, h, z, r)
+
+    def mag2d(x, h, z, r):  # body z replaced by the virtual value of the vertical field
+        magnetic_heading(quat_to_mat(x[6:10]), mag_b * [1, 1, 0], decl, field_n[2], 0.05,
+                         h, z, r)
+
     for fun, rows, cols in ((gps_pos, 3, slice(None)), (nhc, 2, slice(None)),
                             (zupt, 3, slice(None)), (zaru, 3, slice(E_BG, E_BG + 3)),
-                            (gvel, 2, slice(E_VEL, E_VEL + 3))):
+                            (gvel, 2, slice(E_VEL, E_VEL + 3)), (mag3d, 1, slice(None)),
+                            (mag2d, 1, slice(None))):
         h, _ = _eval(fun, x, lay, rows)
 
         def meas(y, fun=fun, rows=rows):
@@ -187,6 +201,13 @@ def test_jacobians_against_finite_differences():
         h_fd = _fd(meas, x, lay, rows)
         np.testing.assert_allclose(h[:, cols], h_fd[:, cols], atol=2e-5,
                                    err_msg=fun.__name__)
+    # the closed form of the 3-D case, and a field that matches gives no innovation
+    h, z = _eval(mag3d, x, lay, 1)
+    m_n = quat_to_mat(x[6:10]) @ mag_b
+    h2 = m_n[0] ** 2 + m_n[1] ** 2
+    np.testing.assert_allclose(h[0, E_ATT:E_ATT + 3],
+                               [-m_n[0] * m_n[2] / h2, -m_n[1] * m_n[2] / h2, 1.0], atol=1e-6)
+    assert abs(z[0]) < 1e-2
 
 
 def test_transition_against_finite_differences():
@@ -218,7 +239,8 @@ def test_transition_against_finite_differences():
                            np.zeros((1, 2)), np.zeros(1, bool), em.array, prm, n, -1, -1,
                            np.eye(3), x, np.eye(n), 0, 1, AIDING_NONE, True, nav,
                            np.zeros((e, NX)), np.zeros((e, n, n)), ep_m, np.zeros((e, n)),
-                           np.zeros(1, np.int8), np.zeros(1))
+                           np.zeros(1, np.int8), np.zeros(1), np.full((e, 3), np.nan),
+                           np.zeros(e))
         return xe, ep_m[1]
 
     x_end, pieces = run_from(x0)

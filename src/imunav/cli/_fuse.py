@@ -46,6 +46,19 @@ def register(sub) -> None:
     p.add_argument("--outages", default="10,30,60", metavar="D,...",
                    help="outage durations of the outage test, s (default 10,30,60; "
                    "'none' skips it)")
+    p.add_argument("--calibration", default=None, metavar="C",
+                   help="calibration.json from `imunav calibrate`: adds the magnetic heading "
+                   "update (tilt-compensated with the filter's attitude, gated by the "
+                   "disturbance test and a chi-square gate), used where its innovations are "
+                   "consistent (see --mag-aiding)")
+    p.add_argument("--mag-aiding", default="auto", metavar="auto|on|off",
+                   help="with --calibration: auto (default: kept when consistent with its "
+                   "noise), on, or off")
+    p.add_argument("--declination", default=None, metavar="DEG",
+                   type=number_in(-90.0, 90.0, flag="--declination", what="the declination",
+                                  unit="deg"),
+                   help="magnetic declination, degrees east (default: the WMM at the first "
+                   "fix)")
     p.add_argument("--no-smooth", action="store_true",
                    help="the forward filter only (what a real-time system has)")
     add_common_args(p, imports=True)
@@ -112,10 +125,14 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from ..calibration import MagCalibration
+    from ..errors import ImunavError
     from ..fusion import FusionSettings, evaluate_outages, fuse, parse_mount
     from ..fusion.summary import fused_table, fusion_summary, states_table
     from ..io import load
 
+    if args.mag_aiding not in ("auto", "on", "off"):
+        raise ImunavError(f"--mag-aiding {args.mag_aiding!r}: give auto, on or off")
     settings = FusionSettings(
         noise=_noise(args.allan) if args.allan else None,
         mount=parse_mount(args.mount),
@@ -123,6 +140,9 @@ def run(args: argparse.Namespace) -> int:
         latency_s=None if args.gps_lag == "auto" else float(args.gps_lag),
         withhold=_withhold(args.withhold),
         smooth=not args.no_smooth,
+        mag_calibration=MagCalibration.load(args.calibration) if args.calibration else None,
+        mag_aiding=args.mag_aiding,
+        declination_deg=None if args.declination is None else float(args.declination),
     )
     durations = (() if args.outages.strip().lower() == "none"
                  else tuple(_floats(args.outages, "--outages")))
@@ -168,6 +188,11 @@ def _print(s: dict, out) -> None:
           f"latency {s['gps_latency_s']:.3f} s")
     print(f"  position {num(s['position_rms_vs_gps_m'])} m RMS from the GPS; heading "
           f"{num(s['heading_rms_vs_gps_course_deg'])} deg RMS from the GPS course")
+    mg = s.get("magnetometer") or {}
+    if mg.get("available"):
+        print(f"  magnetic heading: {mg['reason']}; {mg['rejected']} of {mg['tested']} "
+              f"rejected by the gate, {100 * (mg['disturbed_fraction'] or 0):.0f}% of the "
+              "samples disturbed")
     print(f"  mounting ({m['source']}): roll {m['roll_deg']:.2f}, pitch {m['pitch_deg']:.2f} "
           f"+/- {num(m['pitch_sigma_deg'])}, yaw {m['yaw_deg']:.2f} +/- "
           f"{num(m['yaw_sigma_deg'])} deg")

@@ -11,7 +11,7 @@ index), :mod:`.measurements` (each returns innovation, Jacobian, variance), :mod
 from __future__ import annotations
 
 from .alignment import Alignment, align, static_tilt
-from .core import FilterProblem, ForwardRun, FusionResult, FusionSettings, fuse
+from .core import FilterProblem, ForwardRun, FusionResult, FusionSettings, MagAiding, fuse
 from .earth import EARTH_RATE_RADPS, earth_rate_ned, normal_gravity, transport_rate_ned
 from .mounting import Mounting, estimate_mounting, mounting_from_angles, parse_mount
 from .outages import OutageResult, OutageStats, evaluate_outages
@@ -23,6 +23,7 @@ __all__ = [
     "FusionResult",
     "FilterProblem",
     "ForwardRun",
+    "MagAiding",
     "evaluate_outages",
     "OutageResult",
     "OutageStats",

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from ..errors import ImunavError, InsufficientDataError
 from ..geo import latlon_to_local_ned, latlon_to_utm, local_ned_to_latlon
 from ..model import Recording
 from ..noise import ImuNoise, datasheet_noise
+
+if TYPE_CHECKING:
+    from ..calibration import MagCalibration
 from .alignment import Alignment, align
 from .ekf import (
     AIDING_ALL,
@@ -65,7 +69,7 @@ from .states import (
 )
 from .strapdown import EarthModel, earth_model, mat_to_euler, quat_to_mat
 
-__all__ = ["FusionSettings", "FusionResult", "FilterProblem", "ForwardRun", "fuse",
+__all__ = ["FusionSettings", "FusionResult", "FilterProblem", "ForwardRun", "MagAiding", "fuse",
            "filter_parameters"]
 
 _DEG = math.pi / 180.0
@@ -146,6 +150,21 @@ class FusionSettings:
     """GPS ignored for A <= t < B, seconds since the first IMU sample."""
     smooth: bool = True
     """Run the RTS smoother (False: the forward filter, as a real-time system has it)."""
+    mag_calibration: MagCalibration | None = None
+    """The magnetometer's hard/soft-iron calibration (``imunav calibrate``'s
+    ``calibration.json``, or the analysis' own); None: no magnetometer aiding."""
+    mag_aiding: str = "auto"
+    """With a calibration: 'auto' (the magnetic heading update is kept when its
+    innovations are consistent with its noise: :class:`MagAiding`), 'on' or 'off'."""
+    declination_deg: float | None = None
+    """Magnetic declination, degrees east; None: the WMM at the first fix."""
+    mag_heading_sigma_deg: float = 3.0
+    """Noise of one magnetic heading update, degrees (residual calibration error and the
+    car's own field: the calibrated heading of the Ruggles drive scatters by 2-4 deg
+    about the GPS course)."""
+    mag_gate_chi2: float = 10.83
+    """Normalised innovation squared above which a magnetic heading is rejected
+    (chi-square, 1 degree of freedom, p = 0.001): a disturbance the field test missed."""
     init_sigma: dict = field(default_factory=lambda: {
         "pos_m": 5.0, "vel_mps": 0.5, "tilt_deg": 1.0, "yaw_deg": 5.0,
         "gyro_bias_degps": 0.05, "acc_bias_mps2": 0.1, "mount_deg": 2.0, "lever_m": 0.5})
@@ -155,16 +174,22 @@ class FusionSettings:
         for name in ("epoch_s", "gps_sigma_per_hdop_m", "gps_error_sigma_m",
                      "gps_error_tau_s", "gps_vel_sigma_mps", "gate_chi2", "bias_corr_time_s",
                      "nhc_lateral_sigma_mps", "nhc_vertical_sigma_mps", "zupt_sigma_mps",
-                     "zaru_sigma_radps"):
+                     "zaru_sigma_radps", "mag_heading_sigma_deg", "mag_gate_chi2"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ImunavError(f"FusionSettings.{name} must be a positive number, not {v!r}")
+        if self.mag_aiding not in ("auto", "on", "off"):
+            raise ImunavError(f"FusionSettings.mag_aiding must be 'auto', 'on' or 'off', not "
+                              f"{self.mag_aiding!r}")
         for a, b in self.withhold:
             if not (math.isfinite(a) and math.isfinite(b) and b > a):
                 raise ImunavError(f"withhold window {a}:{b}: give A:B with A < B, seconds")
 
     def to_json(self) -> dict:
-        d = {k: v for k, v in asdict(self).items() if k not in ("noise", "mount")}
+        skip = ("noise", "mount", "mag_calibration")
+        d = {k: v for k, v in asdict(self).items() if k not in skip}
+        d["mag_calibration"] = (None if self.mag_calibration is None
+                                else self.mag_calibration.source or "given")
         d["noise"] = (self.noise or datasheet_noise()).to_json()
         d["mount"] = (None if self.mount is None
                       else np.degrees(self.mount.ypr_rad[::-1]).round(4).tolist())
@@ -200,6 +225,11 @@ def filter_parameters(s: FusionSettings) -> np.ndarray:
     p[PRM["use_gps_vel"]] = float(s.use_gps_velocity)
     p[PRM["nhc_min_speed"]] = s.nhc_min_speed_mps
     p[PRM["zupt_max_speed"]] = s.zupt_max_speed_mps
+    p[PRM["use_mag"]] = 0.0  # set by fuse when there is a calibrated magnetometer
+    p[PRM["mag_sig"]] = s.mag_heading_sigma_deg * _DEG
+    p[PRM["gate_mag"]] = s.mag_gate_chi2
+    p[PRM["mag_decl"]] = 0.0
+    p[PRM["mag_vert"]] = math.nan
     return p
 
 
@@ -245,6 +275,9 @@ class FilterProblem:
     """(3, 3) the mounting the filter starts from."""
     origin: tuple[float, float, float]
     """(lat deg, lon deg, alt m) of the tangent plane's origin."""
+    epoch_mag_b: np.ndarray
+    """(E, 3) calibrated magnetic field at each epoch, body, tesla; NaN rows where there is
+    none or the disturbance test failed (all NaN without magnetometer aiding)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -265,6 +298,59 @@ class ForwardRun:
     """(M,) int8 what happened to each fix (FIX_*)."""
     fix_nis: np.ndarray
     """(M,) normalised innovation squared of each fix (NaN: not tested)."""
+    mag_nis: np.ndarray
+    """(E,) normalised innovation squared of each epoch's magnetic heading (NaN: not
+    tested; negative: rejected by the gate)."""
+
+
+@dataclass(frozen=True)
+class MagAiding:
+    """What the magnetic heading update did, and why it is used or not.
+
+    The choice with ``mag_aiding='auto'`` is the data's: the forward filter runs with the
+    update, and keeps it when the mean normalised innovation squared of its tested
+    epochs (rejected ones counted at the gate) is within the 99.9 % bound of a consistent
+    filter (chi-square, one degree of freedom per 10 s of updates: the innovations of a
+    slowly varying heading error are correlated), else runs again without it. On the
+    simulator a clean magnetometer scores 0.05 against a bound of 1.7 and is kept; a
+    hard-iron jump (steady heading errors that the field test and the gate leave partly
+    through) scores 2.6 and a nearby magnet turning the field by 30 deg (which the gate
+    removes) 3.5: both are dropped, and the trajectory is the one without."""
+
+    available: bool
+    """A calibration and a magnetometer in the recording."""
+    used: bool
+    """The final trajectory has the magnetic heading updates."""
+    mode: str
+    """The setting: 'auto', 'on' or 'off'."""
+    reason: str
+    """One sentence: why used or not."""
+    declination_deg: float = float("nan")
+    """Declination used, degrees east."""
+    declination_source: str = ""
+    disturbed_fraction: float = float("nan")
+    """Fraction of the magnetometer samples the disturbance test (:func:`imunav.heading.
+    disturbance_weights`: field magnitude against the calibrated radius, magnetic yaw rate
+    against the gyro) left out."""
+    tested: int = 0
+    """Epochs whose magnetic heading was tested against the gate (run with the update)."""
+    rejected: int = 0
+    """... of which the chi-square gate rejected."""
+    mean_nis: float = float("nan")
+    """The score: mean normalised innovation squared, rejected ones at the gate."""
+    nis_limit: float = float("nan")
+    """Its 99.9 % bound for a consistent update."""
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def _nis_limit(n_eff: float) -> float:
+    """99.9 % quantile of a chi-square with ``n_eff`` degrees of freedom over ``n_eff``
+    (Wilson-Hilferty: accurate to 1 % from 1 degree of freedom up)."""
+    k = max(float(n_eff), 1.0)
+    a = 2.0 / (9.0 * k)
+    return (1.0 - a + 3.0902 * math.sqrt(a)) ** 3
 
 
 def _run_forward(pb: FilterProblem, x0: np.ndarray, p0: np.ndarray) -> ForwardRun:
@@ -278,12 +364,13 @@ def _run_forward(pb: FilterProblem, x0: np.ndarray, p0: np.ndarray) -> ForwardRu
     ep_u = np.zeros((e, n))
     status = pb.fix_status0.copy()
     nis = np.full(pb.fix_t_s.shape[0], np.nan)
+    mag_nis = np.full(e, np.nan)
     filter_run(pb.t_s, pb.gyro_b, pb.acc_b, pb.epoch_idx, pb.epoch_fix, pb.epoch_stop,
                pb.fix_t_s, pb.fix_pos_n_m, pb.fix_sig_h_m, pb.fix_sig_v_m, pb.fix_vel_ne_mps,
                pb.fix_ok, pb.earth.array, pb.prm, n, pb.layout.mount, pb.layout.lever,
                pb.mat_vb0, x0, p0, 0, e - 1, AIDING_ALL, True, nav, ep_x, ep_p, ep_m, ep_u,
-               status, nis)
-    return ForwardRun(nav, ep_x, ep_p, ep_m, ep_u, status, nis)
+               status, nis, pb.epoch_mag_b, mag_nis)
+    return ForwardRun(nav, ep_x, ep_p, ep_m, ep_u, status, nis, mag_nis)
 
 
 @dataclass(frozen=True, eq=False)
@@ -341,6 +428,8 @@ class FusionResult:
     """The filter's inputs (None after :meth:`slim`)."""
     forward: ForwardRun | None
     """The forward run's stored epochs (None after :meth:`slim`)."""
+    magnetometer: MagAiding = MagAiding(False, False, "off", "no calibration given")
+    """What the magnetic heading update did."""
     notes: tuple[str, ...] = ()
     """What was inferred or doubtful, one sentence each."""
 
@@ -453,10 +542,15 @@ def _epoch_stops(still: np.ndarray, ep_idx: np.ndarray) -> np.ndarray:
 
 
 def _problem(rec, t, gyro, acc, still, still_imu, tv, pos, sig_h, sig_v, vel, status,
-             origin, earth, prm, layout, mat_vb0, epoch_s) -> FilterProblem:
+             origin, earth, prm, layout, mat_vb0, epoch_s, mag=None) -> FilterProblem:
     finite = np.isfinite(tv) & (status != FIX_INVALID)
     ep_idx, ep_fix = build_epochs(t, np.where(finite, tv, np.nan), epoch_s)
     ok = status == FIX_UNUSED
+    ep_mag = np.full((ep_idx.shape[0], 3), np.nan)
+    if mag is not None:  # (calibration, raw field (N, 3), trusted (N,) bool)
+        cal, raw, trusted = mag
+        good = trusted[ep_idx]
+        ep_mag[good] = cal.apply(raw[ep_idx[good]])
     return FilterProblem(
         t_s=t, gyro_b=gyro, acc_b=acc, still=still, epoch_idx=ep_idx, epoch_fix=ep_fix,
         epoch_stop=_epoch_stops(still, ep_idx), epoch_stop_imu=_epoch_stops(still_imu, ep_idx),
@@ -464,7 +558,7 @@ def _problem(rec, t, gyro, acc, still, still_imu, tv, pos, sig_h, sig_v, vel, st
         fix_pos_n_m=kernel_array(pos), fix_sig_h_m=kernel_array(sig_h),
         fix_sig_v_m=kernel_array(sig_v), fix_vel_ne_mps=kernel_array(vel),
         fix_ok=ok, fix_status0=status, earth=earth, prm=prm, layout=layout,
-        mat_vb0=kernel_array(mat_vb0), origin=origin)
+        mat_vb0=kernel_array(mat_vb0), origin=origin, epoch_mag_b=ep_mag)
 
 
 def _car_signals(t, gyro, acc, mat_vb, bg):
@@ -472,6 +566,72 @@ def _car_signals(t, gyro, acc, mat_vb, bg):
     w = (gyro - bg) @ mat_vb.T
     yaw = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:, 2] + w[:-1, 2]) * np.diff(t))])
     return yaw, (acc @ mat_vb.T)[:, 0]
+
+
+def _mag_inputs(rec: Recording, imu, t: np.ndarray, gyro: np.ndarray, s: FusionSettings,
+                prm: np.ndarray):
+    """((calibration, raw field, trusted mask) or None, MagAiding): the magnetometer's
+    inputs, with ``prm``'s declination and 2-D vertical field set."""
+    cal = s.mag_calibration
+    if cal is None or s.mag_aiding == "off":
+        why = "no calibration given" if cal is None else "turned off"
+        return None, MagAiding(False, False, s.mag_aiding, why)
+    raw = imu.mag_b
+    if raw is None or not np.isfinite(raw).all(axis=1).any():
+        return None, MagAiding(False, False, s.mag_aiding, "the recording has no magnetometer")
+    from ..heading import disturbance_weights
+    from ..magmodel import earth_field
+
+    gps = rec.require_gps()
+    ok = np.flatnonzero(np.isfinite(gps.lat_deg) & np.isfinite(gps.lon_deg))
+    i = int(ok[0])
+    ef = earth_field(float(gps.lat_deg[i]), float(gps.lon_deg[i]), float(gps.stamp_s[i]))
+    if s.declination_deg is not None:
+        decl, src = math.radians(s.declination_deg), "given"
+    else:
+        decl, src = ef.declination_rad, f"{ef.model} at the first fix"
+    corr = cal.apply(raw)
+    three_d = cal.model == "3d"
+    radius = cal.quality.radius_t  # total field for 3-D, horizontal for 2-D
+    size = (np.linalg.norm(corr, axis=1) if three_d else np.hypot(corr[:, 0], corr[:, 1]))
+    if not np.isfinite(radius):
+        radius = float(np.nanmedian(size))
+    rel = cal.quality.radius_rel_std
+    # the heading module's tolerances: a 1 deg tilt leaks ~5 % of the vertical field into
+    # the horizontal one at 66 deg dip; the total field of a 3-D calibration does not leak
+    floor = 0.05 if three_d else 0.2
+    tol = max(floor, 3.0 * rel) if np.isfinite(rel) else floor
+    dip = None
+    if three_d:
+        dip = float(np.nanmedian(np.arctan2(corr[:, 2], np.hypot(corr[:, 0], corr[:, 1]))))
+    w = disturbance_weights(imu.stamp_s, corr, np.arctan2(-corr[:, 1], corr[:, 0]),
+                            gyro[:, 2], radius_t=radius, radius_rel_tol=tol,
+                            magnitude="total" if three_d else "horizontal", dip_rad=dip)
+    del corr, size
+    trusted = w > 0.5
+    prm[PRM["mag_decl"]] = decl
+    # 2-D: body z is unknown; the vertical field the calibrated horizontal radius implies
+    # at the WMM inclination (imunav.heading's virtual z)
+    prm[PRM["mag_vert"]] = math.nan if three_d else radius * math.tan(ef.inclination_rad)
+    info = MagAiding(True, False, s.mag_aiding, "", math.degrees(decl), src,
+                     float(1.0 - trusted.mean()))
+    return (cal, raw, trusted), info
+
+
+def _mag_score(fw: ForwardRun, pb: FilterProblem, info: MagAiding, gate: float) -> MagAiding:
+    """The magnetometer's consistency score of a forward run with the update."""
+    from dataclasses import replace
+
+    m = fw.mag_nis
+    tested = np.isfinite(m)
+    rej = tested & (m < 0)
+    k = int(tested.sum())
+    if k == 0:
+        return replace(info, reason="no epoch had a trusted magnetometer reading")
+    score = float(np.mean(np.minimum(np.abs(m[tested]), gate)))
+    span = float(np.ptp(pb.t_s[pb.epoch_idx[tested]])) if k > 1 else 0.0
+    lim = _nis_limit(max(span / 10.0, 1.0))
+    return replace(info, tested=k, rejected=int(rej.sum()), mean_nis=score, nis_limit=lim)
 
 
 def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult:
@@ -506,6 +666,7 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
              else still_imu)
     lever_v = np.asarray(s.lever_arm_v_m, float)
     prm = filter_parameters(s)
+    mag, mag_info = _mag_inputs(rec, imu, t, gyro, s, prm)
 
     tv, pos, sig_h, sig_v, vel, status, origin = _gps_inputs(rec, t0, 0.0, s)
     earth = earth_model(origin[0], origin[2])
@@ -553,10 +714,30 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
 
     # --- the filter and the smoother
     layout = state_layout(s.estimate_mount and s.mount is None, s.estimate_lever_arm)
+    if mag is not None:
+        prm[PRM["use_mag"]] = 1.0
     pb = _problem(rec, t, gyro, acc, still, still_imu, tv, pos, sig_h, sig_v, vel, status, origin,
-                  earth, prm, layout, mount.mat_vb, s.epoch_s)
+                  earth, prm, layout, mount.mat_vb, s.epoch_s, mag)
     x0, p0 = _initial(al, pos0, vel0, layout, s, lever_b)
     fw = _run_forward(pb, x0, p0)
+    if mag is not None:
+        from dataclasses import replace
+
+        mag_info = _mag_score(fw, pb, mag_info, s.mag_gate_chi2)
+        keep = s.mag_aiding == "on" or (mag_info.tested > 0
+                                        and mag_info.mean_nis <= mag_info.nis_limit)
+        how = ("asked for (--mag-aiding on)" if s.mag_aiding == "on" else
+               f"its innovations are {'' if keep else 'not '}consistent with its noise: mean "
+               f"NIS {mag_info.mean_nis:.2f}, 99.9 % bound {mag_info.nis_limit:.2f}")
+        mag_info = replace(mag_info, used=keep, reason=(
+            ("used: " if keep else "not used: ") + how) if mag_info.tested else
+            "not used: " + mag_info.reason)
+        if not keep:
+            del fw
+            prm = prm.copy()
+            prm[PRM["use_mag"]] = 0.0
+            pb = replace(pb, prm=prm)
+            fw = _run_forward(pb, x0, p0)
     e = pb.epoch_idx.shape[0]
     n = layout.n
     if s.smooth:
@@ -570,7 +751,8 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
         nav = fw.nav
         sig = np.sqrt(np.maximum(np.diagonal(fw.ep_p, axis1=1, axis2=2), 0.0))
         states = fw.ep_x.copy()
-    return _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes)
+    return _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
+                   mag_info)
 
 
 def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> np.ndarray:
@@ -594,8 +776,8 @@ def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> 
     return out
 
 
-def _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes
-            ) -> FusionResult:
+def _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
+            mag_info) -> FusionResult:
     from .ekf import mount_matrix
 
     layout = pb.layout
@@ -633,4 +815,4 @@ def _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, no
         forward_pos_n_m=fw.nav[:, 0:3], epoch_t_s=ep_t, states=states, states_sigma=sig,
         layout=layout, mounting=final_mount, mount_sigma_rad=m_sig, latency_s=latency,
         alignment=al, fix_status=fw.fix_status, fix_t_s=pb.fix_t_s, smoothed=s.smooth,
-        settings=s, problem=pb, forward=fw, notes=tuple(notes))
+        settings=s, problem=pb, forward=fw, magnetometer=mag_info, notes=tuple(notes))

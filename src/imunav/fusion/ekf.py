@@ -38,6 +38,7 @@ from numba import njit
 from .measurements import (
     gps_position,
     gps_velocity,
+    magnetic_heading,
     nonholonomic,
     scalar_update,
     zero_rotation,
@@ -75,6 +76,7 @@ PRM = {name: i for i, name in enumerate((
     "nhc_vert", "zupt_sig", "zaru_sig", "gate_pos", "gate_vel", "vel_min_speed",
     "gps_vel_sig", "max_reject_run", "q_mount", "q_lever", "use_nhc", "use_zupt",
     "use_gps_vel", "nhc_min_speed", "zupt_max_speed", "nhc_lever_x",
+    "use_mag", "mag_sig", "gate_mag", "mag_decl", "mag_vert",
 ))}
 """Index of each filter parameter in the ``prm`` array the kernels take."""
 N_PRM = len(PRM)
@@ -95,6 +97,7 @@ _ZUPT, _ZARU, _GATE_POS, _GATE_VEL, _VEL_MIN = 9, 10, 11, 12, 13
 _GPS_VEL_SIG, _MAX_REJECT, _Q_MOUNT, _Q_LEVER = 14, 15, 16, 17
 _USE_NHC, _USE_ZUPT, _USE_GPS_VEL, _NHC_MIN_SPEED, _ZUPT_MAX_SPEED = 18, 19, 20, 21, 22
 _NHC_LEVER_X = 23
+_USE_MAG, _MAG_SIG, _GATE_MAG, _MAG_DECL, _MAG_VERT = 24, 25, 26, 27, 28
 
 
 def build_epochs(t_s: np.ndarray, fix_valid_s: np.ndarray, epoch_s: float, i_start: int = 0
@@ -275,11 +278,15 @@ def _nis(p_mat, h, z, r, rows, ph):  # pragma: no cover - compiled
 def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h, fix_sig_v,
                fix_vel, fix_ok, earth, prm, n, i_mount, i_lever, c_vb0, x0, p0, e0, e1,
                aiding, store, nav_out, ep_x, ep_p, ep_m, ep_u, fix_status,
-               fix_nis):  # pragma: no cover - compiled
+               fix_nis, ep_mag, mag_nis):  # pragma: no cover - compiled
     """Run the filter from epoch ``e0`` (state ``x0``, covariance ``p0`` there, after its
-    update) to epoch ``e1``. ``aiding``: AIDING_NONE (free inertial), AIDING_CAR (NHC and
-    stops only) or AIDING_ALL. With ``store`` the IMU-rate nominal ``nav_out`` (N, 10:
-    pos, vel, quat) and the per-epoch arrays are written. Returns (x, P) at ``e1``."""
+    update) to epoch ``e1``. ``aiding``: AIDING_NONE (free inertial), AIDING_CAR (NHC,
+    stops and the magnetometer only) or AIDING_ALL. ``ep_mag`` (E, 3): the calibrated
+    field at each epoch, body, tesla (NaN: none or disturbed), used when
+    ``prm[use_mag]``. With ``store`` the IMU-rate nominal ``nav_out`` (N, 10: pos, vel,
+    quat), the per-epoch arrays and the magnetometer's normalised innovation squared
+    ``mag_nis`` (E,: NaN not tested, negative: rejected by the gate) are written.
+    Returns (x, P) at ``e1``."""
     x = x0.copy()
     p_mat = p0.copy()
     c0 = np.empty((3, 3))
@@ -448,6 +455,20 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 # the IMU, l ahead of the rear axle, moves sideways at w_z l in a turn
                 z[0] += wz * prm[_NHC_LEVER_X]
                 _apply_rows(p_mat, dx, h, z, r, rows, ph)
+            if prm[_USE_MAG] > 0 and math.isfinite(ep_mag[e, 0]):
+                rows = magnetic_heading(c0, ep_mag[e], prm[_MAG_DECL], prm[_MAG_VERT],
+                                        prm[_MAG_SIG], h, z, r)
+                if rows > 0:
+                    # gated against the state as corrected by this epoch's other updates
+                    z0 = z[0]
+                    for j in range(n):
+                        z[0] -= h[0, j] * dx[j]
+                    nis = _nis(p_mat, h, z, r, 1, ph)
+                    z[0] = z0
+                    if nis <= prm[_GATE_MAG]:
+                        _apply_rows(p_mat, dx, h, z, r, rows, ph)
+                    if store:
+                        mag_nis[e] = nis if nis <= prm[_GATE_MAG] else -nis
         _inject(x, dx, i_mount, i_lever)
         for a in range(n):
             for b in range(a + 1, n):

@@ -14,9 +14,16 @@ every other state additive. ``[a x]`` is the cross-product matrix.
 * :func:`zero_velocity`: ``v = 0`` at a stop;
 * :func:`zero_rotation`: at a stop the gyro reads its bias plus the Earth rate:
   ``mean(w_meas) = b_g + C_nb^T w_ie``.
+* :func:`magnetic_heading`: the calibrated field rotated to NED with the filter's own
+  attitude (its roll and pitch level it), ``m_n = C_nb m_b``, points to magnetic north:
+  ``atan2(m_E, m_N) = D`` (the declination, east positive). For a 2-D calibration, which
+  leaves body z unknown, ``m_b,z`` is the virtual value that gives ``m_n`` the reference
+  vertical field ``V`` (``C_nb[2] . m_b = V``), as :mod:`imunav.heading` levels its field.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
@@ -24,7 +31,7 @@ from numba import njit
 from .states import E_ATT, E_BG, E_GB, E_POS, E_VEL
 
 __all__ = ["gps_position", "gps_velocity", "nonholonomic", "zero_velocity", "zero_rotation",
-           "scalar_update"]
+           "magnetic_heading", "mag_north_angle", "scalar_update"]
 
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
@@ -140,6 +147,68 @@ def zero_rotation(bg, c_nb, w_ie_n, gyro_mean_b, sig, h, z, r):  # pragma: no co
         h[i, E_BG + i] = 1.0
         r[i] = sig * sig
     return 3
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def mag_north_angle(c_nb, mag_b, vert_t):  # pragma: no cover - compiled
+    """(angle of the field's horizontal part east of north, rad; dip below the horizontal,
+    rad) of ``m_n = C_nb m_b``; ``vert_t`` finite: body z replaced by the virtual value
+    that makes the vertical field ``vert_t`` (2-D calibrations). NaN where the body z
+    axis is too far from the vertical for that (|C_nb[2, 2]| < 0.5)."""
+    mz = mag_b[2]
+    if math.isfinite(vert_t):
+        if abs(c_nb[2, 2]) < 0.5:
+            return math.nan, math.nan
+        mz = (vert_t - c_nb[2, 0] * mag_b[0] - c_nb[2, 1] * mag_b[1]) / c_nb[2, 2]
+    mn = c_nb[0, 0] * mag_b[0] + c_nb[0, 1] * mag_b[1] + c_nb[0, 2] * mz
+    me = c_nb[1, 0] * mag_b[0] + c_nb[1, 1] * mag_b[1] + c_nb[1, 2] * mz
+    md = c_nb[2, 0] * mag_b[0] + c_nb[2, 1] * mag_b[1] + c_nb[2, 2] * mz
+    return math.atan2(me, mn), math.atan2(md, math.hypot(mn, me))
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def magnetic_heading(c_nb, mag_b, decl, vert_t, sig, h, z, r):  # pragma: no cover
+    """Row 0: ``D - atan2(m_E, m_N)`` of the calibrated field ``mag_b`` (body, tesla)
+    levelled by ``c_nb``, with ``decl`` the declination (rad, east positive), ``vert_t``
+    the reference vertical field for a 2-D calibration (NaN for 3-D) and ``sig`` the
+    heading noise (rad). The Jacobian on the attitude error is the central difference
+    of the angle under ``C_nb -> exp([phi x]) C_nb`` (the virtual z of a 2-D calibration
+    depends on the tilt too, so no closed form serves both); for a 3-D calibration it is
+    ``(-m_N m_D / h^2, -m_E m_D / h^2, 1)``. Returns 1, or 0 when the field cannot be
+    levelled."""
+    _clear(h, z, r, 1)
+    a0, _ = mag_north_angle(c_nb, mag_b, vert_t)
+    if not math.isfinite(a0):
+        return 0
+    eps = 1e-5
+    c = np.empty((3, 3))
+    rot = np.empty((3, 3))
+    for j in range(3):
+        d = 0.0
+        for sgn in (1.0, -1.0):
+            e = sgn * eps
+            # exp([e_j x]) to second order (orthonormal to 1e-15 at this size)
+            for a in range(3):
+                for b in range(3):
+                    rot[a, b] = 1.0 if a == b else 0.0
+            k1, k2 = (j + 1) % 3, (j + 2) % 3
+            rot[k2, k1] = e
+            rot[k1, k2] = -e
+            rot[k1, k1] -= 0.5 * e * e
+            rot[k2, k2] -= 0.5 * e * e
+            for a in range(3):
+                for b in range(3):
+                    c[a, b] = rot[a, 0] * c_nb[0, b] + rot[a, 1] * c_nb[1, b] + rot[a, 2] * c_nb[2, b]
+            aj, _ = mag_north_angle(c, mag_b, vert_t)
+            da = aj - a0
+            da = da - 2.0 * math.pi * math.floor(da / (2.0 * math.pi) + 0.5)
+            d += sgn * da
+        # z = D - a(phi_hat); the true attitude is exp([phi x]) C_hat: z = H phi
+        h[0, E_ATT + j] = d / (2.0 * eps)
+    dz = decl - a0
+    z[0] = dz - 2.0 * math.pi * math.floor(dz / (2.0 * math.pi) + 0.5)
+    r[0] = sig * sig
+    return 1
 
 
 @njit(cache=True, fastmath=_FASTMATH)

@@ -5,8 +5,8 @@ For each duration ``D`` windows start every ``2 D`` seconds, at ``offsets`` star
 (``k D / 2``), once the filter has converged (``converge_s`` after the start) and where the
 car is moving (``min_speed_mps``). The filter is not rerun per window: each window starts
 from the forward filter's saved state and covariance at the last epoch before it and runs
-with the car constraints only (non-holonomic, and stops seen by the IMU alone: what the car
-still knows without GPS)
+with the car constraints only (non-holonomic, stops seen by the IMU alone, and the
+magnetic heading when the fusion uses it: what the car still knows without GPS)
 to the first GPS fix at or after ``D``; next to it, free-inertial navigation (the IMU
 alone, biases as estimated at the start) from the same state. The error is the horizontal
 distance of the antenna position from the withheld fix (against the truth on simulated
@@ -93,6 +93,7 @@ def evaluate_outages(
     speed = np.linalg.norm(fw.ep_x[:, X_VEL:X_VEL + 3], axis=1)
     dummy2 = np.zeros((1, 1))
     dummy3 = np.zeros((1, 1, 1))
+    dummy1 = np.zeros(1)
     status = np.zeros(pb.fix_t_s.shape[0], np.int8)
     nis = np.zeros(pb.fix_t_s.shape[0])
     stats = []
@@ -120,7 +121,7 @@ def evaluate_outages(
                     pb.fix_vel_ne_mps, pb.fix_ok, pb.earth.array, pb.prm, n,
                     pb.layout.mount, pb.layout.lever, pb.mat_vb0, fw.ep_x[ea], fw.ep_p[ea],
                     ea, eb, aiding, False, dummy2, dummy2, dummy3, dummy2, dummy2, status,
-                    nis)
+                    nis, pb.epoch_mag_b, dummy1)
                 i_b = pb.epoch_idx[eb]
                 if truth_pos_n_m is not None:
                     d = x[X_POS:X_POS + 2] - truth_pos_n_m[i_b, :2]

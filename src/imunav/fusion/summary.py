@@ -101,6 +101,7 @@ def fusion_summary(res: FusionResult, gps, outages: OutageResult | None = None) 
                       "static_s": res.alignment.static_s,
                       "fixes_used": res.alignment.fixes_used,
                       "yaw_residual_mps": res.alignment.yaw_residual_mps},
+        "magnetometer": res.magnetometer.to_json(),
         "notes": list(res.notes),
     }
     if outages is not None:
