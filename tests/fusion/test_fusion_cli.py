@@ -101,9 +101,14 @@ def test_fuse_with_calibration_reports_the_magnetometer(drive_files, tmp_path, c
     assert abs(m["declination_deg"] + 14.1) < 0.5
     assert doc["settings"]["mag_calibration"]
     assert main(["fuse", str(bag), "-o", str(tmp_path / "om2"), "--calibration",
-                 str(cal), "--mag-aiding", "off", "--outages", "none"]) == 0
+                 str(cal), "--mag-aiding", "off", "--outages", "none", "--scale-factors"]) == 0
     doc = json.loads((tmp_path / "om2" / "fuse.json").read_text())
     assert not doc["magnetometer"]["used"] and doc["magnetometer"]["reason"] == "turned off"
+    # --scale-factors: six more states, in fuse.json (ppm) and states.csv
+    assert doc["settings"]["estimate_scale_factors"] is True
+    assert len(doc["gyro_scale_ppm"]) == 3 and all(s > 0 for s in doc["acc_scale_sigma_ppm"])
+    head, _ = _rows(tmp_path / "om2" / "states.csv")
+    assert "gyro_scale_z" in head and "acc_scale_z_sigma" in head
 
 
 @pytest.mark.parametrize("args,needle", [

@@ -14,6 +14,7 @@ from imunav.fusion import earth_model, static_tilt, strapdown
 from imunav.fusion.ekf import (
     AIDING_NONE,
     N_PIECES,
+    N_PIECES_SCALE,
     PRM,
     build_transition,
     filter_run,
@@ -126,6 +127,8 @@ def _perturb(x, j, eps, lay):
         y[18 + (j - lay.mount)] += eps
     elif lay.lever >= 0 and lay.lever <= j < lay.lever + 3:
         y[20 + (j - lay.lever)] += eps
+    elif lay.scale >= 0 and lay.scale <= j < lay.scale + 6:
+        y[23 + (j - lay.scale)] += eps
     return y
 
 
@@ -210,14 +213,16 @@ def test_jacobians_against_finite_differences():
     assert abs(z[0]) < 1e-2
 
 
-def test_transition_against_finite_differences():
+@pytest.mark.parametrize("scale", [False, True])
+def test_transition_against_finite_differences(scale):
     """Phi of one 0.5 s epoch in a turn against the nonlinear mechanisation run from
-    perturbed initial states (free inertial)."""
+    perturbed initial states (free inertial); with the scale-factor states, their columns
+    too (the nominal scale factors perturbed, the mechanisation dividing by 1 + s)."""
     run = simulate("driving", seed=2, duration_s=150.0)
     imu = run.recording.imu
     t = np.ascontiguousarray(imu.stamp_s - imu.stamp_s[0])
     gyro, acc = np.ascontiguousarray(imu.gyro_b), np.ascontiguousarray(imu.acc_b)
-    lay = state_layout(False, False)
+    lay = state_layout(False, False, scale)
     n = lay.n
     em = earth_model(42.3, 10.0)
     i0 = 120 * 40
@@ -229,10 +234,11 @@ def test_transition_against_finite_differences():
     x0[13:16] = [0.02, -0.01, 0.03]
     prm = np.zeros(len(PRM))
     prm[PRM["gb_tau"]] = 1000.0
+    prm[PRM["i_scale"]] = lay.scale
 
     def run_from(x):
         e = ep_idx.shape[0]
-        ep_m = np.zeros((e, N_PIECES))
+        ep_m = np.zeros((e, N_PIECES_SCALE if scale else N_PIECES))
         nav = np.zeros((t.shape[0], 10))
         xe, _ = filter_run(t, gyro, acc, ep_idx, np.full(2, -1, np.int64), np.zeros(2, bool),
                            np.zeros(1), np.zeros((1, 3)), np.ones(1), np.ones(1),
@@ -248,7 +254,8 @@ def test_transition_against_finite_differences():
     qd = np.empty((n, n))
     build_transition(pieces, prm, n, -1, -1, phi, qd)
     c_end = quat_to_mat(x_end[6:10])
-    for j in range(15):
+    cols = list(range(15)) + (list(range(lay.scale, lay.scale + 6)) if scale else [])
+    for j in cols:
         eps = 1e-3 if j < 6 else (1e-4 if j < 12 else 1e-3)
         xp = run_from(_perturb(x0, j, eps, lay))[0]
         d = np.zeros(15)
@@ -259,7 +266,11 @@ def test_transition_against_finite_differences():
         # Phi from sums over the epoch's samples (time-ordered for the attitude and bias
         # blocks): the neglected products of small terms stay within a few percent
         np.testing.assert_allclose(d / eps, phi[:15, j], rtol=0.03,
-                                   atol=1.5e-2 if j < 9 else 2e-2, err_msg=f"column {j}")
+                                   atol=1.5e-2 if j < 9 else (2e-2 if j < 15 else 2e-3),
+                                   err_msg=f"column {j}")
+        if scale and j in (lay.scale + 2, lay.scale + 3, lay.scale + 5):
+            # gyro z (the epoch turns), accelerometer x and z: blocks far from empty
+            assert np.abs(phi[6:9, j] if j < lay.scale + 3 else phi[3:6, j]).max() > 0.01
 
 
 # ------------------------------------------------------------------ alignment, updates

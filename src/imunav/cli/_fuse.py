@@ -59,6 +59,9 @@ def register(sub) -> None:
                                   unit="deg"),
                    help="magnetic declination, degrees east (default: the WMM at the first "
                    "fix)")
+    p.add_argument("--scale-factors", action="store_true",
+                   help="also estimate the gyro and accelerometer scale-factor errors (six "
+                   "more states; written to states.csv and fuse.json)")
     p.add_argument("--no-smooth", action="store_true",
                    help="the forward filter only (what a real-time system has)")
     add_common_args(p, imports=True)
@@ -140,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
         latency_s=None if args.gps_lag == "auto" else float(args.gps_lag),
         withhold=_withhold(args.withhold),
         smooth=not args.no_smooth,
+        estimate_scale_factors=args.scale_factors,
         mag_calibration=MagCalibration.load(args.calibration) if args.calibration else None,
         mag_aiding=args.mag_aiding,
         declination_deg=None if args.declination is None else float(args.declination),

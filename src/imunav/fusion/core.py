@@ -41,6 +41,7 @@ from .ekf import (
     FIX_USED,
     FIX_WITHHELD,
     N_PIECES,
+    N_PIECES_SCALE,
     N_PRM,
     PRM,
     build_epochs,
@@ -63,6 +64,7 @@ from .states import (
     X_MOUNT,
     X_POS,
     X_QUAT,
+    X_SG,
     X_VEL,
     StateLayout,
     state_layout,
@@ -144,6 +146,14 @@ class FusionSettings:
     """GPS antenna relative to the IMU in the car frame (forward, right, down), m."""
     estimate_lever_arm: bool = False
     """Estimate the antenna lever arm as three more states."""
+    estimate_scale_factors: bool = False
+    """Estimate the gyro and accelerometer scale-factor errors as six more states (random
+    constants with a small walk; ``--scale-factors``). Off by default: on a car drive
+    only the gyro z and accelerometer x factors are well observable, and the process noise
+    covers the rest (``gyro_vibration_density``)."""
+    scale_walk_per_sqrt_h: float = 1.0e-4
+    """Random walk of the scale-factor states, per sqrt(hour) (0.01 %/sqrt(h): a random
+    constant over a drive)."""
     latency_s: float | None = None
     """GPS latency (a fix stamped t was valid at t - latency), s; None: estimated."""
     withhold: tuple[tuple[float, float], ...] = ()
@@ -167,8 +177,10 @@ class FusionSettings:
     (chi-square, 1 degree of freedom, p = 0.001): a disturbance the field test missed."""
     init_sigma: dict = field(default_factory=lambda: {
         "pos_m": 5.0, "vel_mps": 0.5, "tilt_deg": 1.0, "yaw_deg": 5.0,
-        "gyro_bias_degps": 0.05, "acc_bias_mps2": 0.1, "mount_deg": 2.0, "lever_m": 0.5})
-    """Initial 1-sigma of the error states."""
+        "gyro_bias_degps": 0.05, "acc_bias_mps2": 0.1, "mount_deg": 2.0, "lever_m": 0.5,
+        "gyro_scale": 0.003, "acc_scale": 0.005})
+    """Initial 1-sigma of the error states (scale factors: the VN-100's datasheet order,
+    0.3 % gyro and 0.5 % accelerometer)."""
 
     def __post_init__(self) -> None:
         for name in ("epoch_s", "gps_sigma_per_hdop_m", "gps_error_sigma_m",
@@ -230,6 +242,8 @@ def filter_parameters(s: FusionSettings) -> np.ndarray:
     p[PRM["gate_mag"]] = s.mag_gate_chi2
     p[PRM["mag_decl"]] = 0.0
     p[PRM["mag_vert"]] = math.nan
+    p[PRM["q_sg"]] = p[PRM["q_sa"]] = s.scale_walk_per_sqrt_h ** 2 / 3600.0
+    p[PRM["i_scale"]] = -1.0  # set by fuse from the layout
     return p
 
 
@@ -360,7 +374,7 @@ def _run_forward(pb: FilterProblem, x0: np.ndarray, p0: np.ndarray) -> ForwardRu
     nav = np.zeros((n_imu, 10))
     ep_x = np.zeros((e, NX))
     ep_p = np.zeros((e, n, n))
-    ep_m = np.zeros((e, N_PIECES))
+    ep_m = np.zeros((e, N_PIECES_SCALE if pb.layout.scale >= 0 else N_PIECES))
     ep_u = np.zeros((e, n))
     status = pb.fix_status0.copy()
     nis = np.full(pb.fix_t_s.shape[0], np.nan)
@@ -518,6 +532,9 @@ def _initial(al: Alignment, pos0: np.ndarray, vel0: np.ndarray, layout: StateLay
         d[layout.mount:layout.mount + 2] = sg["mount_deg"] * _DEG
     if layout.lever >= 0:
         d[layout.lever:layout.lever + 3] = sg["lever_m"]
+    if layout.scale >= 0:
+        d[layout.scale:layout.scale + 3] = sg["gyro_scale"]
+        d[layout.scale + 3:layout.scale + 6] = sg["acc_scale"]
     return x, np.diag(d * d)
 
 
@@ -713,7 +730,9 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
         tv, pos, sig_h, sig_v, vel, status, origin = _gps_inputs(rec, t0, latency, s)
 
     # --- the filter and the smoother
-    layout = state_layout(s.estimate_mount and s.mount is None, s.estimate_lever_arm)
+    layout = state_layout(s.estimate_mount and s.mount is None, s.estimate_lever_arm,
+                          s.estimate_scale_factors)
+    prm[PRM["i_scale"]] = float(layout.scale)
     if mag is not None:
         prm[PRM["use_mag"]] = 1.0
     pb = _problem(rec, t, gyro, acc, still, still_imu, tv, pos, sig_h, sig_v, vel, status, origin,
@@ -773,6 +792,8 @@ def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> 
         out[:, X_MOUNT:X_MOUNT + 2] += ds[:, layout.mount:layout.mount + 2]
     if layout.lever >= 0:
         out[:, X_LEVER:X_LEVER + 3] += ds[:, layout.lever:layout.lever + 3]
+    if layout.scale >= 0:
+        out[:, X_SG:X_SG + 6] += ds[:, layout.scale:layout.scale + 6]
     return out
 
 

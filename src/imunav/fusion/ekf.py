@@ -59,6 +59,8 @@ from .states import (
     X_MOUNT,
     X_POS,
     X_QUAT,
+    X_SA,
+    X_SG,
     X_VEL,
 )
 from .strapdown import end_correction, mech_step, q_from_rotvec, q_mul, q_normalize, q_to_dcm
@@ -67,6 +69,7 @@ __all__ = [
     "PRM", "N_PRM", "N_PIECES", "AIDING_NONE", "AIDING_CAR", "AIDING_ALL",
     "FIX_UNUSED", "FIX_USED", "FIX_REJECTED", "FIX_WITHHELD", "FIX_STALE", "FIX_INVALID",
     "build_epochs", "filter_run", "build_transition", "propagate", "mount_matrix",
+    "N_PIECES_SCALE",
 ]
 
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
@@ -76,7 +79,7 @@ PRM = {name: i for i, name in enumerate((
     "nhc_vert", "zupt_sig", "zaru_sig", "gate_pos", "gate_vel", "vel_min_speed",
     "gps_vel_sig", "max_reject_run", "q_mount", "q_lever", "use_nhc", "use_zupt",
     "use_gps_vel", "nhc_min_speed", "zupt_max_speed", "nhc_lever_x",
-    "use_mag", "mag_sig", "gate_mag", "mag_decl", "mag_vert",
+    "use_mag", "mag_sig", "gate_mag", "mag_decl", "mag_vert", "q_sg", "q_sa", "i_scale",
 ))}
 """Index of each filter parameter in the ``prm`` array the kernels take."""
 N_PRM = len(PRM)
@@ -85,6 +88,10 @@ N_PIECES = 61
 the time-ordered double and triple sums K1 = sum [f x] (sum C dt) dt, K2 = sum K1 dt,
 K3 = sum (sum [f x] dt) dt, K4 = sum (sum C dt) dt (9 each): in a turn ``C_nb`` and ``f_n``
 rotate within the epoch, and the products of the plain sums would miss that."""
+N_PIECES_SCALE = N_PIECES + 45
+"""With the scale-factor states, also Gw = sum C diag(w_b) dt, Gf = sum C diag(f_b) dt and
+their time-ordered sums Kw = sum [f x] Gw dt, K2w = sum Kw dt, Kf = sum Gf dt (9 each): a
+scale-factor error is a bias error of ``diag(w_b) d_sg`` (``diag(f_b) d_sa``)."""
 
 AIDING_NONE, AIDING_CAR, AIDING_ALL = 0, 1, 2
 """Free inertial; car constraints only (NHC, stops: a GPS outage); everything."""
@@ -98,6 +105,7 @@ _GPS_VEL_SIG, _MAX_REJECT, _Q_MOUNT, _Q_LEVER = 14, 15, 16, 17
 _USE_NHC, _USE_ZUPT, _USE_GPS_VEL, _NHC_MIN_SPEED, _ZUPT_MAX_SPEED = 18, 19, 20, 21, 22
 _NHC_LEVER_X = 23
 _USE_MAG, _MAG_SIG, _GATE_MAG, _MAG_DECL, _MAG_VERT = 24, 25, 26, 27, 28
+_Q_SG, _Q_SA, _I_SCALE = 29, 30, 31
 
 
 def build_epochs(t_s: np.ndarray, fix_valid_s: np.ndarray, epoch_s: float, i_start: int = 0
@@ -173,6 +181,17 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
             phi[E_POS + i, E_BA + j] = -pieces[52 + 3 * i + j]
     _skew_into(phi, E_VEL, E_VEL, pieces[22], pieces[23], pieces[24], -tt)
     _skew_into(phi, E_ATT, E_ATT, pieces[19], pieces[20], pieces[21], -tt)
+    i_scale = int(prm[_I_SCALE])
+    if i_scale >= 0:
+        # a scale-factor error acts as the bias error diag(w_b) d_sg (diag(f_b) d_sa)
+        b = N_PIECES
+        for i in range(3):
+            for j in range(3):
+                phi[E_ATT + i, i_scale + j] = -pieces[b + 3 * i + j]
+                phi[E_VEL + i, i_scale + j] = pieces[b + 18 + 3 * i + j]
+                phi[E_POS + i, i_scale + j] = pieces[b + 27 + 3 * i + j]
+                phi[E_VEL + i, i_scale + 3 + j] = -pieces[b + 9 + 3 * i + j]
+                phi[E_POS + i, i_scale + 3 + j] = -pieces[b + 36 + 3 * i + j]
     tau = prm[_GB_TAU]
     for i in range(2):
         phi[E_GB + i, E_GB + i] = math.exp(-tt / tau)
@@ -194,6 +213,10 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
     if i_lever >= 0:
         for i in range(3):
             qd[i_lever + i, i_lever + i] = prm[_Q_LEVER] * tt
+    if i_scale >= 0:
+        for i in range(3):
+            qd[i_scale + i, i_scale + i] = prm[_Q_SG] * tt
+            qd[i_scale + 3 + i, i_scale + 3 + i] = prm[_Q_SA] * tt
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -222,7 +245,7 @@ def propagate(p_mat, phi, qd, tmp, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _inject(x, dx, i_mount, i_lever):  # pragma: no cover - compiled
+def _inject(x, dx, i_mount, i_lever, i_scale):  # pragma: no cover - compiled
     for i in range(3):
         x[X_POS + i] += dx[E_POS + i]
         x[X_VEL + i] += dx[E_VEL + i]
@@ -241,6 +264,31 @@ def _inject(x, dx, i_mount, i_lever):  # pragma: no cover - compiled
     if i_lever >= 0:
         for i in range(3):
             x[X_LEVER + i] += dx[i_lever + i]
+    if i_scale >= 0:
+        for i in range(3):
+            x[X_SG + i] += dx[i_scale + i]
+            x[X_SA + i] += dx[i_scale + 3 + i]
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _scale_pieces(pieces, c1, w1, f1, fcross, dt):  # pragma: no cover - compiled
+    """Accumulate the scale-factor pieces of one IMU step (see N_PIECES_SCALE), with the
+    end-of-step attitude, rate and force (midpoint rule for the time-ordered sums)."""
+    b = N_PIECES
+    hdt = 0.5 * dt
+    for a in range(3):
+        for j in range(3):
+            pieces[b + 3 * a + j] += c1[a, j] * w1[j] * dt
+            pieces[b + 9 + 3 * a + j] += c1[a, j] * f1[j] * dt
+    for a in range(3):
+        for j in range(3):
+            kw = (fcross[a, 0] * (pieces[b + j] - c1[0, j] * w1[j] * hdt)
+                  + fcross[a, 1] * (pieces[b + 3 + j] - c1[1, j] * w1[j] * hdt)
+                  + fcross[a, 2] * (pieces[b + 6 + j] - c1[2, j] * w1[j] * hdt)) * dt
+            pieces[b + 18 + 3 * a + j] += kw
+            pieces[b + 27 + 3 * a + j] += (pieces[b + 18 + 3 * a + j] - 0.5 * kw) * dt
+            pieces[b + 36 + 3 * a + j] += (pieces[b + 9 + 3 * a + j]
+                                           - c1[a, j] * f1[j] * hdt) * dt
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -297,7 +345,11 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
     f1 = np.empty(3)
     dw = np.empty(3)
     df = np.empty(3)
-    pieces = np.zeros(N_PIECES)
+    i_scale = int(prm[_I_SCALE])
+    n_pieces = N_PIECES_SCALE if i_scale >= 0 else N_PIECES
+    pieces = np.zeros(N_PIECES_SCALE)
+    isg = np.ones(3)  # 1 / (1 + s): exactly 1 without the scale-factor states
+    isa = np.ones(3)
     fcross = np.zeros((3, 3))
     phi = np.empty((n, n))
     qd = np.empty((n, n))
@@ -321,24 +373,32 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
         ep_p[e0] = p_mat
     for e in range(e0 + 1, e1 + 1):
         i_next = ep_idx[e]
-        for j in range(N_PIECES):
+        for j in range(n_pieces):
             pieces[j] = 0.0
         for j in range(3):
             gsum[j] = 0.0
+        if i_scale >= 0:
+            for j in range(3):
+                isg[j] = 1.0 / (1.0 + x[X_SG + j])
+                isa[j] = 1.0 / (1.0 + x[X_SA + j])
         for j in range(3):
-            w0[j] = gyro[i, j] - x[X_BG + j]
-            f0[j] = acc[i, j] - x[X_BA + j]
+            w0[j] = (gyro[i, j] - x[X_BG + j]) * isg[j]
+            f0[j] = (acc[i, j] - x[X_BA + j]) * isa[j]
         pos = x[X_POS:X_POS + 3]
         vel = x[X_VEL:X_VEL + 3]
         q = x[X_QUAT:X_QUAT + 4]
         for k in range(i, i_next):
             dt = t[k + 1] - t[k]
             for j in range(3):
-                w1[j] = gyro[k + 1, j] - x[X_BG + j]
-                f1[j] = acc[k + 1, j] - x[X_BA + j]
+                w1[j] = (gyro[k + 1, j] - x[X_BG + j]) * isg[j]
+                f1[j] = (acc[k + 1, j] - x[X_BA + j]) * isa[j]
                 gsum[j] += gyro[k + 1, j]
             end_correction(gyro, k, dt, dw)
             end_correction(acc, k, dt, df)
+            if i_scale >= 0:
+                for j in range(3):
+                    dw[j] *= isg[j]
+                    df[j] *= isa[j]
             mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1)
             # accumulate int F dt with the end-of-step attitude and force
             pieces[0] += dt
@@ -374,6 +434,8 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                     pieces[43 + 3 * a + b] += (pieces[10 + 3 * a + b]
                                                - fcross[a, b] * hdt) * dt
                     pieces[52 + 3 * a + b] += (pieces[1 + 3 * a + b] - c1[a, b] * hdt) * dt
+            if i_scale >= 0:
+                _scale_pieces(pieces, c1, w1, f1, fcross, dt)
             if store:
                 for j in range(10):
                     nav_out[k + 1, j] = x[j]
@@ -394,7 +456,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
         propagate(p_mat, phi, qd, tmp, p_mat)
         i = i_next
         if store:
-            for j in range(N_PIECES):
+            for j in range(ep_m.shape[1]):
                 ep_m[e, j] = pieces[j]
         # ------------------------------------------------------------- updates
         for j in range(n):
@@ -424,7 +486,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                     gspeed = math.hypot(fix_vel[fx, 0], fix_vel[fx, 1])
                     if prm[_USE_GPS_VEL] > 0 and gspeed > prm[_VEL_MIN]:
                         for j in range(3):
-                            w1[j] = gyro[i, j] - x[X_BG + j]
+                            w1[j] = (gyro[i, j] - x[X_BG + j]) * isg[j]
                         rows = gps_velocity(vel, c0, w1, lever, fix_vel[fx],
                                             prm[_GPS_VEL_SIG], h, z, r)
                         if _nis(p_mat, h, z, r, 2, ph) <= prm[_GATE_VEL]:
@@ -449,7 +511,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 # the car's yaw rate widens the lateral noise (the IMU is not on the axle)
                 wz = 0.0
                 for j in range(3):
-                    wz += c_vb[2, j] * (gyro[i, j] - x[X_BG + j])
+                    wz += c_vb[2, j] * (gyro[i, j] - x[X_BG + j]) * isg[j]
                 sig_lat = prm[_NHC_LAT] + prm[_NHC_LAT_RATE] * abs(wz)
                 rows = nonholonomic(vel, c0, c_vb, i_mount, sig_lat, prm[_NHC_VERT], h, z, r)
                 # the IMU, l ahead of the rear axle, moves sideways at w_z l in a turn
@@ -469,7 +531,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                         _apply_rows(p_mat, dx, h, z, r, rows, ph)
                     if store:
                         mag_nis[e] = nis if nis <= prm[_GATE_MAG] else -nis
-        _inject(x, dx, i_mount, i_lever)
+        _inject(x, dx, i_mount, i_lever, i_scale)
         for a in range(n):
             for b in range(a + 1, n):
                 v = 0.5 * (p_mat[a, b] + p_mat[b, a])

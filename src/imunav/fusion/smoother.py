@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .ekf import N_PIECES, build_transition, propagate
+from .ekf import N_PIECES_SCALE, build_transition, propagate
 from .states import E_ATT, E_POS, E_VEL
 from .strapdown import q_from_rotvec, q_mul, q_normalize
 
@@ -76,7 +76,7 @@ def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
     and 1-sigma ``sig_out`` (E, n)."""
     phi = np.empty((n, n))
     qd = np.empty((n, n))
-    pieces = np.empty(N_PIECES)
+    pieces = np.zeros(N_PIECES_SCALE)
     phi_pf = np.empty((n, n))
     pp = np.empty((n, n))
     at = np.empty((n, n))
@@ -89,7 +89,7 @@ def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
         ds_out[e1, j] = 0.0
         sig_out[e1, j] = np.sqrt(max(ps[j, j], 0.0))
     for e in range(e1 - 1, e0 - 1, -1):
-        for j in range(N_PIECES):
+        for j in range(ep_m.shape[1]):
             pieces[j] = ep_m[e + 1, j]
         build_transition(pieces, prm, n, i_mount, i_lever, phi, qd)
         pf = ep_p[e]

@@ -14,25 +14,31 @@ Nominal state ``x`` (float64, length :data:`NX`), frames in the names:
   receiver's metre-level error that no IMU can remove;
 * ``X_MOUNT`` (2): correction of the IMU-to-car rotation, pitch and yaw about the car's
   y and z axes, rad (``C_vb = (I - [dm x]) C_vb0``);
-* ``X_LEVER`` (3): GPS antenna position relative to the IMU, body frame, m.
+* ``X_LEVER`` (3): GPS antenna position relative to the IMU, body frame, m;
+* ``X_SG`` (3), ``X_SA`` (3): gyro and accelerometer scale-factor errors, body axes,
+  dimensionless (``meas = (1 + s) true + b``; the mechanisation uses
+  ``(meas - b) / (1 + s)``).
 
 Error state ``dx`` (length :func:`n_states`): ``E_POS`` (3, m), ``E_VEL`` (3, m/s),
 ``E_ATT`` (3, rad: the attitude error ``phi`` in NED, true ``C_nb = (I + [phi x]) C_nb_hat``),
-``E_BG`` (3), ``E_BA`` (3), ``E_GB`` (2), then the optional ``E_MOUNT`` (2) and
-``E_LEVER`` (3): an optional block that is off is left out of the matrices (the filter's
-cost grows with the cube of the state count).
+``E_BG`` (3), ``E_BA`` (3), ``E_GB`` (2), then the optional ``E_MOUNT`` (2), ``E_LEVER``
+(3) and ``E_SCALE`` (6: gyro then accelerometer scale factors): an optional block that is
+off is left out of the matrices (the filter's cost grows with the cube of the state
+count).
 """
 
 from __future__ import annotations
 
 __all__ = [
-    "NX", "X_POS", "X_VEL", "X_QUAT", "X_BG", "X_BA", "X_GB", "X_MOUNT", "X_LEVER",
+    "NX", "X_POS", "X_VEL", "X_QUAT", "X_BG", "X_BA", "X_GB", "X_MOUNT", "X_LEVER", "X_SG",
+    "X_SA",
     "E_POS", "E_VEL", "E_ATT", "E_BG", "E_BA", "E_GB", "N_CORE",
     "StateLayout", "state_layout", "STATE_NAMES",
 ]
 
 X_POS, X_VEL, X_QUAT, X_BG, X_BA, X_GB, X_MOUNT, X_LEVER = 0, 3, 6, 10, 13, 16, 18, 20
-NX = 23
+X_SG, X_SA = 23, 26
+NX = 29
 """Length of the nominal state."""
 
 E_POS, E_VEL, E_ATT, E_BG, E_BA, E_GB = 0, 3, 6, 9, 12, 15
@@ -41,8 +47,8 @@ N_CORE = 17
 
 
 class StateLayout(tuple):
-    """(n, i_mount, i_lever): the error-state count and where the optional blocks start
-    (-1 when off). A plain tuple so that compiled kernels take it as three ints."""
+    """(n, i_mount, i_lever, i_scale): the error-state count and where the optional blocks
+    start (-1 when off). A plain tuple so that compiled kernels take it as ints."""
 
     __slots__ = ()
 
@@ -58,16 +64,23 @@ class StateLayout(tuple):
     def lever(self) -> int:
         return self[2]
 
+    @property
+    def scale(self) -> int:
+        """First of the six scale-factor states (gyro x, y, z, accelerometer x, y, z)."""
+        return self[3]
 
-def state_layout(mount: bool, lever: bool) -> StateLayout:
-    """The layout with the mounting and/or lever-arm blocks on."""
+
+def state_layout(mount: bool, lever: bool, scale: bool = False) -> StateLayout:
+    """The layout with the mounting, lever-arm and/or scale-factor blocks on."""
     n = N_CORE
-    im = il = -1
+    im = il = isc = -1
     if mount:
         im, n = n, n + 2
     if lever:
         il, n = n, n + 3
-    return StateLayout((n, im, il))
+    if scale:
+        isc, n = n, n + 6
+    return StateLayout((n, im, il, isc))
 
 
 STATE_NAMES = {
@@ -79,5 +92,7 @@ STATE_NAMES = {
     "gb": ("gps_error_n_m", "gps_error_e_m"),
     "mount": ("mount_pitch_rad", "mount_yaw_rad"),
     "lever": ("lever_x_m", "lever_y_m", "lever_z_m"),
+    "sg": ("gyro_scale_x", "gyro_scale_y", "gyro_scale_z"),
+    "sa": ("acc_scale_x", "acc_scale_y", "acc_scale_z"),
 }
 """Column names of each block (``states.csv``)."""

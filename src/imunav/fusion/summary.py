@@ -17,7 +17,7 @@ from ..units import wrap_rad
 from .core import FusionResult
 from .ekf import FIX_USED
 from .outages import OutageResult
-from .states import E_BA, E_BG, E_GB, STATE_NAMES, X_BA, X_BG, X_GB, X_LEVER
+from .states import E_BA, E_BG, E_GB, STATE_NAMES, X_BA, X_BG, X_GB, X_LEVER, X_SA, X_SG
 from .strapdown import quat_to_mat
 
 __all__ = ["FUSED_COLUMNS", "fusion_summary", "fused_table", "states_table"]
@@ -102,6 +102,7 @@ def fusion_summary(res: FusionResult, gps, outages: OutageResult | None = None) 
                       "fixes_used": res.alignment.fixes_used,
                       "yaw_residual_mps": res.alignment.yaw_residual_mps},
         "magnetometer": res.magnetometer.to_json(),
+        **_scale_factors(res, x, sig),
         "notes": list(res.notes),
     }
     if outages is not None:
@@ -113,6 +114,17 @@ def fusion_summary(res: FusionResult, gps, outages: OutageResult | None = None) 
             f"{s.duration_s:g}": (float(np.median(s.imu_only_error_m)) if s.windows else None)
             for s in outages.stats}
     return _finite(out)
+
+
+def _scale_factors(res: FusionResult, x: np.ndarray, sig: np.ndarray) -> dict:
+    """The scale-factor estimates in ppm with 1-sigma (empty when not estimated)."""
+    i = res.layout.scale
+    if i < 0:
+        return {}
+    return {"gyro_scale_ppm": (x[X_SG:X_SG + 3] * 1e6).tolist(),
+            "gyro_scale_sigma_ppm": (sig[i:i + 3] * 1e6).tolist(),
+            "acc_scale_ppm": (x[X_SA:X_SA + 3] * 1e6).tolist(),
+            "acc_scale_sigma_ppm": (sig[i + 3:i + 6] * 1e6).tolist()}
 
 
 def _finite(d):
@@ -144,6 +156,8 @@ def states_table(res: FusionResult) -> tuple[tuple[str, ...], np.ndarray]:
     names = ["t", "stamp"]
     cols = [res.epoch_t_s, res.epoch_t_s + (res.stamp_s[0] - res.t_s[0])]
     blocks = [("bg", X_BG, E_BG, 3), ("ba", X_BA, E_BA, 3), ("gb", X_GB, E_GB, 2)]
+    if lay.scale >= 0:
+        blocks += [("sg", X_SG, lay.scale, 3), ("sa", X_SA, lay.scale + 3, 3)]
     for key, xi, ei, k in blocks:
         for j in range(k):
             names += [STATE_NAMES[key][j], STATE_NAMES[key][j] + "_sigma"]
