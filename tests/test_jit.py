@@ -126,3 +126,51 @@ def test_kernels_by_module_prefix():
     assert ks and all(k.name.startswith("imunav.heading.") for k in ks)
     assert all(isinstance(k.argtypes, tuple) and k.argtypes for k in ks)
     assert _jit.kernels(["imunav.no_such_module"]) == []
+
+
+_EARLY = '''
+import importlib, json, os, time
+import numpy as np
+from imunav import _ahead, _jit
+mods = {mods!r}
+with _ahead.early(mods, _jit.run_helper) as forked:
+    helper = list(_ahead.HELPER)
+    x = np.linspace(0.0, 1.0, 50)
+    vals = [importlib.import_module(m).k0(x, 50) for m in mods]  # imported after the fork
+    specs = _jit.kernels(mods)
+    stats = [(sum(k.dispatcher.stats.cache_hits.values()),
+              sum(k.dispatcher.stats.cache_misses.values())) for k in specs]
+    if forked:  # let the helper see that nothing is missing and write the stamp
+        os.waitpid(helper[0], 0)
+        _ahead.HELPER.clear()
+print(json.dumps(dict(forked=forked, stats=stats, vals=vals, warm=_ahead.cache_is_warm(mods),
+                      missing=len(_jit.missing_from_cache(specs)))))
+'''
+
+
+def test_early_helper_forks_before_the_imports_and_stamps_a_warm_cache(tmp_path):
+    """imunav._ahead.early: the helper forked before the kernel modules are imported
+    compiles them (the run loads what it finished, compiles the rest, each once); once the
+    whole plan is cached a stamp says so and the next run forks nothing; editing a source
+    file makes the stamp stale (numba's own index would recompile that module too)."""
+    mods = _toy_modules(tmp_path, 4)
+    cache = tmp_path / "cache"
+    r = _run(_EARLY.format(mods=mods), cache, tmp_path)
+    assert r["forked"] is True
+    assert all(h + m == 1 for h, m in r["stats"])
+    assert r["missing"] == 0 and r["warm"] is True
+    r2 = _run(_EARLY.format(mods=mods), cache, tmp_path)
+    assert r2["forked"] is False  # the stamp: warm, no helper
+    assert r2["stats"] == [[1, 0]] * 4 and r2["vals"] == r["vals"]
+    src = tmp_path / f"{mods[0]}.py"
+    src.write_text(src.read_text() + "\n# edited\n")
+    r3 = _run(_EARLY.format(mods=mods), cache, tmp_path)
+    assert r3["forked"] is True  # stale stamp: the helper finds the edited module's kernel
+
+
+def test_stamp_names_the_plan_sources():
+    from imunav import _ahead
+
+    text = _ahead.stamp_text(_ahead.ANALYSIS)
+    assert "ahrs.py" in text and "heading/_kernels.py" in text and "numba" in text
+    assert _ahead.stamp_path(("a",)) != _ahead.stamp_path(("b",))

@@ -30,15 +30,12 @@ from __future__ import annotations
 import contextlib
 import importlib
 import os
-import shutil
-import signal
-import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 from numba import njit, types
 
-from ._parallel import can_fork, fork
+from . import _ahead
 
 __all__ = [
     "F8",
@@ -107,13 +104,14 @@ _KERNELS: list[KernelSpec] = []
 """Every kernel declared so far, in declaration (= import) order: the static table of the
 package's kernels, filled once at import like numba's own registries."""
 
-_LOCK_DIR: list[str] = []
-"""The lock folder of the :func:`compile_ahead` in progress in this process (empty: none)."""
+_LOCK_DIR = _ahead.LOCK_DIR
+"""The lock folder of the helper running for this process (empty: none); shared with
+:mod:`imunav._ahead`, which may have forked it before numba was imported."""
 
-_FIRST_RUN: list[bool] = []
-"""Non-empty once a :func:`compile_ahead` of this process found kernels missing: the rest
-of the process (the report after the analysis) keeps taking the numpy twins of kernels
-still missing from the cache instead of compiling them."""
+_FIRST_RUN = _ahead.FIRST_RUN
+"""Non-empty once this process started a helper (here or in :mod:`imunav._ahead`): the
+rest of the process (the report after the analysis) keeps taking the numpy twins of
+kernels still missing from the cache instead of compiling them."""
 
 
 def kernel(*argtypes, twin: bool = False, **options) -> Callable:
@@ -196,28 +194,18 @@ def compiled(dispatcher) -> bool:
 
 
 def _lock_path(folder: str, spec: KernelSpec) -> str:
-    return os.path.join(folder, spec.name + ".lock")
+    return _ahead.lock_path(folder, spec.name)
 
 
-@contextlib.contextmanager
-def _flock(path: str, *, block: bool) -> Iterator[bool]:
-    """An exclusive ``flock`` on ``path`` while the block runs; yields False (and holds
-    nothing) when ``block`` is False and another process holds it."""
-    import fcntl
+_flock = _ahead.flock
 
-    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
-        except BlockingIOError:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-    finally:
-        os.close(fd)
+
+def _helper_order(specs: Sequence[KernelSpec]) -> list[KernelSpec]:
+    """The helper's order: the kernels the run must compile (no twin) first, last stage
+    first (the run compiles from the first: they meet, nobody waits), then the ones with a
+    numpy twin, for the next run."""
+    back = list(specs)[::-1]
+    return [k for k in back if not k.twin] + [k for k in back if k.twin]
 
 
 def _helper(specs: Sequence[KernelSpec], folder: str) -> None:
@@ -230,64 +218,53 @@ def _helper(specs: Sequence[KernelSpec], folder: str) -> None:
                     k.compile(k.argtypes)
 
 
-def _can_fork() -> bool:
-    if os.environ.get("IMUNAV_COMPILE_AHEAD", "1").strip().lower() in ("0", "no", "false", "off"):
-        return False
-    try:
-        import fcntl  # noqa: F401
-    except ImportError:  # pragma: no cover - POSIX has it
-        return False
-    return can_fork()
+def run_helper(modules: Sequence[str], folder: str) -> None:
+    """The body of a helper forked by :func:`imunav._ahead.early` before the run imported
+    anything: import ``modules`` (their kernels register), compile what is missing from the
+    cache (:func:`_helper`), and stamp the plan once nothing is missing."""
+    for m in modules:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(m)
+    specs = kernels(modules)
+    _helper(_helper_order(missing_from_cache(specs)), folder)
+    if not missing_from_cache(specs):
+        _ahead.write_stamp(modules)
 
 
 @contextlib.contextmanager
 def compile_ahead(modules: Sequence[str]) -> Iterator[int]:
     """Around a run that will call the kernels of ``modules`` (given in the order the run
-    reaches them; imported here if they are not yet): fork a helper that compiles the ones missing from the disk cache, last
-    module first, while the run goes on (see the module docstring). Yields the number of
-    kernels given to the helper (0: none missing, helper off, or already inside one).
+    reaches them; imported here if they are not yet): fork a helper that compiles the ones
+    missing from the disk cache, last module first, while the run goes on (see the module
+    docstring). Yields the number of kernels given to the helper (0: none missing, helper
+    off, or one already running).
 
     The helper is stopped (SIGTERM) when the block ends; the kernels it finished stay in
-    the cache for the next run."""
-    if _LOCK_DIR or not _can_fork():
+    the cache for the next run. Inside a helper started earlier (:func:`imunav._ahead.early`,
+    around the whole command), the block's end only lowers that helper's priority: the
+    kernels are no longer awaited, the rest of the command goes first."""
+    if _LOCK_DIR:
+        try:
+            yield 0
+        finally:
+            _ahead.lower_helper()
+        return
+    if not _ahead.helper_allowed():
         yield 0
         return
     for m in modules:  # the run imports them anyway; their kernels register on import
         importlib.import_module(m)
     todo = missing_from_cache(kernels(modules))
+    if not todo:
+        _ahead.write_stamp(modules)
     if len(todo) < 2:  # one kernel: nothing to share
         yield 0
         return
-    folder = tempfile.mkdtemp(prefix="imunav-jit-")
-    _LOCK_DIR.append(folder)  # the helper's nested compiles lock too
-    if not _FIRST_RUN:
-        _FIRST_RUN.append(True)
-    try:
-        pid = fork()
-    except OSError:  # no process left to fork: compile in the run, as without a helper
-        _LOCK_DIR.clear()
-        shutil.rmtree(folder, ignore_errors=True)
+    order = _helper_order(todo)
+    if not _ahead.start(lambda folder: _helper(order, folder)):
         yield 0
         return
-    if pid == 0:  # pragma: no cover - the helper process (coverage does not follow a fork)
-        code = 0
-        try:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, 1)
-            os.dup2(devnull, 2)
-            signal.signal(signal.SIGINT, signal.SIG_DFL)
-            # the kernels the run must compile (no twin) first, last stage first
-            back = todo[::-1]
-            _helper([k for k in back if not k.twin] + [k for k in back if k.twin], folder)
-        except BaseException:  # noqa: BLE001 - never run the parent's code after a fork
-            code = 1
-        os._exit(code)
     try:
         yield len(todo)
     finally:
-        _LOCK_DIR.clear()
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGTERM)
-        with contextlib.suppress(ChildProcessError):
-            os.waitpid(pid, 0)
-        shutil.rmtree(folder, ignore_errors=True)
+        _ahead.stop_helper()

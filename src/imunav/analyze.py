@@ -49,7 +49,7 @@ from typing import Any, Literal
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import sim
+from . import _ahead, sim
 from ._jit import compile_ahead
 from .ahrs import madgwick, mahony
 from .calibration import (
@@ -845,8 +845,7 @@ def analyze(circles: Recording, driving: Recording,
                         progress=progress)
 
 
-KERNEL_MODULES = ("imunav.gpsvel", "imunav.heading", "imunav.filters", "imunav.ahrs",
-                  "imunav.stationary", "imunav.velocity", "imunav.deadreckon")
+KERNEL_MODULES = _ahead.ANALYSIS
 """The modules whose compiled kernels the analysis calls, in the order it first reaches them:
 a first run (empty numba cache) compiles them on a second core from the last one back
 (:func:`imunav._jit.compile_ahead`) while the stages compile from the first."""

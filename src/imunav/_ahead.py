@@ -1,0 +1,249 @@
+"""The first run's compile-ahead plan, numba-free: which kernel modules each command will
+call, and the helper process forked *before* the command imports numba, scipy or its
+stages, so that the second core compiles from the command's first second on.
+
+:func:`imunav._jit.compile_ahead` forks its helper once the kernel modules are imported
+(it needs their dispatchers to know what is missing from numba's cache). Imported, those
+modules cost a first run 2-3 s of the run's own time before the helper could start; a
+first run has nothing better to do with the second core meanwhile. :func:`early` forks
+first: the helper imports the plan's modules itself, finds what is missing and compiles it
+(:func:`imunav._jit.run_helper`), while the command imports and starts as usual.
+
+Whether to fork at all is decided without numba: a **stamp** file, written once a helper
+found every kernel of a plan in numba's cache, names the plan's source files (size and
+modification time: what numba's own index checks), Python and numba. A matching stamp: the
+cache is warm, nothing is forked (a warm run costs one ``stat`` per source file). No
+stamp, or a stale one: the helper is forked and finds out exactly (a helper with nothing to
+compile writes the stamp and leaves). A wrong "warm" (a cache deleted under a valid stamp)
+only costs speed: :func:`imunav._jit.compile_ahead` inside the run checks exactly and forks
+then. The stamp lives next to numba's cache: in ``$NUMBA_CACHE_DIR``, else in the
+package's ``__pycache__``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.util
+import os
+import shutil
+import signal
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+__all__ = ["ANALYSIS", "IMPORT", "COMMAND_PLANS", "early", "lower_helper"]
+
+IMPORT = ("imunav.io", "imunav.protocol")
+"""Kernel modules of reading recordings (record walks and field extraction of bags)."""
+
+ANALYSIS = ("imunav.gpsvel", "imunav.heading", "imunav.filters", "imunav.ahrs",
+            "imunav.stationary", "imunav.velocity", "imunav.deadreckon", "imunav.fusion")
+"""The modules whose compiled kernels the analysis calls, in the order it first reaches them
+(``imunav.analyze.KERNEL_MODULES``)."""
+
+COMMAND_PLANS: dict[str, tuple[str, ...]] = {
+    "demo": ANALYSIS,
+    "analyze": IMPORT + ANALYSIS,
+    "heading": IMPORT + ("imunav.gpsvel", "imunav.heading", "imunav.filters",
+                         "imunav.stationary"),
+    "velocity": IMPORT + ("imunav.gpsvel", "imunav.filters", "imunav.stationary",
+                          "imunav.heading", "imunav.velocity"),
+    "deadreckon": IMPORT + ("imunav.gpsvel", "imunav.filters", "imunav.stationary",
+                            "imunav.heading", "imunav.velocity", "imunav.deadreckon"),
+    "fuse": IMPORT + ("imunav.gpsvel", "imunav.filters", "imunav.stationary", "imunav.fusion"),
+    "allan": IMPORT + ("imunav.allan",),
+    "info": IMPORT,
+    "export": IMPORT,
+    "calibrate": IMPORT,
+}
+"""``imunav COMMAND``: the kernel modules it calls, in the order it reaches them."""
+
+LOCK_DIR: list[str] = []
+"""The lock folder of the compile-ahead helper running for this process (empty: none)."""
+
+FIRST_RUN: list[bool] = []
+"""Non-empty once this process forked a helper: callers with a numpy twin take it for
+kernels still missing from the cache (:func:`imunav._jit.compiled`)."""
+
+HELPER: list[int] = []
+"""The helper's process id while it runs."""
+
+
+def lock_path(folder: str, name: str) -> str:
+    """The lock file of the kernel ``name`` (``module.qualname``) in ``folder``."""
+    return os.path.join(folder, name + ".lock")
+
+
+@contextlib.contextmanager
+def flock(path: str, *, block: bool) -> Iterator[bool]:
+    """An exclusive ``flock`` on ``path`` while the block runs; yields False (and holds
+    nothing) when ``block`` is False and another process holds it."""
+    import fcntl
+
+    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def helper_allowed() -> bool:
+    """POSIX fork with two CPUs and one thread (:func:`imunav._parallel.can_fork`), and
+    neither ``IMUNAV_COMPILE_AHEAD=0`` nor ``IMUNAV_FORK=0``."""
+    if os.environ.get("IMUNAV_COMPILE_AHEAD", "1").strip().lower() in ("0", "no", "false", "off"):
+        return False
+    try:
+        import fcntl  # noqa: F401
+    except ImportError:  # pragma: no cover - POSIX has it
+        return False
+    from ._parallel import can_fork
+
+    return can_fork()
+
+
+# --------------------------------------------------------------------------- the stamp
+
+
+def _sources(modules: Sequence[str]) -> list[Path]:
+    """The source files of ``modules`` (a package: every ``.py`` under it), found without
+    importing them (imunav's from the package's folder; another top-level module by
+    :func:`importlib.util.find_spec`)."""
+    root = Path(__file__).resolve().parent
+    out: list[Path] = []
+    for m in modules:
+        if m.split(".")[0] == root.name:
+            base = root.joinpath(*m.split(".")[1:])
+        else:
+            spec = importlib.util.find_spec(m) if "." not in m else None
+            if spec is None or not spec.origin:
+                continue
+            base = Path(spec.origin).with_suffix("")
+            if base.name == "__init__":
+                base = base.parent
+        if base.is_dir():
+            out += sorted(base.rglob("*.py"))
+        elif base.with_suffix(".py").is_file():
+            out.append(base.with_suffix(".py"))
+    return out
+
+
+def stamp_path(modules: Sequence[str]) -> Path:
+    """Where the stamp of the plan ``modules`` is: numba's cache folder
+    (``$NUMBA_CACHE_DIR``, else the package's ``__pycache__``)."""
+    folder = os.environ.get("NUMBA_CACHE_DIR") or str(Path(__file__).resolve().parent
+                                                        / "__pycache__")
+    key = hashlib.sha1("\n".join(modules).encode()).hexdigest()[:12]
+    return Path(folder) / f"imunav-kernels-{key}.stamp"
+
+
+def stamp_text(modules: Sequence[str]) -> str:
+    """What the stamp of a complete cache of ``modules`` says: Python, numba's install
+    and every source file's size and modification time (numba's own index checks those)."""
+    spec = importlib.util.find_spec("numba")
+    nb = Path(spec.origin) if spec is not None and spec.origin else None
+    lines = [sys.version, f"numba {nb} {nb.stat().st_mtime_ns if nb else 0}"]
+    for p in _sources(modules):
+        st = p.stat()
+        lines.append(f"{p} {st.st_size} {st.st_mtime_ns}")
+    return "\n".join(lines) + "\n"
+
+
+def cache_is_warm(modules: Sequence[str]) -> bool:
+    """Whether the stamp of ``modules`` says every kernel is in numba's cache."""
+    try:
+        return stamp_path(modules).read_text() == stamp_text(modules)
+    except OSError:
+        return False
+
+
+def write_stamp(modules: Sequence[str]) -> None:
+    """Record that every kernel of ``modules`` is in numba's cache (best effort)."""
+    with contextlib.suppress(OSError):
+        p = stamp_path(modules)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(stamp_text(modules))
+        os.replace(tmp, p)
+
+
+# --------------------------------------------------------------------------- the helper
+
+
+def start(body: Callable[[str], None]) -> bool:
+    """Fork the helper, which runs ``body(lock folder)`` and leaves (its lock folder in
+    :data:`LOCK_DIR`, its pid in :data:`HELPER`); False if no process could be forked."""
+    from ._parallel import fork
+
+    folder = tempfile.mkdtemp(prefix="imunav-jit-")
+    LOCK_DIR.append(folder)  # the helper's nested compiles lock too
+    try:
+        pid = fork()
+    except OSError:  # no process left to fork: compile in the run, as without a helper
+        LOCK_DIR.clear()
+        shutil.rmtree(folder, ignore_errors=True)
+        return False
+    if pid == 0:  # pragma: no cover - the helper process (coverage does not follow a fork)
+        code = 0
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            body(folder)
+        except BaseException:  # noqa: BLE001 - never run the parent's code after a fork
+            code = 1
+        os._exit(code)
+    HELPER.append(pid)
+    if not FIRST_RUN:
+        FIRST_RUN.append(True)
+    return True
+
+
+def stop_helper() -> None:
+    """Stop the helper (SIGTERM; what it finished stays in the cache) and forget it."""
+    for pid in HELPER:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGTERM)
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(pid, 0)
+    HELPER.clear()
+    for folder in LOCK_DIR:
+        shutil.rmtree(folder, ignore_errors=True)
+    LOCK_DIR.clear()
+
+
+def lower_helper() -> None:
+    """The part of the run that needed the kernels is over: the helper goes on compiling
+    what is left for the next run at the lowest priority (``nice`` 19), on CPU time the
+    rest of the run (the report's figure processes) leaves idle."""
+    for pid in HELPER:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, pid, 19)
+
+
+@contextlib.contextmanager
+def early(modules: Sequence[str], run: Callable[[Sequence[str], str], None]) -> Iterator[bool]:
+    """Around a whole command that will call the kernels of ``modules``: unless their stamp
+    says the cache is warm, fork the helper now (before this process imports numba or the
+    modules); it runs ``run(modules, lock folder)`` (:func:`imunav._jit.run_helper`) and is
+    stopped when the block ends. Yields whether a helper runs."""
+    if not modules or LOCK_DIR or cache_is_warm(modules) or not helper_allowed():
+        yield False
+        return
+    if not start(lambda folder: run(modules, folder)):
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        stop_helper()
