@@ -108,3 +108,65 @@ def test_whole_analysis_is_the_same_with_every_twin(monkeypatch):
     strip = [ln for ln in compiled.splitlines() if "seconds" not in ln]
     strip_t = [ln for ln in twin.splitlines() if "seconds" not in ln]
     assert strip == strip_t
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(40, 3000),
+       nan_frac=st.sampled_from([0.0, 0.0, 0.05]))
+def test_heading_and_dead_reckoning_twins(seed, n, nan_frac):
+    """The heading's angle passes, its block statistics and disturbance weights, and the
+    dead reckoning's track and lab comparison: the twins give the kernels' numbers (bit for
+    bit; the circular sums, correctly rounded against Neumaier-compensated, to 1e-12)."""
+    from imunav.heading import _angles, _yaw
+    from imunav.heading._complementary import disturbance_weights
+
+    mp = pytest.MonkeyPatch()
+    try:
+        rng = np.random.default_rng(seed)
+        t, x = _signal(seed, n)
+        _, xn = _signal(seed + 1, n, nan_frac)
+        big = x * 50.0  # many turns: every branch of the kernel's wrap
+        w = rng.random(n) - 0.3
+        mag = np.column_stack([2e-5 * np.cos(x), -2e-5 * np.sin(x), 4e-5 + 1e-6 * xn])
+        mag[rng.random(n) < 0.02] *= 1.5  # disturbed samples
+        g3 = np.column_stack([xn * 1e-3, x * 1e-3, 0.001 + 0.0 * x])
+        gyro = np.gradient(x, t)
+        psi = x * 0.1
+        acc = rng.normal(0.0, 0.2, n)
+        e_i, n_i = np.cumsum(rng.normal(0, 1, n)), np.cumsum(rng.normal(0, 1, n))
+        e_i[rng.random(n) < 0.05] = np.nan
+        sp = np.abs(rng.normal(1.0, 1.0, n))
+        only = rng.random(n // 20) < 0.5
+
+        def lab():
+            outs = [np.empty(n) for _ in range(3)]
+            fn = (deadreckon._lab_kernel if _jit.compiled(deadreckon._lab_kernel)
+                  else deadreckon._lab_twin)
+            r = fn(t, e_i * 0.9, n_i * 1.1, 0.3, -0.2, 0.8, 0.6, 1.01, True, e_i, n_i, sp,
+                   n // 4, 2.0, *outs)
+            return (np.array(r[:3]), np.array([r[3]]), *outs)
+
+        cases = {
+            "wrapped_difference": lambda: _angles._wrapped_difference(big, xn, w),
+            "wrap_about": lambda: _angles._wrap_about(big, 0.4),
+            "gradient": lambda: _angles._gradient(x, t),
+            "block_stats": lambda: _yaw._block_stats(g3[: (n // 20) * 20], 20, n // 20,
+                                                     np.empty(0, bool)),
+            "block_stats only": lambda: _yaw._block_stats(g3[: (n // 20) * 20], 20,
+                                                          n // 20, only),
+            "disturbance_weights": lambda: disturbance_weights(
+                t, mag, x, gyro, radius_t=2e-5, radius_rel_tol=0.2, grow_s=0.2),
+            "track": lambda: deadreckon._track(t, 5.0 + acc, psi, 0.3 * acc),
+            "track without lateral": lambda: deadreckon._track(t, 5.0 + acc, psi, None),
+            "lab": lab,
+        }
+        for name, fn in cases.items():
+            a, b = _both(mp, fn)
+            if name == "wrapped_difference":
+                assert _same(a[0], b[0]), name
+                np.testing.assert_allclose(b[1], a[1], rtol=1e-12, atol=1e-12 * n)
+                continue
+            a, b = (a, b) if isinstance(a, tuple) else ((a,), (b,))
+            assert all(_same(u, v) for u, v in zip(a, b, strict=True)), name
+    finally:
+        mp.undo()

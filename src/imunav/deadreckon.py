@@ -99,6 +99,9 @@ def _track(t, v, psi, lateral, start_e_n=(0.0, 0.0)):
             lat = np.broadcast_to(lat, t.shape)
         lat = np.require(lat, float, ("C", "W"))
     # numpy's memory (see the top); four arrays, so that a kept track holds no sin/cos
+    if not compiled(_track_kernel):
+        return _track_twin(np.asarray(t, float), np.asarray(v, float),
+                           np.asarray(psi, float), lat, start_e_n)
     out = [np.empty(t.shape[0]) for _ in range(4)]
     _track_kernel(kernel_array(t, float), kernel_array(v, float),
                   kernel_array(psi, float), lat, float(start_e_n[0]),
@@ -106,7 +109,25 @@ def _track(t, v, psi, lateral, start_e_n=(0.0, 0.0)):
     return tuple(out)
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8, F8, F8_1D, F8_1D, F8_1D, F8_1D, nogil=True)
+def _track_twin(t, v, psi, lat, start_e_n):
+    """:func:`_track_kernel`'s numbers from numpy, bit for bit: the same products and
+    scipy's ``cumsum(d * (y[1:] + y[:-1]) / 2.0)`` (numpy's cumsum is sequential, as the
+    kernel's running sums)."""
+    sp, cp = np.sin(psi), np.cos(psi)
+    ve, vn = v * sp, v * cp
+    if lat.shape[0] == t.shape[0]:
+        ve, vn = ve + lat * cp, vn - lat * sp
+    d = np.diff(t)
+    out = []
+    for y, start in ((ve, start_e_n[0]), (vn, start_e_n[1])):
+        c = np.empty(t.shape[0])
+        c[0] = 0.0
+        np.cumsum(d * (y[1:] + y[:-1]) / 2.0, out=c[1:])
+        out.append(float(start) + c)
+    return out[0], out[1], sp, cp
+
+
+@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8, F8, F8_1D, F8_1D, F8_1D, F8_1D, twin=True, nogil=True)
 def _track_kernel(t, v, psi, lateral, e0, n0, e, nn, sin_psi,
                   cos_psi):  # pragma: no cover - compiled
     """Into (e, nn, sin_psi, cos_psi): ``e0 + cumulative_trapezoid(v sin psi + lat cos
@@ -466,7 +487,7 @@ def _path_length(e: np.ndarray, n: np.ndarray) -> float:
     return float(np.sum(np.hypot(np.diff(e[ok]), np.diff(n[ok]))))
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8, F8, F8, F8, F8, B1, F8_1D, F8_1D, F8_1D, I8, F8, F8_1D, F8_1D, F8_1D, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, F8, F8, F8, F8, F8, B1, F8_1D, F8_1D, F8_1D, I8, F8, F8_1D, F8_1D, F8_1D, twin=True, nogil=True)
 def _lab_kernel(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i, sp_i, i0,
                 threshold, e_a, n_a, err):  # pragma: no cover - compiled
     """(a) after the track, in one pass.
@@ -519,6 +540,27 @@ def _lab_kernel(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i,
                 sum_sq += q
                 cnt += 1
     return t_move, t_out, sum_sq, cnt
+
+
+def _lab_twin(t, e_dr, n_dr, e_r0, n_r0, cr, sr, scale, apply_scale, e_i, n_i, sp_i, i0,
+              threshold, e_a, n_a, err):
+    """:func:`_lab_kernel` in numpy, bit for bit: the same expressions element for element,
+    the sum of squares sequential (the last of a cumsum, not numpy's pairwise sum)."""
+    moving = np.flatnonzero(sp_i > 0.5)
+    t_move = t[moving[0]] if moving.size else t[i0]
+    de, dn = e_dr - e_r0, n_dr - n_r0
+    ea, na = de * cr + dn * sr, -de * sr + dn * cr
+    if apply_scale:
+        ea, na = ea * scale, na * scale
+    ea, na = ea + e_i[i0], na + n_i[i0]
+    dx, dy = ea - e_i, na - n_i
+    e_a[:], n_a[:] = ea, na
+    err[:] = np.sqrt(dx * dx + dy * dy)
+    out = np.flatnonzero((err > threshold) & (t >= t_move))
+    t_out = t[out[0]] if out.size else np.nan
+    q = err * err
+    q = q[np.isfinite(e_i) & ~np.isnan(q)]
+    return t_move, t_out, (float(np.cumsum(q)[-1]) if q.size else 0.0), int(q.size)
 
 
 def compare_with_gps(
@@ -637,7 +679,7 @@ def compare_with_gps(
     sp_i = _interp_gap(t, tg, speed_g, s.max_gap_s)
     # the aligned track overwrites the raw one (read before written, element by element)
     e_a, n_a, err = e_dr, n_dr, np.empty(nn)
-    t_move, t_out, sum_sq, cnt = _lab_kernel(
+    t_move, t_out, sum_sq, cnt = (_lab_kernel if compiled(_lab_kernel) else _lab_twin)(
         t, e_dr, n_dr, e_r0, n_r0, cr, sr, float(scale),
         bool(s.lab_apply_scale and np.isfinite(scale)), e_i, n_i, sp_i, i0, float(s.threshold_m),
         e_a, n_a, err,

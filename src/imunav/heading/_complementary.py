@@ -7,6 +7,7 @@ from typing import Literal
 import numpy as np
 
 from .._arrays import kernel_array
+from .._jit import compiled
 from ..errors import ImunavError
 from ..filters import (
     FilterKind,
@@ -151,14 +152,14 @@ def _disturbance_weights(
     g = int(round(grow_s * fs))
     n = m.shape[0]
     if (n >= 3 and m.ndim == 2 and m.shape[1] == 3 and t.shape == (n,)
-            and 0 <= 2 * g + 1 <= n):
+            and 0 <= 2 * g + 1 <= n and compiled(_disturbed_kernel)):
         return _disturbed_kernel(kernel_array(m), magnitude != "horizontal",
                                  float(radius_t), float(radius_rel_tol), bad_in, psi_s,
                                  kernel_array(t), rate_g, float(rate_tol_rad_s),
                                  max(g, 0))
     h = np.hypot(m[:, 0], m[:, 1])
     size = h if magnitude == "horizontal" else np.hypot(h, m[:, 2])
-    with np.errstate(invalid="ignore"):  # tiny inputs: the plain array version
+    with np.errstate(invalid="ignore"):  # tiny inputs, and the twin: the array version
         bad = np.abs(size / radius_t - 1.0) > radius_rel_tol  # NaN compares False
         if bad_in.shape[0] == n:
             bad |= bad_in

@@ -51,7 +51,7 @@ def _mod_two_pi(y):  # pragma: no cover (compiled)
     return m + 0.0
 
 
-@kernel(F8_1D, F8_1D, F8, F8_1D, B1, B1, nogil=True, error_model="numpy")
+@kernel(F8_1D, F8_1D, F8, F8_1D, B1, B1, twin=True, nogil=True, error_model="numpy")
 def _wrap_diff_kernel(a, b, ref, w, first, use_w):  # pragma: no cover (compiled)
     """``first``: d = wrap_rad(a - b) and ``sums`` = [sum sin d, sum cos d, count] over the
     finite samples, then the same over the finite samples with ``w > 0`` (``use_w``);
@@ -167,7 +167,7 @@ def _trapezoid_kernel(t, r, yaw0, max_gap):  # pragma: no cover (compiled)
     return out
 
 
-@kernel(F8_1D, F8_1D, nogil=True, error_model="numpy")
+@kernel(F8_1D, F8_1D, twin=True, nogil=True, error_model="numpy")
 def _gradient_kernel(f, x):  # pragma: no cover (compiled)
     """``np.gradient(f, x)`` (1-D, edge_order 1), the same expressions in the same order,
     including numpy's switch to the scalar-spacing formula when every step is equal."""
@@ -198,7 +198,7 @@ def _gradient_kernel(f, x):  # pragma: no cover (compiled)
     return out
 
 
-@kernel(F8_2D, I8, I8, B1_1D, nogil=True, error_model="numpy")
+@kernel(F8_2D, I8, I8, B1_1D, twin=True, nogil=True, error_model="numpy")
 def _block_stats_kernel(x, w, nwin, only):  # pragma: no cover (compiled)
     """(mean, std) (nwin, 3) of consecutive ``w``-sample blocks of each column of ``x``
     (N, 3), NaN skipped (``np.nanmean`` / ``np.nanstd``: the mean, then the mean squared
@@ -255,7 +255,7 @@ def _block_stats_kernel(x, w, nwin, only):  # pragma: no cover (compiled)
     return mean, std
 
 
-@kernel(F8_2D, B1, F8, F8, B1_1D, F8_1D, F8_1D, F8_1D, F8, I8, nogil=True, error_model="numpy")
+@kernel(F8_2D, B1, F8, F8, B1_1D, F8_1D, F8_1D, F8_1D, F8, I8, twin=True, nogil=True, error_model="numpy")
 def _disturbed_kernel(m, total, radius, rel_tol, bad_in, psi_s, t, rate_g, rate_tol,
                       grow):  # pragma: no cover (compiled)
     """The weights of :func:`disturbance_weights` from its pieces, in two passes.

@@ -142,6 +142,22 @@ def gyro_bias_from_stationary(
                       max_acc_std=max_acc_std, min_total_s=min_total_s)
 
 
+def _block_stats(x: np.ndarray, w: int, nwin: int, only: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) (nwin, 3) of the ``w``-sample blocks of ``x`` (nwin w, 3), NaN skipped;
+    with ``only`` (bool (nwin,)) the other blocks NaN: :func:`_block_stats_kernel`, or its
+    twin, numpy's ``nanmean`` / ``nanstd`` along the block axis (the same sequential sums,
+    bit for bit)."""
+    if compiled(_block_stats_kernel):
+        return _block_stats_kernel(kernel_array(x), w, nwin, only)
+    blocks = np.asarray(x, float).reshape(nwin, w, 3)
+    if only.shape[0] == nwin:
+        blocks = np.where(only[:, None, None], blocks, np.nan)
+    with warnings.catch_warnings():  # an all-NaN block: NaN, as the kernel's
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(blocks, axis=1), np.nanstd(blocks, axis=1)
+
+
 def _gyro_bias(t: np.ndarray, fs: float, gyro_b: np.ndarray, acc_b: np.ndarray | None, *,
                window_s: float = 1.0, max_std_rad_s: float = 0.005,
                max_mean_rad_s: float = 0.01, max_acc_std: float = 0.15,
@@ -156,15 +172,13 @@ def _gyro_bias(t: np.ndarray, fs: float, gyro_b: np.ndarray, acc_b: np.ndarray |
     if nwin == 0:
         return 0.0, 0.0
     blocks = g[: nwin * w].reshape(nwin, w, 3)  # (N, 3) or a ValueError, as before
-    mean, std = _block_stats_kernel(kernel_array(g[: nwin * w]), w, nwin,
-                                    np.empty(0, bool))
+    mean, std = _block_stats(g[: nwin * w], w, nwin, np.empty(0, bool))
     with np.errstate(invalid="ignore"):
         quiet = np.all(std < max_std_rad_s, axis=1) & np.all(np.abs(mean) < max_mean_rad_s,
                                                               axis=1)
         if acc_b is not None:  # only where the gyro is quiet (NaN, not quiet, elsewhere)
             a = np.asarray(acc_b, float)[: nwin * w].reshape(nwin * w, 3)
-            quiet &= np.all(_block_stats_kernel(kernel_array(a), w, nwin, quiet)[1]
-                            < max_acc_std, axis=1)
+            quiet &= np.all(_block_stats(a, w, nwin, quiet)[1] < max_acc_std, axis=1)
     total = float(quiet.sum() * w / fs)
     if total < min_total_s:
         return 0.0, total
