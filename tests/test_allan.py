@@ -756,3 +756,60 @@ def test_real_stationary_start_short_tau_only(parts, capsys):
     assert not gz.K.resolved and not ax.K.resolved
     mag_row = [r for r in a.datasheet_rows() if r.quantity == "mag noise density"]
     assert mag_row and 0.5 < mag_row[0].ratio < 10.0
+
+
+# ---------------------------------------------------------- scipy replaced (import cost)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 5), st.integers(5, 40), st.booleans())
+def test_own_nnls_matches_scipy(seed, n, m, positive):
+    """The fit's Lawson-Hanson NNLS against scipy.optimize.nnls (a second implementation
+    of the same algorithm) on random problems, and on the Allan basis itself."""
+    from scipy.optimize import nnls
+
+    from imunav.allan._fit import _basis, _nnls
+
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(m, n))
+    if positive:
+        A = np.abs(A)
+    b = rng.normal(size=m)
+    x_ref, r_ref = nnls(A, b)
+    x, r = _nnls(A, b)
+    assert np.all(x >= 0)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(x_ref).max()))
+    assert r == pytest.approx(r_ref, rel=1e-9, abs=1e-14)
+    tau = np.logspace(-1.5, 3.5, 25)
+    Ab = _basis(tau)
+    Ab = Ab / np.linalg.norm(Ab, axis=0)
+    yb = Ab @ (np.abs(rng.normal(size=5)) * rng.integers(0, 2, 5)) * (1 + 0.1 * rng.normal(size=25))
+    np.testing.assert_allclose(_nnls(Ab, yb)[0], nnls(Ab, yb)[0], rtol=1e-9, atol=1e-12)
+
+
+def test_chi2_quantile_is_scipy_stats():
+    from scipy.stats import chi2
+
+    from imunav.allan._deviation import _chi2_ppf
+
+    dof = np.array([0.0, -1.0, 0.3, 1.0, 2.5, 17.0, 1e3, 1e6, np.nan])
+    for q in (0.0005, 0.1585, 0.5, 0.8415, 0.9995):
+        np.testing.assert_array_equal(_chi2_ppf(q, dof), chi2.ppf(q, dof))
+
+
+def test_time_to_level_matches_brentq():
+    """The budget's crossing times (grid refinement) against scipy's brentq to far better
+    than brentq's own tolerance."""
+    from scipy.optimize import brentq
+
+    from imunav.noise import _time_to
+
+    for p in (1.5, 2.0, 3.0):
+        def fun(t, p=p):
+            return 0.01 * np.asarray(t, float) ** p + 1e-3 * np.sqrt(np.asarray(t, float))
+
+        for level in (0.5, 2.0, 10.0, 1e4):
+            ref = brentq(lambda t, level=level: float(fun(t)) - level, 1e-3, 1e7, xtol=1e-14,
+                         rtol=1e-15)
+            assert _time_to(fun, level) == pytest.approx(ref, rel=1e-12)
+    assert math.isnan(_time_to(fun, 1e30))

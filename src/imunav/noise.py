@@ -23,7 +23,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import brentq
 
 from .units import STANDARD_GRAVITY
 
@@ -330,11 +329,18 @@ def _time_to(fun, level: float, t_max: float = 1e7) -> float:
     i = int(above[0])
     if i == 0:
         return float(grid[0])
-    return float(
-        brentq(
-            lambda x: float(fun(np.array(x))) - level, grid[i - 1], grid[i], xtol=1e-9, rtol=1e-10
-        )
-    )
+    # the crossing bracketed by grid[i-1] < t <= grid[i], narrowed on whole grids (each
+    # round 1/256 of the last bracket, 5 rounds: 1e-12 of it, finer than brentq's
+    # xtol=1e-9 / rtol=1e-10 that this replaces without importing scipy.optimize)
+    lo, hi = float(grid[i - 1]), float(grid[i])
+    for _ in range(5):
+        sub = np.linspace(lo, hi, 257)
+        up = np.flatnonzero(fun(sub) >= level)
+        j = int(up[0]) if up.size else 256
+        lo, hi = float(sub[max(j - 1, 0)]), float(sub[j])
+        if hi - lo <= 1e-12 * hi:
+            break
+    return 0.5 * (lo + hi)
 
 
 def navigation_budget(

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from .._jit import F8_1D, I8_1D, kernel
 from ..errors import ImunavError, InsufficientDataError
@@ -129,6 +129,15 @@ def _second_difference_sums(theta: np.ndarray, m: np.ndarray) -> np.ndarray:
     return out
 
 
+def _chi2_ppf(q: float, dof: np.ndarray) -> np.ndarray:
+    """``scipy.stats.chi2.ppf(q, dof)`` for 0 < q < 1: the same special function
+    (``2 gammaincinv(dof / 2, q)``, the same bits; NaN where ``dof <= 0``) without importing
+    ``scipy.stats``, half a second of every ``imunav allan``."""
+    dof = np.asarray(dof, float)
+    with np.errstate(invalid="ignore"):
+        return np.where(dof > 0, 2.0 * gammaincinv(dof / 2.0, q), np.nan)
+
+
 def allan_deviation(
     x: np.ndarray,
     rate_hz: float,
@@ -241,8 +250,8 @@ def allan_deviation(
         fit = m <= L // 2
         if fit.any():
             dof[fit] += edf_fun(L + 1, m[fit, None], alphas[fit])
-    lo_q = chi2.ppf(0.5 + confidence / 2.0, dof)
-    hi_q = chi2.ppf(0.5 - confidence / 2.0, dof)
+    lo_q = _chi2_ppf(0.5 + confidence / 2.0, dof)
+    hi_q = _chi2_ppf(0.5 - confidence / 2.0, dof)
     adev_lo = adev * np.sqrt(dof / lo_q)
     adev_hi = adev * np.sqrt(dof / hi_q)
 

@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import nnls
 
 from ..errors import InsufficientDataError
 from ..noise import (
@@ -150,10 +149,44 @@ def _scaled(A: np.ndarray, sd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return Aw / scale, scale
 
 
+def _nnls(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    """``argmin ||A x - b||`` subject to ``x >= 0`` and the residual norm, for the few
+    columns (at most five noise terms) of the Allan fit: Lawson and Hanson's active-set
+    algorithm (the one ``scipy.optimize.nnls`` runs; ``tests/test_allan.py`` compares the
+    two), a loop over active-set changes, not over samples. Our own because importing
+    ``scipy.optimize`` for it cost a quarter of a second of every ``imunav allan``.
+    """
+    A = np.asarray(A, float)
+    b = np.asarray(b, float)
+    n = A.shape[1]
+    x = np.zeros(n)
+    passive = np.zeros(n, bool)
+    tol = 10.0 * np.finfo(float).eps * max(float(np.abs(A).sum(axis=0).max(initial=0.0)), 1.0) \
+        * max(A.shape)
+    for _ in range(3 * n + 1):
+        w = A.T @ (b - A @ x)
+        free = ~passive & (w > tol)
+        if not free.any():
+            break
+        passive[int(np.argmax(np.where(free, w, -np.inf)))] = True
+        for _ in range(3 * n + 1):  # inner loop: step back until the passive set is positive
+            z = np.zeros(n)
+            z[passive] = np.linalg.lstsq(A[:, passive], b, rcond=None)[0]
+            if np.all(z[passive] > 0):
+                x = z
+                break
+            neg = passive & (z <= 0)
+            alpha = float(np.min(x[neg] / (x[neg] - z[neg])))
+            x = x + alpha * (z - x)
+            passive &= x > tol
+            x[~passive] = 0.0
+    return x, float(np.linalg.norm(A @ x - b))
+
+
 def _chi2_fixed(A: np.ndarray, avar: np.ndarray, sd: np.ndarray) -> tuple[np.ndarray, float]:
     """Non-negative weighted fit with fixed standard deviations: (coefficients, chi^2)."""
     As, scale = _scaled(A, sd)
-    cs, rnorm = nnls(As, avar / sd)
+    cs, rnorm = _nnls(As, avar / sd)
     return cs / scale, float(rnorm**2)
 
 

@@ -184,22 +184,34 @@ def run(args: argparse.Namespace) -> int:
     print("\n\n".join(text))
 
     if not args.no_plots:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        from matplotlib.figure import Figure
-
-        from ..allan import plot_allan
-        from ..noise import plot_navigation_budget
-
-        for sensor in analysis.curves:
-            fig = Figure(figsize=(7, 5), layout="constrained")
-            plot_allan(fig.add_subplot(), analysis, sensor)
-            fig.savefig(out / f"allan_{sensor}.png", dpi=110)
-        if budgets:
-            fig = Figure(figsize=(7, 5), layout="constrained")
-            plot_navigation_budget(fig.add_subplot(), budgets)
-            fig.savefig(out / "allan_budget.png", dpi=110)
+        for name, png in _draw_plots(analysis, budgets):
+            (out / name).write_bytes(png)
     print(f"wrote {out / 'allan.json'}")
     set_result(args, doc)
     return 0
+
+
+def _draw_plots(analysis, budgets: list) -> list[tuple[str, bytes]]:
+    """(file name, PNG bytes) of the log-log plots: one per sensor and the budget, drawn in
+    processes forked from this one (:func:`imunav._parallel.fork_map`, one per CPU) on
+    fixed margins (:func:`imunav.report.figures.new_figure`: matplotlib's constrained
+    layout measured every tick label of the log axes at each draw, 60% of the plots' time)."""
+    from .._parallel import fork_map
+    from ..allan import plot_allan
+    from ..noise import plot_navigation_budget
+    from ..report.figures import new_figure, render_png
+
+    def allan_fig(sensor: str):
+        fig, ax = new_figure(1, 1, width_in=7.0, height_in=5.0)
+        plot_allan(ax, analysis, sensor)
+        return fig
+
+    def budget_fig():
+        fig, ax = new_figure(1, 1, width_in=7.0, height_in=5.0)
+        plot_navigation_budget(ax, budgets)
+        return fig
+
+    jobs = [(f"allan_{s}.png", lambda s=s: allan_fig(s)) for s in analysis.curves]
+    if budgets:
+        jobs.append(("allan_budget.png", budget_fig))
+    return fork_map(lambda job: (job[0], render_png(job[1](), dpi=110)), jobs)
