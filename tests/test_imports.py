@@ -9,6 +9,7 @@ module (Tarjan's algorithm, iterative), reported with its edges.
 from __future__ import annotations
 
 import ast
+import os
 from pathlib import Path
 
 import pytest
@@ -176,3 +177,33 @@ def test_the_report_reads_the_analysis_and_computes_nothing_of_the_stages():
         if mod == "imunav.report" or mod.startswith("imunav.report."):
             outside = {d for d in deps if not d.startswith("imunav.report")} - allowed
             assert not outside, f"{mod} imports {sorted(outside)}"
+
+
+def _imported_by(code: str) -> set[str]:
+    """The top modules of interest a fresh interpreter has imported after ``code``."""
+    import json
+    import subprocess
+    import sys
+
+    heavy = ["scipy.signal", "scipy.stats", "scipy.optimize", "scipy.ndimage", "matplotlib",
+             "numba", "pandas", "rosbags"]
+    probe = (f"{code}\nimport json, sys\n"
+             f"print(json.dumps([m for m in {heavy!r} if m in sys.modules]))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, env={**os.environ, "IMUNAV_FORK": "0"})
+    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def test_start_up_imports_only_what_the_command_uses():
+    """``import imunav`` and ``imunav --help`` (every command's parser) load none of the
+    heavy libraries (each is imported by the code that uses it, 0.3-1.4 s of CPU apiece);
+    the Allan path needs neither scipy.stats nor scipy.optimize nor matplotlib (its plots
+    are drawn by the renderer process), and the renderer module itself imports nothing
+    heavy (the command imports it before its own work)."""
+    assert _imported_by("import imunav") == set()
+    assert _imported_by("from imunav.cli import build_parser\nbuild_parser()") == set()
+    allan = _imported_by("import imunav.allan, imunav.noise, imunav.cli._allan")
+    assert not allan & {"scipy.stats", "scipy.optimize", "scipy.signal", "matplotlib"}, allan
+    assert _imported_by("import imunav.report.renderer") == set()
+    # the probe itself sees a heavy import (the test can fail)
+    assert "matplotlib" in _imported_by("import imunav.report.figures")

@@ -1,5 +1,7 @@
 """Work shared among processes forked from this one (POSIX): the report's figures, the
-first run's compile-ahead helper (:mod:`imunav._jit`).
+first run's compile-ahead helper (:mod:`imunav._jit`), a helper that prepares itself while
+the run goes on (:func:`start_helper`: the figures' renderer, which imports matplotlib and
+warms its caches while the run reads and analyses its data).
 
 Forked, not spawned: a child starts with this process' imports (matplotlib, numba) and
 values already in memory, so nothing is imported again and no argument is pickled; only
@@ -11,15 +13,17 @@ with the same results.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import signal
 import sys
 import threading
 import warnings
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
-__all__ = ["cpus_available", "can_fork", "fork", "fork_map"]
+__all__ = ["cpus_available", "can_fork", "fork", "fork_map", "Helper", "start_helper"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -102,3 +106,121 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], *, workers: int | None = 
             share = [fn(x) for x in items[i::n]]
         out[i::n] = share
     return out
+
+
+def _read_all(fd: int) -> bytes:
+    with os.fdopen(fd, "rb") as f:
+        return f.read()
+
+
+class Helper:
+    """One call run by a process forked earlier (:func:`start_helper`), or here.
+
+    :meth:`submit` hands ``fn(*args)`` to the helper (``fn`` and ``args`` pickled: ``fn``
+    a module-level function, by name) and returns at once; :meth:`result` waits for the
+    pickled answer. Without a helper process (no ``fork``, one CPU, ``IMUNAV_FORK=0``, a
+    threaded host), or if the helper dies or answers nothing readable, the call runs here,
+    with the same code on the same values. A helper that was never given a call is
+    stopped by :meth:`close` (the ``with`` block's end)."""
+
+    def __init__(self, pid: int | None = None, request_fd: int | None = None,
+                 answer_fd: int | None = None):
+        self._pid, self._request_fd, self._answer_fd = pid, request_fd, answer_fd
+        self._call: tuple[Callable, tuple] | None = None
+
+    @property
+    def forked(self) -> bool:
+        """Whether a helper process is waiting for (or running) the call."""
+        return self._pid is not None
+
+    def submit(self, fn: Callable[..., R], *args) -> Helper:
+        """Hand ``fn(*args)`` over (once); returns ``self`` (then :meth:`result`)."""
+        if self._call is not None:
+            raise RuntimeError("a Helper runs one call")
+        self._call = (fn, args)
+        if self._pid is not None:
+            try:
+                data = pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL)
+                with os.fdopen(self._request_fd, "wb") as f:
+                    f.write(data)
+            except Exception:  # noqa: BLE001 - unpicklable or a dead helper: run it here
+                self._stop()
+            self._request_fd = None
+        return self
+
+    def result(self):
+        """The answer of the submitted call (run here if the helper could not)."""
+        if self._call is None:
+            raise RuntimeError("nothing was submitted")
+        fn, args = self._call
+        if self._pid is None:
+            return fn(*args)
+        data = _read_all(self._answer_fd)
+        self._answer_fd = None
+        _, status = os.waitpid(self._pid, 0)
+        self._pid = None
+        try:
+            answer = pickle.loads(data) if status == 0 and data else None
+        except Exception:  # noqa: BLE001 - a truncated answer: redo the call here
+            answer = None
+        return fn(*args) if answer is None else answer[0]
+
+    def _stop(self) -> None:
+        if self._pid is None:
+            return
+        for fd in (self._request_fd, self._answer_fd):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._request_fd = self._answer_fd = None
+        with contextlib.suppress(OSError):
+            os.kill(self._pid, signal.SIGTERM)
+        with contextlib.suppress(OSError):
+            os.waitpid(self._pid, 0)
+        self._pid = None
+
+    def close(self) -> None:
+        """Stop a helper that is still waiting or running (its call is dropped)."""
+        self._stop()
+
+    def __enter__(self) -> Helper:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def start_helper(prepare: Callable[[], object]) -> Helper:
+    """A :class:`Helper` whose process is forked now and runs ``prepare()`` (imports, warm
+    caches; its errors are ignored: the call then pays for what it left undone) while
+    this process goes on, then waits for the one call :meth:`Helper.submit` hands it.
+    Forked only where :func:`can_fork` allows; otherwise the call will run here."""
+    if not can_fork():
+        return Helper()
+    req_r, req_w = os.pipe()
+    ans_r, ans_w = os.pipe()
+    try:
+        pid = fork()
+    except OSError:
+        for fd in (req_r, req_w, ans_r, ans_w):
+            os.close(fd)
+        return Helper()
+    if pid == 0:  # pragma: no cover - the child (coverage does not follow a fork)
+        code = 0
+        try:
+            os.close(req_w)
+            os.close(ans_r)
+            with contextlib.suppress(Exception):
+                prepare()
+            request = _read_all(req_r)
+            if request:
+                fn, args = pickle.loads(request)
+                answer = pickle.dumps((fn(*args),), protocol=pickle.HIGHEST_PROTOCOL)
+                with os.fdopen(ans_w, "wb") as f:
+                    f.write(answer)
+        except BaseException:  # noqa: BLE001 - never return into the parent's code
+            code = 1
+        os._exit(code)
+    os.close(req_r)
+    os.close(ans_w)
+    return Helper(pid, req_w, ans_r)

@@ -51,6 +51,7 @@ from threadpoolctl import threadpool_limits
 
 from . import sim
 from ._jit import compile_ahead
+from ._parallel import Helper
 from .ahrs import madgwick, mahony
 from .calibration import (
     EARTH_FIELD_MAX_T,
@@ -1012,12 +1013,14 @@ def _yaw_deg(a: Any) -> np.ndarray:
 
 
 def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = True,
-                  report: bool = True, progress: Progress | None = None) -> OutputFiles:
+                  report: bool = True, progress: Progress | None = None,
+                  renderer: Helper | None = None) -> OutputFiles:
     """Write ``report.html``, ``metrics.json``, ``calibration.json``, the CSVs and
     ``figures/*.png`` into ``out_dir`` (created). ``figures=False`` skips the PNG files
     (the report still embeds them); ``report=False`` skips the report and the figures
-    (metrics, calibration and CSVs only: the fast path for batch runs)."""
-    from .report.document import build_report
+    (metrics, calibration and CSVs only: the fast path for batch runs). ``renderer``
+    (:func:`imunav.report.renderer.start_renderer`, started before the analysis) draws
+    the report while the CSVs are written; without one it is drawn here."""
     from .report.html import build_html
     from .report.metrics import collect_metrics, to_json_text
     from .report.series import heading_columns
@@ -1045,6 +1048,12 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         stale = out / name
         if stale.is_file():
             stale.unlink()
+    metrics = collect_metrics(a)
+    if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
+        from .report.document import build_report
+
+        note("drawing the figures")
+        drawn = (renderer or Helper()).submit(build_report, a, metrics)
     note("writing calibration.json and the CSV time series")
     cal_path = None
     if a.calibration is not None:
@@ -1083,7 +1092,6 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         st, e, n = tr
         csvs.append(_write_csv(out / "trajectory.csv", ["t", "stamp", "e_m", "n_m"],
                                [st - t0, st, e, n], ["%.4f", "%.6f", "%.3f", "%.3f"]))
-    metrics = collect_metrics(a)
     (out / "metrics.json").write_text(to_json_text(metrics), encoding="utf-8")
     report_path = out / "report.html"
     fig_paths: list[Path] = []
@@ -1091,8 +1099,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         return OutputFiles(out_dir=out, report_html=None, metrics_json=out / "metrics.json",
                            calibration_json=cal_path, csv=tuple(csvs), figures=(),
                            seconds=time.perf_counter() - t_start)
-    note("drawing the figures")
-    doc, pngs = build_report(a, metrics)
+    doc, pngs = drawn.result()
     note("writing report.html and figures/")
     if figures:
         fdir = out / "figures"
@@ -1135,10 +1142,10 @@ def truth_from_sim(circles_run: sim.SimRun, driving_run: sim.SimRun) -> Truth:
 
 def run_demo(out_dir: str | Path, *, seed: int = 0, rate_hz: float = 40.0,
              driving_duration_s: float | None = None, settings: AnalyzeSettings | None = None,
-             figures: bool = True, report: bool = True, progress: Progress | None = None
-             ) -> tuple[Analysis, OutputFiles]:
+             figures: bool = True, report: bool = True, progress: Progress | None = None,
+             renderer: Helper | None = None) -> tuple[Analysis, OutputFiles]:
     """Simulate a circles run and a driving run, analyse them with their truth, and write
-    everything into ``out_dir``."""
+    everything into ``out_dir`` (``renderer``: as :func:`write_outputs`)."""
     kw: dict[str, Any] = {"seed": seed, "rate_hz": rate_hz}
     t_sim = time.perf_counter()
     circles = sim.simulate("circles", **kw)
@@ -1149,7 +1156,8 @@ def run_demo(out_dir: str | Path, *, seed: int = 0, rate_hz: float = 40.0,
     t_sim = time.perf_counter() - t_sim
     a = analyze(circles.recording, driving.recording, settings, truth=truth, progress=progress)
     a = replace(a, import_seconds=t_sim)  # the demo's "import" is the simulation
-    files = write_outputs(a, out_dir, figures=figures, report=report, progress=progress)
+    files = write_outputs(a, out_dir, figures=figures, report=report, progress=progress,
+                          renderer=renderer)
     return a, files
 
 

@@ -9,10 +9,11 @@ import os
 
 import pytest
 
-from imunav._parallel import can_fork, fork_map
+from imunav._parallel import can_fork, fork_map, start_helper
 from imunav.analyze import analyze
 from imunav.report.document import build_report
 from imunav.report.metrics import collect_metrics
+from imunav.report.renderer import start_renderer
 from imunav.sim import simulate
 
 needs_fork = pytest.mark.skipif(not can_fork(), reason="needs fork and two CPUs")
@@ -32,6 +33,14 @@ def test_parallel_figures_are_byte_for_byte_the_serial_ones():
         assert parallel[key] == serial[key], key
     assert ([(f.key, f.caption) for s in doc1.sections for f in s.figures]
             == [(f.key, f.caption) for s in doc2.sections for f in s.figures])
+    # drawn by the renderer process (prepared before, the values pickled to it): the same
+    with start_renderer() as r:
+        assert r.forked
+        doc3, prepared = r.submit(build_report, a, m).result()
+    assert list(prepared) == list(serial)
+    for key in serial:
+        assert prepared[key] == serial[key], key
+    assert doc3.sections == doc1.sections  # (the footer says how long each took)
 
 
 def _square(x: int) -> int:
@@ -78,3 +87,62 @@ def test_no_fork_from_a_threaded_process():
     finally:
         stop.set()
         th.join()
+
+
+def _pid_and_sum(*xs: int) -> tuple[int, int]:
+    return os.getpid(), sum(xs)
+
+
+def _prepare_marker() -> None:
+    os.environ["IMUNAV_TEST_PREPARED"] = "yes"  # in the helper only
+
+
+def _prepared_and_pid() -> tuple[str | None, int]:
+    return os.environ.get("IMUNAV_TEST_PREPARED"), os.getpid()
+
+
+@needs_fork
+def test_helper_prepares_then_runs_the_call_in_its_process():
+    with start_helper(_prepare_marker) as h:
+        assert h.forked
+        prepared, pid = h.submit(_prepared_and_pid).result()
+    assert prepared == "yes" and pid != os.getpid()  # prepare() ran there, before the call
+    assert "IMUNAV_TEST_PREPARED" not in os.environ
+    with start_helper(lambda: None) as h:
+        assert h.submit(_pid_and_sum, 1, 2, 3).result()[1] == 6
+
+
+def _die() -> None:
+    os._exit(3)
+
+
+@needs_fork
+def test_helper_that_dies_has_its_call_run_here():
+    with start_helper(lambda: None) as h:  # dies in the call
+        assert h.submit(_die_in_child).result() == ("here", os.getpid())
+    with start_helper(_die) as h:  # dies while preparing
+        assert h.submit(_pid_and_sum, 4, 5).result() == (os.getpid(), 9)
+
+
+_PARENT = os.getpid()
+
+
+def _die_in_child() -> tuple[str, int]:
+    if os.getpid() != _PARENT:
+        os._exit(3)
+    return "here", os.getpid()
+
+
+def test_helper_without_fork_runs_here_and_an_unused_one_is_stopped(monkeypatch):
+    monkeypatch.setenv("IMUNAV_FORK", "0")
+    with start_helper(_prepare_marker) as h:
+        assert not h.forked
+        assert h.submit(_pid_and_sum, 2).result() == (os.getpid(), 2)
+    assert "IMUNAV_TEST_PREPARED" not in os.environ  # prepare() is the helper's, not ours
+    monkeypatch.delenv("IMUNAV_FORK")
+    if can_fork():
+        h = start_helper(lambda: None)
+        pid = h._pid
+        h.close()  # never given a call: stopped and reaped
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, 0)

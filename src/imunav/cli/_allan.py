@@ -9,12 +9,17 @@ budget), ``OUT/allan.txt`` (the table) and log-log plots ``OUT/allan_<sensor>.pn
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 from pathlib import Path
 
+from ..report.renderer import start_renderer
 from ._common import add_common_args, import_options, set_result, warn
 
 __all__ = ["register", "run"]
+
+_DPI = 110
+"""Resolution of the plots, dots per inch."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -105,10 +110,9 @@ def _taus(text: str):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..allan import analyze_stationary, join_imu
-    from ..errors import ImunavError, InsufficientDataError
-    from ..io import load
-    from ..noise import datasheet_noise, navigation_budget
+    # imported before the renderer is forked (it inherits them, and unpickles their values)
+    from .. import allan, io, noise  # noqa: F401
+    from ..errors import ImunavError
 
     sensors = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
     bad = [s for s in sensors if s not in ("gyro", "accel", "mag")]
@@ -127,6 +131,19 @@ def run(args: argparse.Namespace) -> int:
     # each is read on its own and their IMU streams are joined in time order; a time gap
     # between them becomes a break that no difference straddles.
     options = import_options(args)
+    # the plots' renderer imports matplotlib on another core while the data are read
+    with start_renderer(dpi=_DPI) if not args.no_plots else contextlib.nullcontext() as rend:
+        return _run(args, options, taus, sensors, source, rend)
+
+
+def _run(args: argparse.Namespace, options, taus, sensors, source, renderer) -> int:
+    import numpy as np
+
+    from ..allan import analyze_stationary, join_imu
+    from ..errors import InsufficientDataError
+    from ..io import load
+    from ..noise import datasheet_noise, navigation_budget
+
     recs = [load(p, options) for p in args.paths]
     for rec in recs:
         for w in rec.warnings:
@@ -179,12 +196,14 @@ def run(args: argparse.Namespace) -> int:
             "measured": budgets[1].to_json(),
         }
         text.extend(b.table() for b in budgets)
+    if renderer is not None:
+        renderer.submit(_draw_plots, analysis, budgets)
     (out / "allan.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
     (out / "allan.txt").write_text("\n\n".join(text) + "\n")
     print("\n\n".join(text))
 
-    if not args.no_plots:
-        for name, png in _draw_plots(analysis, budgets):
+    if renderer is not None:
+        for name, png in renderer.result():
             (out / name).write_bytes(png)
     print(f"wrote {out / 'allan.json'}")
     set_result(args, doc)
@@ -214,4 +233,4 @@ def _draw_plots(analysis, budgets: list) -> list[tuple[str, bytes]]:
     jobs = [(f"allan_{s}.png", lambda s=s: allan_fig(s)) for s in analysis.curves]
     if budgets:
         jobs.append(("allan_budget.png", budget_fig))
-    return fork_map(lambda job: (job[0], render_png(job[1](), dpi=110)), jobs)
+    return fork_map(lambda job: (job[0], render_png(job[1](), dpi=_DPI)), jobs)

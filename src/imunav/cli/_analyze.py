@@ -4,6 +4,7 @@ analysis with a self-contained report."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from dataclasses import replace
@@ -155,13 +156,17 @@ def execute(args: argparse.Namespace, prog=None):
     dopts = replace(opts, mag_units=args.driving_mag_units) if args.driving_mag_units else None
     if prog is not None:
         prog.note("importing the two runs")
-    t_imp = time.perf_counter()
-    circles, driving = load_runs(args.circles, args.driving, opts, circles_options=copts,
-                                 driving_options=dopts)
-    t_imp = time.perf_counter() - t_imp
-    a = replace(analyze(circles, driving, settings, progress=prog), import_seconds=t_imp)
-    files = write_outputs(a, args.out, figures=not args.no_figures,
-                          report=not args.no_report, progress=prog)
+    from ..report.renderer import start_renderer
+
+    # the report's renderer prepares matplotlib on another core during import and analysis
+    with start_renderer() if not args.no_report else contextlib.nullcontext() as renderer:
+        t_imp = time.perf_counter()
+        circles, driving = load_runs(args.circles, args.driving, opts, circles_options=copts,
+                                     driving_options=dopts)
+        t_imp = time.perf_counter() - t_imp
+        a = replace(analyze(circles, driving, settings, progress=prog), import_seconds=t_imp)
+        files = write_outputs(a, args.out, figures=not args.no_figures,
+                              report=not args.no_report, progress=prog, renderer=renderer)
     return a, files
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 
@@ -43,14 +44,17 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     check_options(args)
     from ..analyze import run_demo, summary_text
+    from ..report.renderer import start_renderer
     from ._progress import StageProgress
 
     prog = StageProgress.from_args(args)
     prog.note("simulating the circles and driving runs")
-    a, files = run_demo(args.out, seed=args.seed, rate_hz=args.rate,
-                        driving_duration_s=args.duration, settings=settings_from_args(args),
-                        figures=not args.no_figures, report=not args.no_report,
-                        progress=prog)
+    # the report's renderer prepares matplotlib on another core during the analysis
+    with start_renderer() if not args.no_report else contextlib.nullcontext() as renderer:
+        a, files = run_demo(args.out, seed=args.seed, rate_hz=args.rate,
+                            driving_duration_s=args.duration,
+                            settings=settings_from_args(args), figures=not args.no_figures,
+                            report=not args.no_report, progress=prog, renderer=renderer)
     prog.done("demo written")
     print(summary_text(a, files, wall_s=time.perf_counter() - t_start), file=sys.stdout)
     set_result(args, metrics_result(a))

@@ -104,12 +104,31 @@ def new_figure(nrows: int = 1, ncols: int = 1, *, width_in: float = 9.0,
     return fig, axes
 
 
+_MATHTEXT: dict[str, object] = {}
+"""One matplotlib ``MathTextParser`` for every figure this process renders (see
+:func:`render_png`)."""
+
+
 def render_png(fig: Figure, *, dpi: int = 100) -> bytes:
     """The figure rendered to PNG bytes with Agg (fast zlib level: plots compress well
-    anyway)."""
+    anyway).
+
+    Every Agg renderer makes its own mathtext parser, whose cache of parsed strings is
+    keyed by the parser: the ``10^k`` labels of log axes were parsed again for every
+    figure (pyparsing, 10-40 ms a label, half of a log-log plot's drawing). The figures of
+    this process share one parser instead (the same parse of the same string, so the same
+    pixels), and a renderer prepared with :func:`imunav.report.renderer.prepare_figures`
+    hands its parsed labels down to the processes it forks.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    FigureCanvasAgg(fig)
+    canvas = FigureCanvasAgg(fig)
+    fig.set_dpi(dpi)  # savefig draws at ``dpi``: the renderer made here is the one it uses
+    renderer = canvas.get_renderer()
+    if hasattr(renderer, "mathtext_parser"):
+        if "agg" not in _MATHTEXT:
+            _MATHTEXT["agg"] = renderer.mathtext_parser
+        renderer.mathtext_parser = _MATHTEXT["agg"]
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 2})
     return buf.getvalue()

@@ -1,0 +1,50 @@
+"""The figures' renderer: a process forked at the start of a command that prepares
+matplotlib while the command reads and analyses its data, then draws the figures.
+
+Importing matplotlib and the report's plot code costs about 0.8 s of CPU, and its first
+figure more (fonts loaded, the mathtext parser built for the log axes' ``10^k`` labels).
+On two cores that work need not wait for the analysis: :func:`start_renderer` forks a
+:class:`imunav._parallel.Helper` that runs :func:`prepare_figures` on the second core
+while this process goes on (it never imports matplotlib itself); the command then hands
+it the finished values and the function that draws them (``helper.submit(fn, *values)``),
+and it draws them, sharing them with one more forked process (``fork_map``), with the
+same code on the same values as in one process. Where nothing can be forked the same
+call runs here.
+
+This module imports nothing heavy: the command imports it before its own work.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+from .._parallel import Helper, start_helper
+
+__all__ = ["prepare_figures", "start_renderer"]
+
+
+def prepare_figures(dpi: int = 100) -> None:
+    """Import matplotlib and the report's figure code, and draw one throwaway figure at
+    ``dpi`` with what the figures use (lines, markers, a legend, a title, log axes with
+    their mathtext tick labels) so that its fonts, glyphs and parser are ready."""
+    import numpy as np
+
+    from . import document  # noqa: F401 - matplotlib, the figure helpers, the captions
+    from . import figures as F
+
+    fig, ax = F.new_figure(1, 2)
+    t = np.linspace(1.0, 1000.0, 50)
+    F.plot_series(ax[0], t, {"a": np.sin(t), "b": np.cos(t)}, ylabel="value (unit)",
+                  title="prepare")
+    ax[1].loglog(t, 1e-3 * t, "o-", ms=3, label="x")
+    ax[1].loglog(t, 1e-4 / np.sqrt(t), ":", label="y")
+    ax[1].grid(True, which="both", alpha=0.3)
+    ax[1].legend(fontsize="small", title="fit", title_fontsize="x-small")
+    F.render_png(fig, dpi=dpi)
+
+
+def start_renderer(dpi: int = 100) -> Helper:
+    """A :class:`~imunav._parallel.Helper` preparing the figures at ``dpi`` on another
+    core from now on (use it as ``with start_renderer() as r: ... r.submit(draw, values)
+    ... r.result()``)."""
+    return start_helper(partial(prepare_figures, dpi))
