@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import re
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -984,16 +985,23 @@ class OutputFiles:
 
 def _write_csv(path: Path, header: Sequence[str], columns: Sequence[np.ndarray],
                formats: Sequence[str]) -> Path:
-    """A CSV of equally long columns; NaN is written as an empty cell.
+    """A CSV of equally long columns, each written with its ``%.Nf`` format (the bytes
+    Python's ``%`` gives); NaN is written as an empty cell.
 
-    One ``%``-format over the whole table (C speed, no per-row Python work).
+    Whole-array formatting (:func:`imunav._fixedtext.fixed_table`): the IMU-rate tables of
+    a one-hour drive hold about two million numbers.
     """
-    arr = np.column_stack([np.asarray(c, float) for c in columns]) if columns else np.empty((0, 0))
-    line = ",".join(formats) + "\n"
-    body = (line * arr.shape[0]) % tuple(arr.ravel()) if arr.size else ""
-    body = body.replace("nan", "")  # Python spells NaN 'nan'; numbers never contain it
+    from ._fixedtext import fixed_table
+
+    decimals = []
+    for f in formats:
+        m = re.fullmatch(r"%\.(\d+)f", f)
+        if m is None:
+            raise ValueError(f"CSV column format {f!r}: only '%.Nf' formats are written")
+        decimals.append(int(m.group(1)))
+    body = fixed_table(columns, decimals, nan="") if columns else b""
     try:
-        path.write_text(",".join(header) + "\n" + body, encoding="utf-8")
+        path.write_bytes((",".join(header) + "\n").encode("utf-8") + body)
     except OSError as err:
         raise ImunavError(f"{path}: cannot write ({err.strerror})") from err
     return path
