@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .core import FusionResult
-from .ekf import AIDING_CAR, AIDING_NONE, FIX_INVALID, FIX_STALE, filter_run
-from .states import X_LEVER, X_POS, X_QUAT, X_VEL
-from .strapdown import quat_to_mat
+from .ekf import AIDING_CAR, FIX_INVALID, FIX_STALE, filter_run
+from .states import X_BA, X_BG, X_LEVER, X_POS, X_QUAT, X_VEL
+from .strapdown import _strapdown_kernel, quat_to_mat
 
 __all__ = ["OutageStats", "OutageResult", "evaluate_outages"]
 
@@ -69,6 +69,88 @@ class OutageResult:
         return float("nan")
 
 
+def _windows(res: FusionResult, durations_s: tuple[float, ...], offsets: int,
+             converge_s: float, min_speed_mps: float
+             ) -> list[list[tuple[int, int, int]]]:
+    """For each duration, its windows as (start epoch, end epoch, withheld fix), in order
+    of their starts (see the module doc)."""
+    pb, fw = res.problem, res.forward
+    t = pb.t_s
+    ep_t = t[pb.epoch_idx]
+    usable = (fw.fix_status != FIX_INVALID) & (fw.fix_status != FIX_STALE)
+    fix_epoch = np.full(pb.fix_t_s.shape[0], -1, np.int64)
+    has = pb.epoch_fix >= 0
+    fix_epoch[pb.epoch_fix[has]] = np.flatnonzero(has)
+    cand = np.flatnonzero(usable & (fix_epoch >= 0))
+    cand_t = pb.fix_t_s[cand]
+    speed = np.linalg.norm(fw.ep_x[:, X_VEL:X_VEL + 3], axis=1)
+    out = []
+    for dur in durations_s:
+        starts = []
+        for k in range(offsets):
+            a0 = t[0] + converge_s + k * dur / 2.0
+            starts.extend(np.arange(a0, t[-1] - dur, 2.0 * dur))
+        wins = []
+        for a in np.sort(np.asarray(starts, float)):
+            ea = int(np.searchsorted(ep_t, a, side="right")) - 1
+            if ea < 0 or speed[ea] < min_speed_mps:
+                continue
+            j = int(np.searchsorted(cand_t, ep_t[ea] + dur, side="left"))
+            if j >= cand.size or cand_t[j] > ep_t[ea] + dur + 1.5:
+                continue
+            fx = int(cand[j])
+            wins.append((ea, int(fix_epoch[fx]), fx))
+        out.append(wins)
+    return out
+
+
+def _outage_states(res: FusionResult, ends_by_start: dict[int, list[int]]
+                   ) -> tuple[dict[tuple[int, int], np.ndarray], dict[tuple[int, int], np.ndarray]]:
+    """The state at every (start epoch, end epoch) asked for: with the car constraints and
+    free inertial.
+
+    Windows of several durations share their start (every 30 s and 60 s start is a 10 s
+    start): from each start the filter runs once, to the earliest end first, and goes on
+    from there with the state and covariance it reached (``filter_run`` from epoch ``e0``
+    only reads ``x0``, ``p0`` and the inputs after ``e0``: the same numbers as a run from
+    the start). Free inertial needs no covariance: one mechanisation
+    (``_strapdown_kernel``, the filter's own ``mech_step``) from each start to its last
+    end, read at each end's IMU sample."""
+    pb, fw = res.problem, res.forward
+    t, n = pb.t_s, pb.layout.n
+    gyro, acc = pb.gyro_b, pb.acc_b
+    dummy2 = np.zeros((1, 1))
+    dummy3 = np.zeros((1, 1, 1))
+    status = np.zeros(pb.fix_t_s.shape[0], np.int8)
+    nis = np.zeros(pb.fix_t_s.shape[0])
+    car: dict[tuple[int, int], np.ndarray] = {}
+    free: dict[tuple[int, int], np.ndarray] = {}
+    for ea, ends in ends_by_start.items():
+        x, p_mat, e_from = fw.ep_x[ea], fw.ep_p[ea], ea
+        for eb in ends:
+            x, p_mat = filter_run(
+                t, gyro, acc, pb.epoch_idx, pb.epoch_fix, pb.epoch_stop_imu, pb.fix_t_s,
+                pb.fix_pos_n_m, pb.fix_sig_h_m, pb.fix_sig_v_m, pb.fix_vel_ne_mps, pb.fix_ok,
+                pb.earth.array, pb.prm, n, pb.layout.mount, pb.layout.lever, pb.mat_vb0, x,
+                p_mat, e_from, eb, AIDING_CAR, False, dummy2, dummy2, dummy3, dummy2,
+                dummy2, status, nis)
+            car[(ea, eb)] = x
+            e_from = eb
+        x0 = fw.ep_x[ea]
+        i0, i1 = int(pb.epoch_idx[ea]), int(pb.epoch_idx[ends[-1]]) + 1
+        m = i1 - i0
+        pos, vel, q = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 4))
+        _strapdown_kernel(t, gyro, acc, x0[X_POS:X_POS + 3].copy(), x0[X_VEL:X_VEL + 3].copy(),
+                          x0[X_QUAT:X_QUAT + 4].copy(), x0[X_BG:X_BG + 3].copy(),
+                          x0[X_BA:X_BA + 3].copy(), pb.earth.array, i0, i1, pos, vel, q)
+        for eb in ends:
+            r = int(pb.epoch_idx[eb]) - i0
+            xf = x0.copy()
+            xf[X_POS:X_POS + 3], xf[X_VEL:X_VEL + 3], xf[X_QUAT:X_QUAT + 4] = pos[r], vel[r], q[r]
+            free[(ea, eb)] = xf
+    return car, free
+
+
 def evaluate_outages(
     res: FusionResult,
     durations_s: tuple[float, ...] = (10.0, 30.0, 60.0),
@@ -80,59 +162,31 @@ def evaluate_outages(
 ) -> OutageResult:
     """The outage test (see the module doc). ``truth_pos_n_m`` (N, 3): the true IMU
     position on the fusion's tangent plane at every IMU sample (simulated runs)."""
-    pb, fw = res.problem, res.forward
+    pb = res.problem
     t = pb.t_s
     ep_t = t[pb.epoch_idx]
-    n = pb.layout.n
-    usable = (fw.fix_status != FIX_INVALID) & (fw.fix_status != FIX_STALE)
-    fix_epoch = np.full(pb.fix_t_s.shape[0], -1, np.int64)
-    has = pb.epoch_fix >= 0
-    fix_epoch[pb.epoch_fix[has]] = np.flatnonzero(has)
-    cand = np.flatnonzero(usable & (fix_epoch >= 0))
-    cand_t = pb.fix_t_s[cand]
-    speed = np.linalg.norm(fw.ep_x[:, X_VEL:X_VEL + 3], axis=1)
-    dummy2 = np.zeros((1, 1))
-    dummy3 = np.zeros((1, 1, 1))
-    status = np.zeros(pb.fix_t_s.shape[0], np.int8)
-    nis = np.zeros(pb.fix_t_s.shape[0])
+    windows = _windows(res, durations_s, offsets, converge_s, min_speed_mps)
+    ends: dict[int, set[int]] = {}
+    for wins in windows:
+        for ea, eb, _ in wins:
+            ends.setdefault(ea, set()).add(eb)
+    car, free = _outage_states(res, {ea: sorted(e) for ea, e in sorted(ends.items())})
+
+    def error_m(x: np.ndarray, eb: int, fx: int) -> float:
+        i_b = pb.epoch_idx[eb]
+        if truth_pos_n_m is not None:
+            d = x[X_POS:X_POS + 2] - truth_pos_n_m[i_b, :2]
+        else:
+            c = quat_to_mat(x[X_QUAT:X_QUAT + 4])
+            ant = (x[X_POS:X_POS + 3] - x[X_VEL:X_VEL + 3] * (t[i_b] - pb.fix_t_s[fx])
+                   + c @ x[X_LEVER:X_LEVER + 3])
+            d = ant[:2] - pb.fix_pos_n_m[fx, :2]
+        return float(np.hypot(d[0], d[1]))
+
     stats = []
-    for dur in durations_s:
-        starts = []
-        for k in range(offsets):
-            a0 = t[0] + converge_s + k * dur / 2.0
-            starts.extend(np.arange(a0, t[-1] - dur, 2.0 * dur))
-        starts = np.sort(np.asarray(starts, float))
-        out_s, err, err_free = [], [], []
-        for a in starts:
-            ea = int(np.searchsorted(ep_t, a, side="right")) - 1
-            if ea < 0 or speed[ea] < min_speed_mps:
-                continue
-            j = int(np.searchsorted(cand_t, ep_t[ea] + dur, side="left"))
-            if j >= cand.size or cand_t[j] > ep_t[ea] + dur + 1.5:
-                continue
-            fx = int(cand[j])
-            eb = int(fix_epoch[fx])
-            pair = []
-            for aiding in (AIDING_CAR, AIDING_NONE):
-                x, _ = filter_run(
-                    t, pb.gyro_b, pb.acc_b, pb.epoch_idx, pb.epoch_fix, pb.epoch_stop_imu,
-                    pb.fix_t_s, pb.fix_pos_n_m, pb.fix_sig_h_m, pb.fix_sig_v_m,
-                    pb.fix_vel_ne_mps, pb.fix_ok, pb.earth.array, pb.prm, n,
-                    pb.layout.mount, pb.layout.lever, pb.mat_vb0, fw.ep_x[ea], fw.ep_p[ea],
-                    ea, eb, aiding, False, dummy2, dummy2, dummy3, dummy2, dummy2, status,
-                    nis)
-                i_b = pb.epoch_idx[eb]
-                if truth_pos_n_m is not None:
-                    d = x[X_POS:X_POS + 2] - truth_pos_n_m[i_b, :2]
-                else:
-                    c = quat_to_mat(x[X_QUAT:X_QUAT + 4])
-                    ant = (x[X_POS:X_POS + 3] - x[X_VEL:X_VEL + 3] * (t[i_b] - pb.fix_t_s[fx])
-                           + c @ x[X_LEVER:X_LEVER + 3])
-                    d = ant[:2] - pb.fix_pos_n_m[fx, :2]
-                pair.append(float(np.hypot(d[0], d[1])))
-            out_s.append(ep_t[ea])
-            err.append(pair[0])
-            err_free.append(pair[1])
-        stats.append(OutageStats(float(dur), len(err), np.asarray(out_s), np.asarray(err),
-                                 np.asarray(err_free)))
+    for dur, wins in zip(durations_s, windows, strict=True):
+        stats.append(OutageStats(
+            float(dur), len(wins), np.asarray([ep_t[ea] for ea, _, _ in wins], float),
+            np.asarray([error_m(car[(ea, eb)], eb, fx) for ea, eb, fx in wins], float),
+            np.asarray([error_m(free[(ea, eb)], eb, fx) for ea, eb, fx in wins], float)))
     return OutageResult("truth" if truth_pos_n_m is not None else "gps", tuple(stats))
