@@ -77,8 +77,9 @@ def test_shared_runs_give_the_per_window_numbers(fused):
     for s, r in zip(got.stats, ref, strict=True):
         assert s.windows == r.shape[0] > 0
         np.testing.assert_array_equal(s.start_t_s, r[:, 0])
-        # the aided runs are the same compiled steps in the same order: bit for bit
-        np.testing.assert_array_equal(s.error_m, r[:, 1])
+        # the aided runs are the same compiled steps in the same order (the errors of
+        # all windows at once: the antenna's lever-arm product in another order)
+        np.testing.assert_allclose(s.error_m, r[:, 1], rtol=1e-12, atol=1e-12)
         # free inertial: the same mechanisation without the filter's per-epoch
         # renormalisation of an unchanged quaternion (a last-bit difference)
         np.testing.assert_allclose(s.imu_only_error_m, r[:, 2], rtol=1e-9, atol=1e-9)

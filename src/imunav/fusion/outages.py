@@ -172,21 +172,27 @@ def evaluate_outages(
             ends.setdefault(ea, set()).add(eb)
     car, free = _outage_states(res, {ea: sorted(e) for ea, e in sorted(ends.items())})
 
-    def error_m(x: np.ndarray, eb: int, fx: int) -> float:
+    def errors_m(states: dict[tuple[int, int], np.ndarray],
+                 wins: list[tuple[int, int, int]]) -> np.ndarray:
+        """(W,) horizontal error at each window's end, m (all windows at once)."""
+        if not wins:
+            return np.zeros(0)
+        ea, eb, fx = (np.asarray(v, np.int64) for v in zip(*wins, strict=True))
+        x = np.stack([states[(a, b)] for a, b, _ in wins])
         i_b = pb.epoch_idx[eb]
         if truth_pos_n_m is not None:
-            d = x[X_POS:X_POS + 2] - truth_pos_n_m[i_b, :2]
+            d = x[:, X_POS:X_POS + 2] - truth_pos_n_m[i_b, :2]
         else:
-            c = quat_to_mat(x[X_QUAT:X_QUAT + 4])
-            ant = (x[X_POS:X_POS + 3] - x[X_VEL:X_VEL + 3] * (t[i_b] - pb.fix_t_s[fx])
-                   + c @ x[X_LEVER:X_LEVER + 3])
-            d = ant[:2] - pb.fix_pos_n_m[fx, :2]
-        return float(np.hypot(d[0], d[1]))
+            c = quat_to_mat(x[:, X_QUAT:X_QUAT + 4])
+            ant = (x[:, X_POS:X_POS + 3]
+                   - x[:, X_VEL:X_VEL + 3] * (t[i_b] - pb.fix_t_s[fx])[:, None]
+                   + np.einsum("wij,wj->wi", c, x[:, X_LEVER:X_LEVER + 3]))
+            d = ant[:, :2] - pb.fix_pos_n_m[fx, :2]
+        return np.hypot(d[:, 0], d[:, 1])
 
     stats = []
     for dur, wins in zip(durations_s, windows, strict=True):
         stats.append(OutageStats(
             float(dur), len(wins), np.asarray([ep_t[ea] for ea, _, _ in wins], float),
-            np.asarray([error_m(car[(ea, eb)], eb, fx) for ea, eb, fx in wins], float),
-            np.asarray([error_m(free[(ea, eb)], eb, fx) for ea, eb, fx in wins], float)))
+            errors_m(car, wins), errors_m(free, wins)))
     return OutageResult("truth" if truth_pos_n_m is not None else "gps", tuple(stats))
