@@ -257,6 +257,60 @@ def _cli(*args: str) -> tuple[float, float]:
     return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
+_PARTS_CHILD = r"""
+import json, os, resource, sys, time
+def kids():
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+marks = [("python imports", time.perf_counter(), time.process_time(), kids())]
+from imunav.analyze import analyze, load_runs, write_outputs
+from imunav.cli import main  # noqa: F401  (what the command imports too)
+def mark(label, i=0, n=0):
+    marks.append((label, time.perf_counter(), time.process_time(), kids()))
+mark("import (imunav.io.load)")
+circles, driving = load_runs([sys.argv[1]], [sys.argv[2]])
+from imunav.analyze import STAGES
+labels = dict((v, "stage " + k) for k, v in STAGES)
+def prog(label, i, n):
+    mark(labels.get(label, label))
+a = analyze(circles, driving, progress=prog)
+mark("outputs: imports (report, figures)")
+write_outputs(a, sys.argv[3], progress=prog)
+mark("END")
+out = []
+for (l, w, c, k), (_, w1, c1, k1) in zip(marks, marks[1:]):
+    out.append((l, w1 - w, c1 - c, k1 - k))
+print(json.dumps(out))
+"""
+
+
+def analyze_parts(circles: Path, drive: Path, out: Path) -> list[tuple[str, float, float]]:
+    """(part, wall s, CPU s) of ``imunav analyze``'s work in a fresh process (warm numba
+    cache), the way the command runs it: Python start-up, imports, ``imunav.io.load``,
+    each analysis stage, the outputs' own imports, the CSVs and metrics, the figures
+    (their forked processes' CPU included), report.html. CPU: this process's user +
+    system time plus that of the processes it forked and waited for."""
+    import json
+    import resource
+
+    def kids() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
+    k0, t0 = kids(), time.perf_counter()
+    res = subprocess.run([sys.executable, "-c", _PARTS_CHILD, str(circles), str(drive), str(out)],
+                         check=True, capture_output=True, text=True)
+    wall, cpu = time.perf_counter() - t0, kids() - k0
+    parts = [(label, w, c + k) for label, w, c, k in json.loads(res.stdout.splitlines()[-1])
+             if label != "stage truth" or w > 1e-3]
+    labels = {"writing calibration.json and the CSV time series": "outputs: CSV, metrics.json",
+              "drawing the figures": "outputs: figures (forked)",
+              "writing report.html and figures/": "outputs: report.html, PNG files"}
+    parts = [(labels.get(p, p), w, c) for p, w, c in parts]
+    inner_w, inner_c = sum(p[1] for p in parts), sum(p[2] for p in parts)
+    return [("python start-up", wall - inner_w, cpu - inner_c), *parts, ("TOTAL", wall, cpu)]
+
+
 def commands_table(folder: Path, drive_s: float = 3600.0, still_s: float = 7200.0,
                    fmt: str = "mcap", progress=print) -> list[dict]:
     """``imunav allan`` of ``still_s`` at rest and ``imunav analyze`` of a ``drive_s``
@@ -293,9 +347,15 @@ def commands_table(folder: Path, drive_s: float = 3600.0, still_s: float = 7200.
         imp, imp_cpu = time.perf_counter() - t0, time.process_time() - c0
         row = {"command": name, "what": what, "format": fmt, "total_s": total,
                "total_cpu_s": total_cpu, "import_s": imp, "import_cpu_s": imp_cpu}
+        if name.startswith("imunav analyze"):
+            parts = min((analyze_parts(bags["circles"], bags["drive"], folder / "parts")
+                         for _ in range(2)), key=lambda p: p[-1][2])
+            row["parts"] = parts
         rows.append(row)
         progress(f"{name:48s} {what:32s} {fmt:6s} end to end {total:6.2f} s (cpu {total_cpu:5.2f})"
                  f"   import {imp:5.2f} s (cpu {imp_cpu:5.2f})")
+        for label, w, c in row.get("parts", ()):
+            progress(f"    {label:44s} {w:6.2f} s wall  {c:6.2f} s cpu")
     return rows
 
 

@@ -436,6 +436,9 @@ def bench_commands(quick: bool) -> list[Row]:
                         cpu_seconds=r["total_cpu_s"]))
         rows.append(Row(f"command: {r['command']}", "  of which import (imunav.io.load)", 1,
                         r["import_s"], 1, note="in-process, same bags", cpu_seconds=r["import_cpu_s"]))
+        for label, w, c in r.get("parts", ()):
+            rows.append(Row(f"command: {r['command']}", f"  part: {label}", 1, max(w, 1e-9), 1,
+                            note="fresh process, warm cache", cpu_seconds=c))
     return rows
 
 
