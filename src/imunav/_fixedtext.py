@@ -149,7 +149,8 @@ def fixed_table(columns: Sequence[np.ndarray], decimals: Sequence[int], *,
         fin = c[np.isfinite(c)]
         if np.isinf(c).any() or (fin.size and float(np.abs(fin).max()) * 10.0**d >= _LIMIT):
             return percent_table(cols, decs, nan=nan)
-    # one row of words per table row: per column [sign word][int words][frac words][sep]
+    # one row of words per table row: per column [lead word: ',' of the column before
+    # in its first byte, room for the '-'] [int words] [frac words]; then a '\n' word
     fields = []
     for c, d in zip(cols, decs, strict=True):
         finite = np.isfinite(c)
@@ -158,11 +159,11 @@ def fixed_table(columns: Sequence[np.ndarray], decimals: Sequence[int], *,
         ndig = 1 + np.searchsorted(_POW10, ip, side="right")
         gi = -(-int(ndig.max()) // 4)
         fields.append((c, d, finite, mag, ip, ndig, gi))
-    width = sum(1 + gi + (-(-(d + 1) // 4) if d else 0) + 1 for _, d, *_, gi in fields)
+    width = sum(1 + gi + (-(-(d + 1) // 4) if d else 0) for _, d, *_, gi in fields) + 1
     words = np.zeros((rows, width), np.uint32)
     sign_pos: list[np.ndarray] = []
     col = 0
-    sep = _word_bytes({3: ord(",")})
+    sep = _word_bytes({0: ord(",")})
     for k, (c, d, finite, mag, ip, ndig, gi) in enumerate(fields):
         int_start = col + 1
         words[:, int_start:int_start + gi] = _int_words(ip, gi)
@@ -172,7 +173,7 @@ def fixed_table(columns: Sequence[np.ndarray], decimals: Sequence[int], *,
             words[:, end:end + gf] = _frac_words(mag - ip * 10**d, d)
             end += gf
         # the '-' goes right before the first digit (Python keeps it on a value that
-        # rounds to zero: '-0.0000')
+        # rounds to zero: '-0.0000'), at the latest in the lead word's last byte
         neg = np.flatnonzero(np.signbit(c) & finite)
         sign_pos.append(neg * (4 * width) + 4 * (int_start + gi) - 1 - ndig[neg])
         bad = np.flatnonzero(~finite)
@@ -181,8 +182,10 @@ def fixed_table(columns: Sequence[np.ndarray], decimals: Sequence[int], *,
             if nan_b:
                 words[bad, end - 1] = _word_bytes(
                     {4 - len(nan_b) + i: ch for i, ch in enumerate(nan_b)})
-        words[:, end] = sep if k < len(fields) - 1 else _word_bytes({3: ord("\n")})
-        col = end + 1
+        if k:
+            words[:, col] |= sep
+        col = end
+    words[:, col] = _word_bytes({0: ord("\n")})
     flat = words.view(np.uint8).reshape(-1)
     for pos in sign_pos:
         flat[pos] = ord("-")
