@@ -170,3 +170,62 @@ def test_heading_and_dead_reckoning_twins(seed, n, nan_frac):
             assert all(_same(u, v) for u, v in zip(a, b, strict=True)), name
     finally:
         mp.undo()
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(50, 2000), nl=st.integers(1, 30),
+       uniform=st.booleans())
+def test_latency_search_twins(seed, n, nl, uniform):
+    """The latency search's kernels against their numpy twins (imunav.gpsvel._latency_twins)
+    called with the same arguments on random drives: every output bit for bit."""
+    from imunav.gpsvel import _latency_kernels as K
+    from imunav.gpsvel import _latency_twins as T
+
+    rng = np.random.default_rng(seed)
+    t, x = _signal(seed, n)
+    t = t - t[0]
+    acc = rng.normal(0.0, 0.5, n)
+    lags = np.sort(rng.uniform(-1.0, 1.0, nl))
+    m = max(3, n // 10)
+    tk = np.sort(rng.uniform(t[0] + 1.0, t[-1] - 1.0, m))
+    j0 = np.clip(np.searchsorted(t, tk - lags[-1] - 1e-3, side="right") - 1, 0, n - 1)
+    ga, gb, gc = (rng.normal(0, 1, m) for _ in range(3))
+    if uniform:
+        ga[:] = 0.37
+    dg = rng.normal(0, 1, m)
+    keep = rng.random(m) < 0.8
+    nblk = 3
+    blk = np.sort(rng.integers(0, nblk, m))
+    yaw = np.cumsum(rng.normal(0, 0.3, n))
+    course = yaw[np.searchsorted(t, tk)] + 6.0 * rng.integers(-1, 2, m) + rng.normal(0, 0.1, m)
+    v = rng.uniform(2.0, 10.0, m)
+    nk = 6
+    jj = np.sort(rng.integers(0, nk - 1, m))
+    w = rng.random(m)
+    coef = rng.normal(0, 1, (nk, nl))
+    xa = rng.normal(0, 1, nl)
+    d, u = K._course_rows(t, yaw, tk, course, v, lags, 0.5, j0)
+    diag = rng.uniform(1.0, 3.0, nk)
+    off = rng.uniform(-0.4, 0.4, nk - 1)
+    if seed % 7 == 0:
+        diag[nk // 2] = -1.0  # a non-positive pivot: the factorisation stops
+    rhs = rng.normal(0, 1, (nk, 2 * nl))
+    gz = np.where(rng.random(n) < 0.01, np.nan, x) if seed % 3 == 0 else x
+    cases = {
+        "speed_rows": lambda f: f(t, acc, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk,
+                                  nblk),
+        "course_rows": lambda f: f(t, yaw, tk, course, v, lags, 0.5, j0),
+        "course_stats": lambda f: f(d, u, 1, m, 2, jj, w, blk, nblk, nk, coef, xa),
+        "tridiag_solve": lambda f: f(diag, off, rhs),
+        "yaw_scan integrate": lambda f: (*f(t, gz, True, out := np.empty(n)), out),
+        "yaw_scan": lambda f: f(t, yaw, False, yaw[:0]),
+    }
+    for name, call in cases.items():
+        fn = name.split()[0]
+        a = call(getattr(K, "_" + fn))
+        b = call(getattr(T, "_" + fn + "_twin"))
+        if name == "tridiag_solve" and not np.all(np.isfinite(a[0])):
+            a, b = a[:1], b[:1]  # stopped: the solution is not defined
+        assert len(a) == len(b), name
+        for i, (p, q) in enumerate(zip(a, b, strict=True)):
+            assert _same(p, q), f"{name}[{i}]"

@@ -7,9 +7,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._arrays import kernel_array
+from .._jit import compiled
 from ..filters import unwrap, unwrap_correction
 from ..model import GpsData, ImuData
 from ._latency_kernels import _course_rows, _course_stats, _speed_rows, _tridiag_solve, _yaw_scan
+from ._latency_twins import (
+    _course_rows_twin,
+    _course_stats_twin,
+    _speed_rows_twin,
+    _tridiag_solve_twin,
+    _yaw_scan_twin,
+)
 from ._velocity import gps_speed_at, gps_velocity
 
 __all__ = ["GpsLatency", "estimate_gps_latency", "latency_from_speed", "latency_from_course", "antenna_from_course"]
@@ -60,6 +68,12 @@ _STEP_S = 0.02
 _DRIFT_KNOT_S = 120.0
 """Knot spacing of the course model's drift, s (the default ``drift_knot_s``)."""
 
+
+
+def _pick(kernel_fn, twin_fn):
+    """The compiled kernel, or during a first run (not compiled yet) its numpy twin: the
+    same numbers (:mod:`._latency_twins`)."""
+    return kernel_fn if compiled(kernel_fn) else twin_fn
 
 def _parabola_min(lags: np.ndarray, cost: np.ndarray) -> float:
     """Grid minimum refined by a parabola; NaN at the edge of the grid (not a minimum)."""
@@ -346,7 +360,7 @@ def _solve_sums(j, w, nk: int, cnt: int, rr, uu, ru, rb, ub):
     nl = rr.size
     rhs = np.concatenate([rb, ub], axis=1)
     rhs[empty] = 0.0
-    ud, sol = _tridiag_solve(diag, off, rhs)
+    ud, sol = _pick(_tridiag_solve, _tridiag_solve_twin)(diag, off, rhs)
     piv = ud ** 2
     if not np.all(np.isfinite(piv)) or piv.min() < 1e-9 * piv.max():
         return None
@@ -442,7 +456,7 @@ def _speed_latency_jackknife(t, acc, tg, sg, ok_sp, lags, blocks: int):
     uniform, ga, gb, gc = _grad_coefs(tk)
     j0 = np.searchsorted(t, tk - lags[-1] - 1e-3, side="right") - 1
     a = kernel_array(acc, dtype=float)
-    p, s1b, s2b, _ = _speed_rows(t, a, tk, lags, j0, uniform, ga, gb, gc, dg_f, keep_f, blk,
+    p, s1b, s2b, _ = _pick(_speed_rows, _speed_rows_twin)(t, a, tk, lags, j0, uniform, ga, gb, gc, dg_f, keep_f, blk,
                                  max(blocks, 1))
 
     def cost(s1: np.ndarray, s2: np.ndarray, n: int) -> float:
@@ -516,7 +530,7 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
     if float(np.std(w_mid)) < 0.02:
         return nan, nan, nan
     j0 = np.searchsorted(ty, ts - lags[-1] - h - 1e-3, side="right") - 1
-    d, u = _course_rows(ty, yy, ts, c, v, lags, h, j0)
+    d, u = _pick(_course_rows, _course_rows_twin)(ty, yy, ts, c, v, lags, h, j0)
     if not fit_antenna:
         u[:] = 0.0  # a zero column: x_a = 0 and the fit is the drift's alone
     nblk = max(blocks, 1)
@@ -542,7 +556,7 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
     # (every 8th fix is plenty for a baseline; all of them if that leaves a knot bare)
     fit0 = None
     for step in (8, 1):
-        st = _course_stats(d, u, 0, m, step, j, w, zero_blk, 1, nk, np.zeros((nk, nl)),
+        st = _pick(_course_stats, _course_stats_twin)(d, u, 0, m, step, j, w, zero_blk, 1, nk, np.zeros((nk, nl)),
                            np.zeros(nl))
         fit0 = _solve_sums(j[::step], w[::step], nk, len(range(0, m, step)),
                            *(a[0] for a in st))
@@ -564,7 +578,7 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
                 est.append(lag_of(direct(sel)[0]))
         return l_co, _jackknife_se(est), x_a
     _, xa0, c0 = fit0
-    srr, suu, sru, br, bu = _course_stats(d, u, 0, m, 1, j, w, blk, nblk, nk, c0, xa0)
+    srr, suu, sru, br, bu = _pick(_course_stats, _course_stats_twin)(d, u, 0, m, 1, j, w, blk, nblk, nk, c0, xa0)
     tot = [a.sum(axis=0) for a in (srr, suu, sru, br, bu)]
     fit1 = _solve_sums(j, w, nk, m, *tot)
     if fit1 is None:  # pragma: no cover - pass 1 solved the same matrix
@@ -620,7 +634,7 @@ def _course_latency_jackknife(ty, yy, tc, cc, vc, okc, lags, blocks: int,
         jj = np.zeros(m, np.int64)
         ww = np.zeros(m)
         jj[lo:hi], ww[lo:hi] = j_s, w_s
-        st = _course_stats(d, u, lo, hi, 1, jj, ww, zero_blk, 1, nks, base, full_xa)
+        st = _pick(_course_stats, _course_stats_twin)(d, u, lo, hi, 1, jj, ww, zero_blk, 1, nks, base, full_xa)
         fit = _solve_sums(j_s, w_s, nks, n_s, *(a[0] for a in st))
         est.append(lag_of(fit[0]) if fit is not None else lag_of(direct(sel)[0]))
     return l_co, _jackknife_se(est), x_a
@@ -672,7 +686,7 @@ def estimate_gps_latency(
     if yaw_rel is None:
         gz = kernel_array(imu.gyro_b[:, 2], dtype=float)
         yaw_rel = np.empty(t.size)
-        clean, smooth = _yaw_scan(t, gz, True, yaw_rel)
+        clean, smooth = _pick(_yaw_scan, _yaw_scan_twin)(t, gz, True, yaw_rel)
         if not clean:  # gaps or repeated stamps: the plain path
             smooth = False
             ok = np.isfinite(gz)
@@ -691,7 +705,7 @@ def estimate_gps_latency(
 
         yr = kernel_array(yaw_rel, dtype=float)
         if not smooth:
-            clean, smooth = _yaw_scan(t, yr, False, yr[:0])
+            clean, smooth = _pick(_yaw_scan, _yaw_scan_twin)(t, yr, False, yr[:0])
             ok_y = np.ones(t.size, bool) if clean else np.isfinite(yr)
         else:
             ok_y = np.ones(t.size, bool)

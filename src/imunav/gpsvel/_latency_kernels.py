@@ -8,7 +8,7 @@ from .._jit import B1, B1_1D, F8, F8_1D, F8_2D, I8, I8_1D, kernel
 
 
 # --- compiled kernels of the latency search (one pass each over fixes x lags) -------------
-@kernel(F8_1D, F8_1D, F8, F8_1D, F8, I8, F8_1D, nogil=True)
+@kernel(F8_1D, F8_1D, F8, F8_1D, F8, I8, F8_1D, twin=True, nogil=True)
 def _interp_row(t, f, tm, lags, off, j, out):  # pragma: no cover - compiled
     """``out[i] = np.interp((tm - lags[i]) + off, t, f)`` bit for bit (numpy's branches
     and arithmetic) for ascending ``lags``, walking the index from ``j`` (any index);
@@ -41,7 +41,7 @@ def _interp_row(t, f, tm, lags, off, j, out):  # pragma: no cover - compiled
     return j
 
 
-@kernel(F8_1D, F8_1D, B1, F8_1D, nogil=True)
+@kernel(F8_1D, F8_1D, B1, F8_1D, twin=True, nogil=True)
 def _yaw_scan(t, g, integrate, out):  # pragma: no cover - compiled
     """One pass over the IMU for the course signal. ``integrate``: ``out`` = ``g`` (the
     gyro z) integrated by the trapezoid rule, steps over gaps > 1 s or backwards dropped
@@ -77,7 +77,7 @@ def _yaw_scan(t, g, integrate, out):  # pragma: no cover - compiled
     return clean, smooth
 
 
-@kernel(F8_1D, F8_1D, F8_2D, nogil=True)
+@kernel(F8_1D, F8_1D, F8_2D, twin=True, nogil=True)
 def _tridiag_solve(diag, off, rhs):  # pragma: no cover - compiled
     """Cholesky ``U^T U`` of the symmetric tridiagonal matrix (``diag``, ``off``) and the
     solution of it for every column of ``rhs`` (n, k): (U's diagonal, solution). As
@@ -108,7 +108,7 @@ def _tridiag_solve(diag, off, rhs):  # pragma: no cover - compiled
     return ud, x
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8_1D, I8_1D, B1, F8_1D, F8_1D, F8_1D, F8_1D, B1_1D, I8_1D, I8, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, F8_1D, I8_1D, B1, F8_1D, F8_1D, F8_1D, F8_1D, B1_1D, I8_1D, I8, twin=True, nogil=True)
 def _speed_rows(t, acc, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):  # pragma: no cover
     """The speed signal of every fix and lag in one pass: ``pos`` = ``acc`` integrated
     twice (as two ``cumulative_trapezoid``: the same terms, summed in the same order),
@@ -168,7 +168,7 @@ def _speed_rows(t, acc, tk, lags, j0, uniform, ga, gb, gc, dg, keep, blk, nblk):
     return p, s1, s2, pos
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8, I8_1D, nogil=True)
+@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8, I8_1D, twin=True, nogil=True)
 def _course_rows(t, y, ts, c, v, lags, h, j0):  # pragma: no cover - compiled
     """The course signals of every fix and lag in one pass: ``d[m, i]`` = course minus
     yaw at ``ts[m] - lags[i]`` (np.interp), unwrapped along the fixes (np.unwrap's
@@ -202,7 +202,7 @@ def _course_rows(t, y, ts, c, v, lags, h, j0):  # pragma: no cover - compiled
     return d, u
 
 
-@kernel(F8_2D, F8_2D, I8, I8, I8, I8_1D, F8_1D, I8_1D, I8, I8, F8_2D, F8_1D, nogil=True)
+@kernel(F8_2D, F8_2D, I8, I8, I8, I8_1D, F8_1D, I8_1D, I8, I8, F8_2D, F8_1D, twin=True, nogil=True)
 def _course_stats(d, u, lo, hi, step, j, w, blk, nblk, nk, coef, xa):  # pragma: no cover
     """Per block of the fixes ``lo:hi:step``, per lag: the sums of ``r^2``, ``u^2``,
     ``r u`` and the hat-basis products ``B^T r``, ``B^T u`` (fix ``m`` has the weights
