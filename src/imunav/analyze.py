@@ -51,6 +51,7 @@ from threadpoolctl import threadpool_limits
 
 from . import _ahead, sim
 from ._jit import compile_ahead
+from ._parallel import Helper
 from .ahrs import madgwick, mahony
 from .calibration import (
     EARTH_FIELD_MAX_T,
@@ -745,8 +746,11 @@ def _stage_deadreckon(drive: PreparedDrive | None, heading: HeadingResult | None
     return cmp, (cmp.stamp_s, cmp.e_m, cmp.n_m)
 
 
-def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive | None):
-    """(FusionResult, OutageResult, summary dict) of the driving run."""
+def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive | None,
+                  calibration: MagCalibration | None = None, declination_rad: float = 0.0):
+    """(FusionResult, OutageResult, summary dict) of the driving run; the analysis'
+    calibration and declination for the magnetic heading update (used where the data
+    says it helps: :class:`imunav.fusion.MagAiding`)."""
     if drive is None or not drive.has_gps:
         raise StageSkipped("no GPS in the driving run")
     if not s.run_fusion:
@@ -754,7 +758,9 @@ def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive |
     from .fusion import FusionSettings, evaluate_outages, fuse
     from .fusion.summary import fusion_summary
 
-    res = fuse(driving, FusionSettings(noise=s.allan, latency_s=drive.latency_s))
+    res = fuse(driving, FusionSettings(noise=s.allan, latency_s=drive.latency_s,
+                                       mag_calibration=calibration,
+                                       declination_deg=math.degrees(declination_rad)))
     out = evaluate_outages(res, tuple(s.fusion_outages_s))
     summary = fusion_summary(res, driving.require_gps(), out)
     return res.slim(), out, summary
@@ -921,7 +927,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
     fusion = fusion_out = None
     fusion_sum: dict = {}
     with stages.run("fusion"):
-        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive)
+        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive, cal, decl_rad)
 
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None
@@ -1011,12 +1017,14 @@ def _yaw_deg(a: Any) -> np.ndarray:
 
 
 def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = True,
-                  report: bool = True, progress: Progress | None = None) -> OutputFiles:
+                  report: bool = True, progress: Progress | None = None,
+                  renderer: Helper | None = None) -> OutputFiles:
     """Write ``report.html``, ``metrics.json``, ``calibration.json``, the CSVs and
     ``figures/*.png`` into ``out_dir`` (created). ``figures=False`` skips the PNG files
     (the report still embeds them); ``report=False`` skips the report and the figures
-    (metrics, calibration and CSVs only: the fast path for batch runs)."""
-    from .report.document import build_report
+    (metrics, calibration and CSVs only: the fast path for batch runs). ``renderer``
+    (:func:`imunav.report.renderer.start_renderer`, started before the analysis) draws
+    the report while the CSVs are written; without one it is drawn here."""
     from .report.html import build_html
     from .report.metrics import collect_metrics, to_json_text
     from .report.series import heading_columns
@@ -1044,6 +1052,12 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         stale = out / name
         if stale.is_file():
             stale.unlink()
+    metrics = collect_metrics(a)
+    if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
+        from .report.document import build_report
+
+        note("drawing the figures")
+        drawn = (renderer or Helper()).submit(build_report, a, metrics)
     note("writing calibration.json and the CSV time series")
     cal_path = None
     if a.calibration is not None:
@@ -1082,7 +1096,6 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         st, e, n = tr
         csvs.append(_write_csv(out / "trajectory.csv", ["t", "stamp", "e_m", "n_m"],
                                [st - t0, st, e, n], ["%.4f", "%.6f", "%.3f", "%.3f"]))
-    metrics = collect_metrics(a)
     (out / "metrics.json").write_text(to_json_text(metrics), encoding="utf-8")
     report_path = out / "report.html"
     fig_paths: list[Path] = []
@@ -1090,8 +1103,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         return OutputFiles(out_dir=out, report_html=None, metrics_json=out / "metrics.json",
                            calibration_json=cal_path, csv=tuple(csvs), figures=(),
                            seconds=time.perf_counter() - t_start)
-    note("drawing the figures")
-    doc, pngs = build_report(a, metrics)
+    doc, pngs = drawn.result()
     note("writing report.html and figures/")
     if figures:
         fdir = out / "figures"
@@ -1134,10 +1146,10 @@ def truth_from_sim(circles_run: sim.SimRun, driving_run: sim.SimRun) -> Truth:
 
 def run_demo(out_dir: str | Path, *, seed: int = 0, rate_hz: float = 40.0,
              driving_duration_s: float | None = None, settings: AnalyzeSettings | None = None,
-             figures: bool = True, report: bool = True, progress: Progress | None = None
-             ) -> tuple[Analysis, OutputFiles]:
+             figures: bool = True, report: bool = True, progress: Progress | None = None,
+             renderer: Helper | None = None) -> tuple[Analysis, OutputFiles]:
     """Simulate a circles run and a driving run, analyse them with their truth, and write
-    everything into ``out_dir``."""
+    everything into ``out_dir`` (``renderer``: as :func:`write_outputs`)."""
     kw: dict[str, Any] = {"seed": seed, "rate_hz": rate_hz}
     t_sim = time.perf_counter()
     circles = sim.simulate("circles", **kw)
@@ -1148,7 +1160,8 @@ def run_demo(out_dir: str | Path, *, seed: int = 0, rate_hz: float = 40.0,
     t_sim = time.perf_counter() - t_sim
     a = analyze(circles.recording, driving.recording, settings, truth=truth, progress=progress)
     a = replace(a, import_seconds=t_sim)  # the demo's "import" is the simulation
-    files = write_outputs(a, out_dir, figures=figures, report=report, progress=progress)
+    files = write_outputs(a, out_dir, figures=figures, report=report, progress=progress,
+                          renderer=renderer)
     return a, files
 
 

@@ -33,11 +33,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from .._jit import B1, B1_1D, F8, F8_1D, F8_2D, I1_1D, I8, I8_1D, kernel
+from ._compiled import F8_3D, OPTIONS, helper
 from .measurements import (
     gps_position,
     gps_velocity,
+    magnetic_heading,
     nonholonomic,
     scalar_update,
     zero_rotation,
@@ -58,6 +60,8 @@ from .states import (
     X_MOUNT,
     X_POS,
     X_QUAT,
+    X_SA,
+    X_SG,
     X_VEL,
 )
 from .strapdown import end_correction, mech_step, q_from_rotvec, q_mul, q_normalize, q_to_dcm
@@ -66,15 +70,15 @@ __all__ = [
     "PRM", "N_PRM", "N_PIECES", "AIDING_NONE", "AIDING_CAR", "AIDING_ALL",
     "FIX_UNUSED", "FIX_USED", "FIX_REJECTED", "FIX_WITHHELD", "FIX_STALE", "FIX_INVALID",
     "build_epochs", "filter_run", "build_transition", "propagate", "mount_matrix",
+    "N_PIECES_SCALE",
 ]
-
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 PRM = {name: i for i, name in enumerate((
     "q_acc", "q_gyro", "q_bg", "q_ba", "gb_sigma", "gb_tau", "nhc_lat", "nhc_lat_per_rate",
     "nhc_vert", "zupt_sig", "zaru_sig", "gate_pos", "gate_vel", "vel_min_speed",
     "gps_vel_sig", "max_reject_run", "q_mount", "q_lever", "use_nhc", "use_zupt",
     "use_gps_vel", "nhc_min_speed", "zupt_max_speed", "nhc_lever_x",
+    "use_mag", "mag_sig", "gate_mag", "mag_decl", "mag_vert", "q_sg", "q_sa", "i_scale",
 ))}
 """Index of each filter parameter in the ``prm`` array the kernels take."""
 N_PRM = len(PRM)
@@ -83,6 +87,10 @@ N_PIECES = 61
 the time-ordered double and triple sums K1 = sum [f x] (sum C dt) dt, K2 = sum K1 dt,
 K3 = sum (sum [f x] dt) dt, K4 = sum (sum C dt) dt (9 each): in a turn ``C_nb`` and ``f_n``
 rotate within the epoch, and the products of the plain sums would miss that."""
+N_PIECES_SCALE = N_PIECES + 45
+"""With the scale-factor states, also Gw = sum C diag(w_b) dt, Gf = sum C diag(f_b) dt and
+their time-ordered sums Kw = sum [f x] Gw dt, K2w = sum Kw dt, Kf = sum Gf dt (9 each): a
+scale-factor error is a bias error of ``diag(w_b) d_sg`` (``diag(f_b) d_sa``)."""
 
 AIDING_NONE, AIDING_CAR, AIDING_ALL = 0, 1, 2
 """Free inertial; car constraints only (NHC, stops: a GPS outage); everything."""
@@ -95,6 +103,8 @@ _ZUPT, _ZARU, _GATE_POS, _GATE_VEL, _VEL_MIN = 9, 10, 11, 12, 13
 _GPS_VEL_SIG, _MAX_REJECT, _Q_MOUNT, _Q_LEVER = 14, 15, 16, 17
 _USE_NHC, _USE_ZUPT, _USE_GPS_VEL, _NHC_MIN_SPEED, _ZUPT_MAX_SPEED = 18, 19, 20, 21, 22
 _NHC_LEVER_X = 23
+_USE_MAG, _MAG_SIG, _GATE_MAG, _MAG_DECL, _MAG_VERT = 24, 25, 26, 27, 28
+_Q_SG, _Q_SA, _I_SCALE = 29, 30, 31
 
 
 def build_epochs(t_s: np.ndarray, fix_valid_s: np.ndarray, epoch_s: float, i_start: int = 0
@@ -125,16 +135,29 @@ def build_epochs(t_s: np.ndarray, fix_valid_s: np.ndarray, epoch_s: float, i_sta
     return idx, fix_of
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_2D, F8, F8, **OPTIONS)
 def mount_matrix(c_vb0, dm0, dm1):  # pragma: no cover - compiled
     """``C_vb = exp(-[dm x]) C_vb0`` with ``dm = (0, dm0, dm1)`` (pitch, yaw)."""
     q = q_from_rotvec(0.0, -dm0, -dm1)
     r = np.empty((3, 3))
     q_to_dcm(q, r)
-    return r @ c_vb0
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = r[i, 0] * c_vb0[0, j] + r[i, 1] * c_vb0[1, j] + r[i, 2] * c_vb0[2, j]
+    return out
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
+def _copy_2d(src, dst):  # pragma: no cover - compiled
+    """``dst[:, :] = src`` as a loop: numba's slice assignment compiles its shape-mismatch
+    error path (string formatting), about 5 CPU s per call site."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@helper
 def _skew_into(m, r0, c0, a0, a1, a2, scale):  # pragma: no cover - compiled
     """m[r0:r0+3, c0:c0+3] += scale * [a x]."""
     m[r0 + 0, c0 + 1] += -scale * a2
@@ -145,7 +168,7 @@ def _skew_into(m, r0, c0, a0, a1, a2, scale):  # pragma: no cover - compiled
     m[r0 + 2, c0 + 1] += scale * a0
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no cover
     """Fill ``phi`` (n, n) and ``qd`` (n, n) for one epoch interval from its ``pieces``.
 
@@ -170,6 +193,17 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
             phi[E_POS + i, E_BA + j] = -pieces[52 + 3 * i + j]
     _skew_into(phi, E_VEL, E_VEL, pieces[22], pieces[23], pieces[24], -tt)
     _skew_into(phi, E_ATT, E_ATT, pieces[19], pieces[20], pieces[21], -tt)
+    i_scale = int(prm[_I_SCALE])
+    if i_scale >= 0:
+        # a scale-factor error acts as the bias error diag(w_b) d_sg (diag(f_b) d_sa)
+        b = N_PIECES
+        for i in range(3):
+            for j in range(3):
+                phi[E_ATT + i, i_scale + j] = -pieces[b + 3 * i + j]
+                phi[E_VEL + i, i_scale + j] = pieces[b + 18 + 3 * i + j]
+                phi[E_POS + i, i_scale + j] = pieces[b + 27 + 3 * i + j]
+                phi[E_VEL + i, i_scale + 3 + j] = -pieces[b + 9 + 3 * i + j]
+                phi[E_POS + i, i_scale + 3 + j] = -pieces[b + 36 + 3 * i + j]
     tau = prm[_GB_TAU]
     for i in range(2):
         phi[E_GB + i, E_GB + i] = math.exp(-tt / tau)
@@ -191,9 +225,13 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
     if i_lever >= 0:
         for i in range(3):
             qd[i_lever + i, i_lever + i] = prm[_Q_LEVER] * tt
+    if i_scale >= 0:
+        for i in range(3):
+            qd[i_scale + i, i_scale + i] = prm[_Q_SG] * tt
+            qd[i_scale + 3 + i, i_scale + 3 + i] = prm[_Q_SA] * tt
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def propagate(p_mat, phi, qd, tmp, out):  # pragma: no cover - compiled
     """``out = Phi P Phi^T + Qd`` skipping the zeros of ``Phi`` (about a quarter of it is
     non-zero); ``tmp`` (n, n) scratch; symmetric by construction. ``out`` may be
@@ -218,8 +256,8 @@ def propagate(p_mat, phi, qd, tmp, out):  # pragma: no cover - compiled
             out[j, i] = acc
 
 
-@njit(cache=True, fastmath=_FASTMATH)
-def _inject(x, dx, i_mount, i_lever):  # pragma: no cover - compiled
+@helper
+def _inject(x, dx, i_mount, i_lever, i_scale):  # pragma: no cover - compiled
     for i in range(3):
         x[X_POS + i] += dx[E_POS + i]
         x[X_VEL + i] += dx[E_VEL + i]
@@ -238,15 +276,40 @@ def _inject(x, dx, i_mount, i_lever):  # pragma: no cover - compiled
     if i_lever >= 0:
         for i in range(3):
             x[X_LEVER + i] += dx[i_lever + i]
+    if i_scale >= 0:
+        for i in range(3):
+            x[X_SG + i] += dx[i_scale + i]
+            x[X_SA + i] += dx[i_scale + 3 + i]
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
+def _scale_pieces(pieces, c1, w1, f1, fcross, dt):  # pragma: no cover - compiled
+    """Accumulate the scale-factor pieces of one IMU step (see N_PIECES_SCALE), with the
+    end-of-step attitude, rate and force (midpoint rule for the time-ordered sums)."""
+    b = N_PIECES
+    hdt = 0.5 * dt
+    for a in range(3):
+        for j in range(3):
+            pieces[b + 3 * a + j] += c1[a, j] * w1[j] * dt
+            pieces[b + 9 + 3 * a + j] += c1[a, j] * f1[j] * dt
+    for a in range(3):
+        for j in range(3):
+            kw = (fcross[a, 0] * (pieces[b + j] - c1[0, j] * w1[j] * hdt)
+                  + fcross[a, 1] * (pieces[b + 3 + j] - c1[1, j] * w1[j] * hdt)
+                  + fcross[a, 2] * (pieces[b + 6 + j] - c1[2, j] * w1[j] * hdt)) * dt
+            pieces[b + 18 + 3 * a + j] += kw
+            pieces[b + 27 + 3 * a + j] += (pieces[b + 18 + 3 * a + j] - 0.5 * kw) * dt
+            pieces[b + 36 + 3 * a + j] += (pieces[b + 9 + 3 * a + j]
+                                           - c1[a, j] * f1[j] * hdt) * dt
+
+
+@helper
 def _apply_rows(p_mat, dx, h, z, r, rows, ph):  # pragma: no cover - compiled
     for k in range(rows):
         scalar_update(p_mat, dx, h[k], z[k], r[k], ph)
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def _nis(p_mat, h, z, r, rows, ph):  # pragma: no cover - compiled
     """Normalised innovation squared of ``rows`` rows together (at most 2, zero dx)."""
     n = p_mat.shape[0]
@@ -271,15 +334,21 @@ def _nis(p_mat, h, z, r, rows, ph):  # pragma: no cover - compiled
     return (s[1, 1] * z[0] * z[0] - 2.0 * s[0, 1] * z[0] * z[1] + s[0, 0] * z[1] * z[1]) / det
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@kernel(F8_1D, F8_2D, F8_2D, I8_1D, I8_1D, B1_1D, F8_1D, F8_2D, F8_1D, F8_1D, F8_2D, B1_1D,
+        F8_1D, F8_1D, I8, I8, I8, F8_2D, F8_1D, F8_2D, I8, I8, I8, B1, F8_2D, F8_2D, F8_3D,
+        F8_2D, F8_2D, I1_1D, F8_1D, F8_2D, F8_1D, **OPTIONS)
 def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h, fix_sig_v,
                fix_vel, fix_ok, earth, prm, n, i_mount, i_lever, c_vb0, x0, p0, e0, e1,
                aiding, store, nav_out, ep_x, ep_p, ep_m, ep_u, fix_status,
-               fix_nis):  # pragma: no cover - compiled
+               fix_nis, ep_mag, mag_nis):  # pragma: no cover - compiled
     """Run the filter from epoch ``e0`` (state ``x0``, covariance ``p0`` there, after its
-    update) to epoch ``e1``. ``aiding``: AIDING_NONE (free inertial), AIDING_CAR (NHC and
-    stops only) or AIDING_ALL. With ``store`` the IMU-rate nominal ``nav_out`` (N, 10:
-    pos, vel, quat) and the per-epoch arrays are written. Returns (x, P) at ``e1``."""
+    update) to epoch ``e1``. ``aiding``: AIDING_NONE (free inertial), AIDING_CAR (NHC,
+    stops and the magnetometer only) or AIDING_ALL. ``ep_mag`` (E, 3): the calibrated
+    field at each epoch, body, tesla (NaN: none or disturbed), used when
+    ``prm[use_mag]``. With ``store`` the IMU-rate nominal ``nav_out`` (N, 10: pos, vel,
+    quat), the per-epoch arrays and the magnetometer's normalised innovation squared
+    ``mag_nis`` (E,: NaN not tested, negative: rejected by the gate) are written.
+    Returns (x, P) at ``e1``."""
     x = x0.copy()
     p_mat = p0.copy()
     c0 = np.empty((3, 3))
@@ -290,7 +359,11 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
     f1 = np.empty(3)
     dw = np.empty(3)
     df = np.empty(3)
-    pieces = np.zeros(N_PIECES)
+    i_scale = int(prm[_I_SCALE])
+    n_pieces = N_PIECES_SCALE if i_scale >= 0 else N_PIECES
+    pieces = np.zeros(N_PIECES_SCALE)
+    isg = np.ones(3)  # 1 / (1 + s): exactly 1 without the scale-factor states
+    isa = np.ones(3)
     fcross = np.zeros((3, 3))
     phi = np.empty((n, n))
     qd = np.empty((n, n))
@@ -311,27 +384,35 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
             nav_out[i, j] = x[j]
         for j in range(NX):
             ep_x[e0, j] = x[j]
-        ep_p[e0] = p_mat
+        _copy_2d(p_mat, ep_p[e0])
     for e in range(e0 + 1, e1 + 1):
         i_next = ep_idx[e]
-        for j in range(N_PIECES):
+        for j in range(n_pieces):
             pieces[j] = 0.0
         for j in range(3):
             gsum[j] = 0.0
+        if i_scale >= 0:
+            for j in range(3):
+                isg[j] = 1.0 / (1.0 + x[X_SG + j])
+                isa[j] = 1.0 / (1.0 + x[X_SA + j])
         for j in range(3):
-            w0[j] = gyro[i, j] - x[X_BG + j]
-            f0[j] = acc[i, j] - x[X_BA + j]
+            w0[j] = (gyro[i, j] - x[X_BG + j]) * isg[j]
+            f0[j] = (acc[i, j] - x[X_BA + j]) * isa[j]
         pos = x[X_POS:X_POS + 3]
         vel = x[X_VEL:X_VEL + 3]
         q = x[X_QUAT:X_QUAT + 4]
         for k in range(i, i_next):
             dt = t[k + 1] - t[k]
             for j in range(3):
-                w1[j] = gyro[k + 1, j] - x[X_BG + j]
-                f1[j] = acc[k + 1, j] - x[X_BA + j]
+                w1[j] = (gyro[k + 1, j] - x[X_BG + j]) * isg[j]
+                f1[j] = (acc[k + 1, j] - x[X_BA + j]) * isa[j]
                 gsum[j] += gyro[k + 1, j]
             end_correction(gyro, k, dt, dw)
             end_correction(acc, k, dt, df)
+            if i_scale >= 0:
+                for j in range(3):
+                    dw[j] *= isg[j]
+                    df[j] *= isa[j]
             mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1)
             # accumulate int F dt with the end-of-step attitude and force
             pieces[0] += dt
@@ -367,13 +448,15 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                     pieces[43 + 3 * a + b] += (pieces[10 + 3 * a + b]
                                                - fcross[a, b] * hdt) * dt
                     pieces[52 + 3 * a + b] += (pieces[1 + 3 * a + b] - c1[a, b] * hdt) * dt
+            if i_scale >= 0:
+                _scale_pieces(pieces, c1, w1, f1, fcross, dt)
             if store:
                 for j in range(10):
                     nav_out[k + 1, j] = x[j]
             for j in range(3):
                 w0[j] = w1[j]
                 f0[j] = f1[j]
-            c0[:, :] = c1
+            c0, c1 = c1, c0  # C_nb(k+1) is the next step's start
         wen0 = vel[1] / earth[5]
         wen1 = -vel[0] / earth[4]
         wen2 = -vel[1] * earth[6] / earth[5]
@@ -387,7 +470,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
         propagate(p_mat, phi, qd, tmp, p_mat)
         i = i_next
         if store:
-            for j in range(N_PIECES):
+            for j in range(ep_m.shape[1]):
                 ep_m[e, j] = pieces[j]
         # ------------------------------------------------------------- updates
         for j in range(n):
@@ -417,7 +500,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                     gspeed = math.hypot(fix_vel[fx, 0], fix_vel[fx, 1])
                     if prm[_USE_GPS_VEL] > 0 and gspeed > prm[_VEL_MIN]:
                         for j in range(3):
-                            w1[j] = gyro[i, j] - x[X_BG + j]
+                            w1[j] = (gyro[i, j] - x[X_BG + j]) * isg[j]
                         rows = gps_velocity(vel, c0, w1, lever, fix_vel[fx],
                                             prm[_GPS_VEL_SIG], h, z, r)
                         if _nis(p_mat, h, z, r, 2, ph) <= prm[_GATE_VEL]:
@@ -442,13 +525,27 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 # the car's yaw rate widens the lateral noise (the IMU is not on the axle)
                 wz = 0.0
                 for j in range(3):
-                    wz += c_vb[2, j] * (gyro[i, j] - x[X_BG + j])
+                    wz += c_vb[2, j] * (gyro[i, j] - x[X_BG + j]) * isg[j]
                 sig_lat = prm[_NHC_LAT] + prm[_NHC_LAT_RATE] * abs(wz)
                 rows = nonholonomic(vel, c0, c_vb, i_mount, sig_lat, prm[_NHC_VERT], h, z, r)
                 # the IMU, l ahead of the rear axle, moves sideways at w_z l in a turn
                 z[0] += wz * prm[_NHC_LEVER_X]
                 _apply_rows(p_mat, dx, h, z, r, rows, ph)
-        _inject(x, dx, i_mount, i_lever)
+            if prm[_USE_MAG] > 0 and math.isfinite(ep_mag[e, 0]):
+                rows = magnetic_heading(c0, ep_mag[e], prm[_MAG_DECL], prm[_MAG_VERT],
+                                        prm[_MAG_SIG], h, z, r)
+                if rows > 0:
+                    # gated against the state as corrected by this epoch's other updates
+                    z0 = z[0]
+                    for j in range(n):
+                        z[0] -= h[0, j] * dx[j]
+                    nis = _nis(p_mat, h, z, r, 1, ph)
+                    z[0] = z0
+                    if nis <= prm[_GATE_MAG]:
+                        _apply_rows(p_mat, dx, h, z, r, rows, ph)
+                    if store:
+                        mag_nis[e] = nis if nis <= prm[_GATE_MAG] else -nis
+        _inject(x, dx, i_mount, i_lever, i_scale)
         for a in range(n):
             for b in range(a + 1, n):
                 v = 0.5 * (p_mat[a, b] + p_mat[b, a])
@@ -462,7 +559,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 nav_out[i, j] = x[j]
             for j in range(NX):
                 ep_x[e, j] = x[j]
-            ep_p[e] = p_mat
+            _copy_2d(p_mat, ep_p[e])
             for j in range(n):
                 ep_u[e, j] = dx[j]
     return x, p_mat
