@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from imunav.errors import ImunavError
 from imunav.fusion import FusionSettings, evaluate_outages, fuse
 from imunav.fusion.ekf import FIX_REJECTED
 from imunav.geo import latlon_to_local_ned
@@ -137,6 +138,15 @@ def test_withhold_and_forward_only():
     assert not res.smoothed
     assert not res.gps_used[(res.t_s >= 200.0) & (res.t_s < 260.0)].any()
     np.testing.assert_array_equal(res.pos_n_m, res.forward_pos_n_m)
+    # the smoothed run's forward track (its smoothed positions less the smoother's
+    # correction: not stored) is the forward filter's own
+    sm = fuse(run.recording, FusionSettings(lever_arm_v_m=LEVER_V, withhold=((200.0, 260.0),)))
+    assert sm.smoothed and np.abs(sm.pos_n_m - res.pos_n_m).max() > 0.1
+    np.testing.assert_allclose(sm.forward_pos_n_m, res.pos_n_m, rtol=0, atol=1e-9)
+    slim = sm.slim()
+    assert slim.pos_n_m is None and slim.utm_e_m is sm.utm_e_m
+    with pytest.raises(ImunavError, match="slim"):
+        _ = replace(sm, forward=None).forward_pos_n_m
     # the forward filter's sigma grows through the withheld minute and shrinks after it
     i_a, i_b = np.searchsorted(res.t_s, [199.0, 259.0])
     assert res.sigma_h_m[i_b] > 1.2 * res.sigma_h_m[i_a]

@@ -18,7 +18,7 @@ datasheet, or ``imunav allan``'s measurement).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -69,7 +69,7 @@ from .states import (
     StateLayout,
     state_layout,
 )
-from .strapdown import EarthModel, earth_model, mat_to_euler, quat_to_mat
+from .strapdown import EarthModel, earth_model, rotated_euler
 
 __all__ = ["FusionSettings", "FusionResult", "FilterProblem", "ForwardRun", "MagAiding", "fuse",
            "filter_parameters"]
@@ -298,8 +298,9 @@ class FilterProblem:
 class ForwardRun:
     """The forward filter's stored epochs."""
 
-    nav: np.ndarray
-    """(N, 10) nominal pos (NED m), vel (NED m/s), q_nb at every IMU sample."""
+    nav: np.ndarray | None
+    """(N, 10) nominal pos (NED m), vel (NED m/s), q_nb at every IMU sample (None in a
+    result: the smoother writes its trajectory over it)."""
     ep_x: np.ndarray
     """(E, NX) nominal state after each epoch's update."""
     ep_p: np.ndarray
@@ -395,30 +396,22 @@ class FusionResult:
 
     t_s: np.ndarray
     """(N,) seconds since the first IMU sample."""
-    stamp_s: np.ndarray
-    """(N,) UNIX seconds."""
-    pos_n_m: np.ndarray
-    """(N, 3) IMU position, NED tangent plane, m (smoothed unless ``smoothed`` is False)."""
-    vel_n_mps: np.ndarray
+    t0_s: float
+    """UNIX time of the first IMU sample, s."""
+    origin: tuple[float, float, float]
+    """(lat deg, lon deg, alt m) of the tangent plane's origin."""
+    pos_n_m: np.ndarray | None
+    """(N, 3) IMU position, NED tangent plane, m (smoothed unless ``smoothed`` is False);
+    None after :meth:`slim`, as ``vel_n_mps``, ``q_nb`` and ``gps_used``."""
+    vel_n_mps: np.ndarray | None
     """(N, 3) IMU velocity, NED, m/s."""
-    q_nb: np.ndarray
+    q_nb: np.ndarray | None
     """(N, 4) IMU attitude, body -> NED."""
-    car_ypr_rad: np.ndarray
-    """(N, 3) the car's yaw (true heading, clockwise from north), pitch, roll, rad."""
-    lat_deg: np.ndarray
-    lon_deg: np.ndarray
-    alt_m: np.ndarray
     utm_e_m: np.ndarray
     utm_n_m: np.ndarray
     utm_zone: int
-    sigma_h_m: np.ndarray
-    """(N,) horizontal position 1-sigma, m (sqrt of the north plus east variances)."""
-    sigma_yaw_rad: np.ndarray
-    """(N,) heading 1-sigma, rad."""
-    gps_used: np.ndarray
+    gps_used: np.ndarray | None
     """(N,) bool: a GPS fix was applied at this IMU sample."""
-    forward_pos_n_m: np.ndarray
-    """(N, 3) the forward filter's position (what a real-time system has), m."""
     epoch_t_s: np.ndarray
     """(E,) filter epochs, s since the first IMU sample."""
     states: np.ndarray
@@ -442,6 +435,9 @@ class FusionResult:
     """The filter's inputs (None after :meth:`slim`)."""
     forward: ForwardRun | None
     """The forward run's stored epochs (None after :meth:`slim`)."""
+    smoothed_correction: np.ndarray | None = None
+    """(E, n) the smoother's error estimate relative to the forward nominal at each epoch
+    (None without smoothing and after :meth:`slim`)."""
     magnetometer: MagAiding = MagAiding(False, False, "off", "no calibration given")
     """What the magnetic heading update did."""
     notes: tuple[str, ...] = ()
@@ -458,11 +454,66 @@ class FusionResult:
                 "unused": int((s == FIX_UNUSED).sum())}
 
     def slim(self) -> FusionResult:
-        """The same result without what only the outage test reads (the filter's inputs
-        and its stored epochs: covariances, the forward track), for keeping."""
+        """What the report and the metrics read, for keeping: the UTM track, the epoch
+        states with 1-sigma and the counts; without the filter's inputs, its stored epochs
+        (covariances) and the IMU-rate position, velocity and attitude (the caller that
+        needs them keeps the full result)."""
         from dataclasses import replace
 
-        return replace(self, problem=None, forward=None)
+        return replace(self, problem=None, forward=None, smoothed_correction=None,
+                       pos_n_m=None, vel_n_mps=None, q_nb=None, gps_used=None)
+
+    # --- IMU-rate columns computed from the stored ones when read (not stored: a long
+    # drive's result would otherwise hold ten more arrays of its IMU rate)
+    @property
+    def stamp_s(self) -> np.ndarray:
+        """(N,) UNIX seconds."""
+        return self.t_s + self.t0_s
+
+    @property
+    def car_ypr_rad(self) -> np.ndarray:
+        """(N, 3) the car's yaw (true heading, clockwise from north), pitch, roll, rad."""
+        return rotated_euler(self.q_nb, self.mounting.mat_vb)
+
+    def geodetic(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(latitude deg, longitude deg, altitude m) (N,) of the IMU positions."""
+        return local_ned_to_latlon(self.pos_n_m, self.origin)
+
+    @property
+    def sigma_h_m(self) -> np.ndarray:
+        """(N,) horizontal position 1-sigma, m (sqrt of the north plus east variances)."""
+        sig = self.states_sigma
+        return np.interp(self.t_s, self.epoch_t_s, np.hypot(sig[:, E_POS], sig[:, E_POS + 1]))
+
+    @property
+    def sigma_yaw_rad(self) -> np.ndarray:
+        """(N,) heading 1-sigma, rad."""
+        return np.interp(self.t_s, self.epoch_t_s, self.states_sigma[:, E_ATT + 2])
+
+    @property
+    def forward_pos_n_m(self) -> np.ndarray:
+        """(N, 3) the forward filter's position (what a real-time system has), m: the
+        smoothed one less the smoother's position correction (interpolated between the
+        epochs as the smoothed trajectory applies it)."""
+        if not self.smoothed:
+            return self.pos_n_m
+        if self.smoothed_correction is None or self.forward is None:
+            raise ImunavError("the forward track is not kept after FusionResult.slim()")
+        ds, u = self.smoothed_correction, self.forward.ep_u
+        ep_t = self.epoch_t_s
+        out = self.pos_n_m.copy()
+        # between epochs e and e+1 the correction goes from ds[e] to ds[e+1] + u[e+1];
+        # at an epoch itself it is ds[e]
+        e = np.clip(np.searchsorted(ep_t, self.t_s, side="right") - 1, 0, ep_t.size - 2)
+        span = ep_t[e + 1] - ep_t[e]
+        w = np.where(span > 0, (self.t_s - ep_t[e]) / np.where(span > 0, span, 1.0), 0.0)
+        at = self.t_s == ep_t[e]
+        for k in range(3):
+            a, b = ds[e, E_POS + k], ds[e + 1, E_POS + k] + u[e + 1, E_POS + k]
+            corr = np.where(at, ds[e, E_POS + k], (1.0 - w) * a + w * b)
+            out[:, k] -= corr
+        out[-1] = self.pos_n_m[-1] - ds[-1, E_POS:E_POS + 3]
+        return out
 
     @property
     def mount_ypr_deg(self) -> np.ndarray:
@@ -718,6 +769,7 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
         yaw_rel, a_fwd = _car_signals(t, gyro, acc, mount.mat_vb, al.gyro_bias_b)
         try:
             lat = estimate_gps_latency(imu, gps, yaw_rel=yaw_rel, acc_forward_mps2=a_fwd)
+            del yaw_rel, a_fwd
             latency = float(lat.latency_s) if lat.estimated else 0.0
             if not lat.estimated:
                 notes.append("the GPS latency could not be estimated; 0 s is used")
@@ -740,8 +792,6 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
     x0, p0 = _initial(al, pos0, vel0, layout, s, lever_b)
     fw = _run_forward(pb, x0, p0)
     if mag is not None:
-        from dataclasses import replace
-
         mag_info = _mag_score(fw, pb, mag_info, s.mag_gate_chi2)
         keep = s.mag_aiding == "on" or (mag_info.tested > 0
                                         and mag_info.mean_nis <= mag_info.nis_limit)
@@ -759,19 +809,23 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
             fw = _run_forward(pb, x0, p0)
     e = pb.epoch_idx.shape[0]
     n = layout.n
+    ds = None
+    nav = fw.nav
     if s.smooth:
         ds = np.zeros((e, n))
         sig = np.zeros((e, n))
         rts(fw.ep_p, fw.ep_m, fw.ep_u, prm, n, layout.mount, layout.lever, 0, e - 1, ds, sig)
-        nav = np.empty_like(fw.nav)
-        smoothed_trajectory(t, fw.nav, pb.epoch_idx, fw.ep_u, ds, 0, e - 1, nav)
+        # in place: each sample's forward nominal is read before its smoothed value is
+        # written (the forward position is kept as the smoother's correction, see
+        # FusionResult.forward_pos_n_m)
+        smoothed_trajectory(t, nav, pb.epoch_idx, fw.ep_u, ds, 0, e - 1, nav)
         states = _corrected_states(fw.ep_x, ds, layout)
     else:
-        nav = fw.nav
         sig = np.sqrt(np.maximum(np.diagonal(fw.ep_p, axis1=1, axis2=2), 0.0))
         states = fw.ep_x.copy()
-    return _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
-                   mag_info)
+    fw = replace(fw, nav=None)
+    return _result(rec, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
+                   mag_info, ds)
 
 
 def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> np.ndarray:
@@ -797,8 +851,8 @@ def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> 
     return out
 
 
-def _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
-            mag_info) -> FusionResult:
+def _result(rec, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
+            mag_info, ds) -> FusionResult:
     from .ekf import mount_matrix
 
     layout = pb.layout
@@ -812,14 +866,11 @@ def _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, no
         m_sig = sig[-1 if not s.smooth else 0, layout.mount:layout.mount + 2]
     final_mount = Mounting(np.asarray(mat_vb), mount.source, mount.samples,
                            mount.axle_ahead_m)
-    c_nb = quat_to_mat(nav[:, 6:10])
-    car = mat_to_euler(c_nb @ mat_vb.T)
-    sh = np.interp(t, ep_t, np.hypot(sig[:, E_POS], sig[:, E_POS + 1]))
-    sy = np.interp(t, ep_t, sig[:, E_ATT + 2])
-    lat, lon, alt = local_ned_to_latlon(nav[:, 0:3], pb.origin)
+    lat, lon, _ = local_ned_to_latlon(nav[:, 0:3], pb.origin)
     gps = rec.require_gps()
     e_m, n_m, zone, _ = latlon_to_utm(lat, lon, zone=gps.utm_zone or None,
                                       south=pb.origin[0] < 0)
+    del lat, lon
     used = np.zeros(t.shape[0], bool)
     fe = pb.epoch_fix >= 0
     used[pb.epoch_idx[fe]] = fw.fix_status[pb.epoch_fix[fe]] == FIX_USED
@@ -830,10 +881,9 @@ def _result(rec, imu, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, no
         notes.append(f"{n_rej} of {n_used + n_rej} GPS fixes failed the innovation gate: "
                      "the trajectory is doubtful (GPS jumps, or a wrong mounting/latency)")
     return FusionResult(
-        t_s=t, stamp_s=t + t0, pos_n_m=nav[:, 0:3], vel_n_mps=nav[:, 3:6], q_nb=nav[:, 6:10],
-        car_ypr_rad=car, lat_deg=lat, lon_deg=lon, alt_m=alt, utm_e_m=e_m, utm_n_m=n_m,
-        utm_zone=int(zone), sigma_h_m=sh, sigma_yaw_rad=sy, gps_used=used,
-        forward_pos_n_m=fw.nav[:, 0:3], epoch_t_s=ep_t, states=states, states_sigma=sig,
+        t_s=t, t0_s=t0, origin=pb.origin, pos_n_m=nav[:, 0:3], vel_n_mps=nav[:, 3:6],
+        q_nb=nav[:, 6:10], utm_e_m=e_m, utm_n_m=n_m, utm_zone=int(zone), gps_used=used,
+        epoch_t_s=ep_t, states=states, states_sigma=sig, smoothed_correction=ds,
         layout=layout, mounting=final_mount, mount_sigma_rad=m_sig, latency_s=latency,
         alignment=al, fix_status=fw.fix_status, fix_t_s=pb.fix_t_s, smoothed=s.smooth,
         settings=s, problem=pb, forward=fw, magnetometer=mag_info, notes=tuple(notes))

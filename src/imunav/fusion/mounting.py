@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ImunavError
-from .strapdown import euler_to_mat, mat_to_euler, quat_to_mat
+from .strapdown import euler_to_mat, mat_to_euler, rotate_to_body
 
 __all__ = ["Mounting", "mounting_from_angles", "estimate_mounting", "parse_mount"]
 
@@ -97,8 +97,7 @@ def estimate_mounting(
         fwd = np.array([1.0, 0.0, 0.0])
         source, count = "assumed", 0
     else:
-        c = quat_to_mat(nav[sel, 6:10])
-        v_b = np.einsum("nji,nj->ni", c, vel[sel])
+        v_b = rotate_to_body(nav[sel, 6:10], vel[sel])
         u = v_b / np.linalg.norm(v_b, axis=1, keepdims=True)
         fwd = u.mean(axis=0)
         fwd /= np.linalg.norm(fwd)
@@ -114,8 +113,9 @@ def estimate_mounting(
 def _axle_ahead(nav, gyro_b, still, mat_vb, t, skip_s: float) -> float:
     """Least-squares ``l`` in ``v_lat = w_z l`` over the turns of the drive (car frame),
     clipped to [-3, 3] m; 0 with too few turns."""
-    c = quat_to_mat(nav[:, 6:10])
-    v_v = np.einsum("ij,nkj,nk->ni", mat_vb, c, nav[:, 3:6])
+    v_b = rotate_to_body(nav[:, 6:10], nav[:, 3:6])
+    v_v = v_b @ mat_vb.T
+    del v_b
     w_z = gyro_b @ mat_vb[2]
     sel = (~still) & (v_v[:, 0] > 2.0) & (np.abs(w_z) > 0.05) & (t > t[0] + skip_s)
     if sel.sum() < 200:

@@ -41,6 +41,8 @@ __all__ = [
     "mat_to_quat",
     "euler_to_mat",
     "mat_to_euler",
+    "rotated_euler",
+    "rotate_to_body",
 ]
 
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
@@ -295,6 +297,50 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
     ], -2)
+
+
+def _quat_row(q: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row ``a`` of the rotation matrices of quaternions (N, 4), as three (N,) arrays:
+    :func:`quat_to_mat`'s expressions, one row at a time (no (N, 3, 3) array)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    if a == 0:
+        return 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    if a == 1:
+        return 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    return 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+
+
+def rotated_euler(q_nb: np.ndarray, mat_vb: np.ndarray) -> np.ndarray:
+    """(N, 3) yaw, pitch, roll (ZYX, rad) of ``C_nb C_vb^T`` for quaternions (N, 4) and one
+    (3, 3) ``C_vb``: :func:`mat_to_euler` of that product, computed row by row in (N,)
+    arrays (the (N, 3, 3) matrices of a long drive are 9 times its IMU rate)."""
+    q = np.asarray(q_nb, float)
+    m = np.asarray(mat_vb, float)
+
+    def elem(row, b):  # (C_nb C_vb^T)[a, b] = sum_k C_nb[a, k] C_vb[b, k]
+        return row[0] * m[b, 0] + row[1] * m[b, 1] + row[2] * m[b, 2]
+
+    out = np.empty((q.shape[0], 3))
+    r2 = _quat_row(q, 2)
+    out[:, 1] = -np.arcsin(np.clip(elem(r2, 0), -1.0, 1.0))
+    out[:, 2] = np.arctan2(elem(r2, 1), elem(r2, 2))
+    del r2
+    c10 = elem(_quat_row(q, 1), 0)
+    out[:, 0] = np.arctan2(c10, elem(_quat_row(q, 0), 0))
+    return out
+
+
+def rotate_to_body(q_nb: np.ndarray, vec_n: np.ndarray) -> np.ndarray:
+    """(N, 3) ``C_nb^T v_n`` for quaternions (N, 4) and vectors (N, 3), without the
+    (N, 3, 3) matrices."""
+    q = np.asarray(q_nb, float)
+    v = np.asarray(vec_n, float)
+    out = np.zeros((q.shape[0], 3))
+    for a in range(3):
+        row = _quat_row(q, a)
+        for i in range(3):
+            out[:, i] += row[i] * v[:, a]
+    return out
 
 
 def mat_to_quat(m: np.ndarray) -> np.ndarray:

@@ -140,11 +140,11 @@ def _finite(d):
 def fused_table(res: FusionResult) -> tuple[tuple[str, ...], np.ndarray]:
     """(columns, (N, 16) array) of ``fused.csv``."""
     v = res.vel_n_mps
-    cols = [res.t_s, res.stamp_s, res.lat_deg, res.lon_deg, res.alt_m, res.utm_e_m,
-            res.utm_n_m, v[:, 1], v[:, 0], -v[:, 2],
-            np.degrees(res.car_ypr_rad[:, 0]), np.degrees(res.car_ypr_rad[:, 1]),
-            np.degrees(res.car_ypr_rad[:, 2]), res.sigma_h_m, np.degrees(res.sigma_yaw_rad),
-            res.gps_used.astype(float)]
+    lat, lon, alt = res.geodetic()
+    car = np.degrees(res.car_ypr_rad)
+    cols = [res.t_s, res.stamp_s, lat, lon, alt, res.utm_e_m, res.utm_n_m, v[:, 1], v[:, 0],
+            -v[:, 2], car[:, 0], car[:, 1], car[:, 2], res.sigma_h_m,
+            np.degrees(res.sigma_yaw_rad), res.gps_used.astype(float)]
     return FUSED_COLUMNS, np.stack(cols, axis=1)
 
 
