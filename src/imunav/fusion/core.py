@@ -368,13 +368,16 @@ def _nis_limit(n_eff: float) -> float:
     return (1.0 - a + 3.0902 * math.sqrt(a)) ** 3
 
 
-def _run_forward(pb: FilterProblem, x0: np.ndarray, p0: np.ndarray) -> ForwardRun:
+def _run_forward(pb: FilterProblem, x0: np.ndarray, p0: np.ndarray,
+                 covariances: bool = True) -> ForwardRun:
+    """The forward filter with its epochs stored (``covariances`` False: without them, an
+    (1, n, n) ``ep_p``: the mounting's first pass needs only the track)."""
     n_imu = pb.t_s.shape[0]
     e = pb.epoch_idx.shape[0]
     n = pb.layout.n
     nav = np.zeros((n_imu, 10))
     ep_x = np.zeros((e, NX))
-    ep_p = np.zeros((e, n, n))
+    ep_p = np.zeros((e if covariances else 1, n, n))
     ep_m = np.zeros((e, N_PIECES_SCALE if pb.layout.scale >= 0 else N_PIECES))
     ep_u = np.zeros((e, n))
     status = pb.fix_status0.copy()
@@ -753,7 +756,7 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
         pb1 = _problem(rec, t, gyro, acc, still, still_imu, tv, pos, sig_h, sig_v, vel, status, origin,
                        earth, p1, lay1, np.eye(3), s.epoch_s)
         x0, p0 = _initial(al, pos0, vel0, lay1, s, np.zeros(3))
-        fw1 = _run_forward(pb1, x0, p0)
+        fw1 = _run_forward(pb1, x0, p0, covariances=False)
         mount = estimate_mounting(t, fw1.nav, gyro, acc, still)
         del fw1, pb1  # the first pass's N x 10 track and covariances: not kept
         if mount.source == "assumed":

@@ -333,8 +333,9 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
     field at each epoch, body, tesla (NaN: none or disturbed), used when
     ``prm[use_mag]``. With ``store`` the IMU-rate nominal ``nav_out`` (N, 10: pos, vel,
     quat), the per-epoch arrays and the magnetometer's normalised innovation squared
-    ``mag_nis`` (E,: NaN not tested, negative: rejected by the gate) are written.
-    Returns (x, P) at ``e1``."""
+    ``mag_nis`` (E,: NaN not tested, negative: rejected by the gate) are written; the
+    covariances only when ``ep_p`` has a row per epoch (a (1, n, n) ``ep_p``: not kept,
+    as the mounting's first pass needs none). Returns (x, P) at ``e1``."""
     x = x0.copy()
     p_mat = p0.copy()
     c0 = np.empty((3, 3))
@@ -363,6 +364,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
     c_vb = mount_matrix(c_vb0, x[X_MOUNT], x[X_MOUNT + 1])
     w_ie = earth[1:4].copy()
     reject_run = 0
+    store_p = store and ep_p.shape[0] == ep_idx.shape[0]
     i = ep_idx[e0]
     q_to_dcm(x[X_QUAT:X_QUAT + 4], c0)
     if store:
@@ -370,7 +372,8 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
             nav_out[i, j] = x[j]
         for j in range(NX):
             ep_x[e0, j] = x[j]
-        ep_p[e0] = p_mat
+        if store_p:
+            ep_p[e0] = p_mat
     for e in range(e0 + 1, e1 + 1):
         i_next = ep_idx[e]
         for j in range(n_pieces):
@@ -545,7 +548,8 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 nav_out[i, j] = x[j]
             for j in range(NX):
                 ep_x[e, j] = x[j]
-            ep_p[e] = p_mat
+            if store_p:
+                ep_p[e] = p_mat
             for j in range(n):
                 ep_u[e, j] = dx[j]
     return x, p_mat

@@ -82,11 +82,12 @@ def estimate_mounting(
     """The mounting from a first filter pass ``nav`` (N, 10: pos, vel, quat)."""
     t = np.asarray(t_s, float)
     vel = nav[:, 3:6]
-    speed = np.linalg.norm(vel, axis=1)
-    rate = np.linalg.norm(gyro_b, axis=1)
-    sel = (speed > min_speed_mps) & (rate < max_rate_radps) & (t > t[0] + skip_s) & ~still
+    base = (np.linalg.norm(vel, axis=1) > min_speed_mps) & ~still
+    base &= np.linalg.norm(gyro_b, axis=1) < max_rate_radps
+    sel = base & (t > t[0] + skip_s)
     if sel.sum() < 100:
-        sel = (speed > min_speed_mps) & (rate < max_rate_radps) & ~still
+        sel = base
+    del base
     # down axis from gravity at the stops
     f = acc_b[still] if still.sum() >= 20 else acc_b
     fu = f / np.linalg.norm(f, axis=1, keepdims=True)

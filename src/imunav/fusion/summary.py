@@ -18,7 +18,7 @@ from .core import FusionResult
 from .ekf import FIX_USED
 from .outages import OutageResult
 from .states import E_BA, E_BG, E_GB, STATE_NAMES, X_BA, X_BG, X_GB, X_LEVER, X_SA, X_SG
-from .strapdown import quat_to_mat
+from .strapdown import quat_to_mat, rotated_euler
 
 __all__ = ["FUSED_COLUMNS", "fusion_summary", "fused_table", "states_table"]
 
@@ -42,6 +42,20 @@ def _gps_course(res: FusionResult, gps) -> tuple[np.ndarray, np.ndarray]:
     return res.fix_t_s[ok], course[ok]
 
 
+def _car_yaw_at(res: FusionResult, t_q: np.ndarray) -> np.ndarray:
+    """The car's yaw at times ``t_q``, linear between the two IMU samples around each
+    (across the +/-pi wrap), from those samples' attitude alone (as ``np.interp`` of the
+    unwrapped IMU-rate yaw, without it)."""
+    t = res.t_s
+    tq = np.clip(t_q, t[0], t[-1])
+    j = np.clip(np.searchsorted(t, tq, side="right"), 1, t.size - 1)
+    m = j.size
+    y = rotated_euler(res.q_nb[np.concatenate([j - 1, j])], res.mounting.mat_vb)[:, 0]
+    ya = y[:m]
+    yb = ya + wrap_rad(y[m:] - ya)
+    return ya + (yb - ya) / (t[j] - t[j - 1]) * (tq - t[j - 1])
+
+
 def fusion_summary(res: FusionResult, gps, outages: OutageResult | None = None) -> dict:
     """The numbers of ``fuse.json`` / ``metrics.json`` ``fusion.*``."""
     pb = res.problem
@@ -60,7 +74,7 @@ def fusion_summary(res: FusionResult, gps, outages: OutageResult | None = None) 
     tc, course = _gps_course(res, gps)
     head_rms = float("nan")
     if tc.size:
-        yaw = np.interp(tc, res.t_s, np.unwrap(res.car_ypr_rad[:, 0]))
+        yaw = _car_yaw_at(res, tc)
         head_rms = float(np.degrees(np.sqrt(np.mean(wrap_rad(yaw - course) ** 2))))
     counts = res.fix_counts
     reasons = []
