@@ -26,17 +26,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from ._compiled import helper
 from .states import E_ATT, E_BG, E_GB, E_POS, E_VEL
 
 __all__ = ["gps_position", "gps_velocity", "nonholonomic", "zero_velocity", "zero_rotation",
            "magnetic_heading", "mag_north_angle", "scalar_update"]
 
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
-
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def _clear(h, z, r, rows):  # pragma: no cover - compiled
     for i in range(rows):
         z[i] = 0.0
@@ -45,7 +43,7 @@ def _clear(h, z, r, rows):  # pragma: no cover - compiled
             h[i, j] = 0.0
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_lever,
                  h, z, r):  # pragma: no cover - compiled
     """Rows 0-2 (N, E, D). ``dt_back``: epoch time minus the fix's time of validity, s;
@@ -77,7 +75,7 @@ def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_
     return 3
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def gps_velocity(vel, c_nb, w_b, lever_b, fix_vel, sig, h, z, r):  # pragma: no cover
     """Rows 0-1 (N, E): ``fix_vel`` (2,) NED m/s, ``w_b`` the bias-corrected body rate.
     Returns 2."""
@@ -93,7 +91,7 @@ def gps_velocity(vel, c_nb, w_b, lever_b, fix_vel, sig, h, z, r):  # pragma: no 
     return 2
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragma: no cover
     """Rows 0-1: the car's lateral (y) and vertical (z) velocity, zero. ``c_vb`` the
     current IMU-to-car rotation; ``i_mount`` the first mounting error state or -1.
@@ -126,7 +124,7 @@ def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragm
     return 2
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def zero_velocity(vel, sig, h, z, r):  # pragma: no cover - compiled
     """Rows 0-2: ``v = 0`` (NED). Returns 3."""
     _clear(h, z, r, 3)
@@ -137,7 +135,7 @@ def zero_velocity(vel, sig, h, z, r):  # pragma: no cover - compiled
     return 3
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def zero_rotation(bg, c_nb, w_ie_n, gyro_mean_b, sig, h, z, r):  # pragma: no cover
     """Rows 0-2: ``gyro_mean_b = b_g + C_nb^T w_ie`` (body). Returns 3."""
     _clear(h, z, r, 3)
@@ -149,7 +147,7 @@ def zero_rotation(bg, c_nb, w_ie_n, gyro_mean_b, sig, h, z, r):  # pragma: no co
     return 3
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def mag_north_angle(c_nb, mag_b, vert_t):  # pragma: no cover - compiled
     """(angle of the field's horizontal part east of north, rad; dip below the horizontal,
     rad) of ``m_n = C_nb m_b``; ``vert_t`` finite: body z replaced by the virtual value
@@ -166,7 +164,7 @@ def mag_north_angle(c_nb, mag_b, vert_t):  # pragma: no cover - compiled
     return math.atan2(me, mn), math.atan2(md, math.hypot(mn, me))
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def magnetic_heading(c_nb, mag_b, decl, vert_t, sig, h, z, r):  # pragma: no cover
     """Row 0: ``D - atan2(m_E, m_N)`` of the calibrated field ``mag_b`` (body, tesla)
     levelled by ``c_nb``, with ``decl`` the declination (rad, east positive), ``vert_t``
@@ -211,7 +209,7 @@ def magnetic_heading(c_nb, mag_b, decl, vert_t, sig, h, z, r):  # pragma: no cov
     return 1
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@helper
 def scalar_update(p_mat, dx, h_row, z_i, r_i, ph):  # pragma: no cover - compiled
     """One scalar Kalman update in place (``p_mat``, ``dx``); ``ph`` scratch (n,).
     Returns the normalised innovation squared of the row."""
