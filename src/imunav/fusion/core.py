@@ -854,6 +854,20 @@ def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> 
     return out
 
 
+def _utm_track(nav: np.ndarray, origin, zone: int | None, chunk: int = 1 << 16):
+    """(easting m (N,), northing m (N,), zone) of the positions ``nav[:, 0:3]``, in
+    chunks: the projections' temporaries stay the size of a chunk (the same numbers as
+    one call: the transforms are per point and the zone is fixed by the first point)."""
+    n = nav.shape[0]
+    e_m = np.empty(n)
+    n_m = np.empty(n)
+    for a in range(0, n, chunk):
+        lat, lon, _ = local_ned_to_latlon(nav[a:a + chunk, 0:3], origin)
+        e_m[a:a + chunk], n_m[a:a + chunk], zone, _ = latlon_to_utm(
+            lat, lon, zone=zone, south=origin[0] < 0)
+    return e_m, n_m, zone
+
+
 def _result(rec, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
             mag_info, ds) -> FusionResult:
     from .ekf import mount_matrix
@@ -869,11 +883,7 @@ def _result(rec, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
         m_sig = sig[-1 if not s.smooth else 0, layout.mount:layout.mount + 2]
     final_mount = Mounting(np.asarray(mat_vb), mount.source, mount.samples,
                            mount.axle_ahead_m)
-    lat, lon, _ = local_ned_to_latlon(nav[:, 0:3], pb.origin)
-    gps = rec.require_gps()
-    e_m, n_m, zone, _ = latlon_to_utm(lat, lon, zone=gps.utm_zone or None,
-                                      south=pb.origin[0] < 0)
-    del lat, lon
+    e_m, n_m, zone = _utm_track(nav, pb.origin, rec.require_gps().utm_zone or None)
     used = np.zeros(t.shape[0], bool)
     fe = pb.epoch_fix >= 0
     used[pb.epoch_idx[fe]] = fw.fix_status[pb.epoch_fix[fe]] == FIX_USED

@@ -114,11 +114,13 @@ def estimate_mounting(
 def _axle_ahead(nav, gyro_b, still, mat_vb, t, skip_s: float) -> float:
     """Least-squares ``l`` in ``v_lat = w_z l`` over the turns of the drive (car frame),
     clipped to [-3, 3] m; 0 with too few turns."""
-    v_b = rotate_to_body(nav[:, 6:10], nav[:, 3:6])
-    v_v = v_b @ mat_vb.T
-    del v_b
     w_z = gyro_b @ mat_vb[2]
-    sel = (~still) & (v_v[:, 0] > 2.0) & (np.abs(w_z) > 0.05) & (t > t[0] + skip_s)
+    turns = np.flatnonzero((~still) & (np.abs(w_z) > 0.05) & (t > t[0] + skip_s))
+    w_z = w_z[turns]
+    # the car-frame velocity of the turning samples only (a long drive's IMU-rate array
+    # of it would be the first pass's largest temporary)
+    v_v = rotate_to_body(nav[turns, 6:10], nav[turns, 3:6]) @ mat_vb.T
+    sel = v_v[:, 0] > 2.0
     if sel.sum() < 200:
         return 0.0
     l_m = float(np.sum(v_v[sel, 1] * w_z[sel]) / np.sum(w_z[sel] ** 2))
