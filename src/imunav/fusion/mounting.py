@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ImunavError
-from .strapdown import euler_to_mat, mat_to_euler, quat_to_mat
+from .strapdown import euler_to_mat, mat_to_euler, rotate_to_body
 
 __all__ = ["Mounting", "mounting_from_angles", "estimate_mounting", "parse_mount"]
 
@@ -82,11 +82,12 @@ def estimate_mounting(
     """The mounting from a first filter pass ``nav`` (N, 10: pos, vel, quat)."""
     t = np.asarray(t_s, float)
     vel = nav[:, 3:6]
-    speed = np.linalg.norm(vel, axis=1)
-    rate = np.linalg.norm(gyro_b, axis=1)
-    sel = (speed > min_speed_mps) & (rate < max_rate_radps) & (t > t[0] + skip_s) & ~still
+    base = (np.linalg.norm(vel, axis=1) > min_speed_mps) & ~still
+    base &= np.linalg.norm(gyro_b, axis=1) < max_rate_radps
+    sel = base & (t > t[0] + skip_s)
     if sel.sum() < 100:
-        sel = (speed > min_speed_mps) & (rate < max_rate_radps) & ~still
+        sel = base
+    del base
     # down axis from gravity at the stops
     f = acc_b[still] if still.sum() >= 20 else acc_b
     fu = f / np.linalg.norm(f, axis=1, keepdims=True)
@@ -97,8 +98,7 @@ def estimate_mounting(
         fwd = np.array([1.0, 0.0, 0.0])
         source, count = "assumed", 0
     else:
-        c = quat_to_mat(nav[sel, 6:10])
-        v_b = np.einsum("nji,nj->ni", c, vel[sel])
+        v_b = rotate_to_body(nav[sel, 6:10], vel[sel])
         u = v_b / np.linalg.norm(v_b, axis=1, keepdims=True)
         fwd = u.mean(axis=0)
         fwd /= np.linalg.norm(fwd)
@@ -114,10 +114,13 @@ def estimate_mounting(
 def _axle_ahead(nav, gyro_b, still, mat_vb, t, skip_s: float) -> float:
     """Least-squares ``l`` in ``v_lat = w_z l`` over the turns of the drive (car frame),
     clipped to [-3, 3] m; 0 with too few turns."""
-    c = quat_to_mat(nav[:, 6:10])
-    v_v = np.einsum("ij,nkj,nk->ni", mat_vb, c, nav[:, 3:6])
     w_z = gyro_b @ mat_vb[2]
-    sel = (~still) & (v_v[:, 0] > 2.0) & (np.abs(w_z) > 0.05) & (t > t[0] + skip_s)
+    turns = np.flatnonzero((~still) & (np.abs(w_z) > 0.05) & (t > t[0] + skip_s))
+    w_z = w_z[turns]
+    # the car-frame velocity of the turning samples only (a long drive's IMU-rate array
+    # of it would be the first pass's largest temporary)
+    v_v = rotate_to_body(nav[turns, 6:10], nav[turns, 3:6]) @ mat_vb.T
+    sel = v_v[:, 0] > 2.0
     if sel.sum() < 200:
         return 0.0
     l_m = float(np.sum(v_v[sel, 1] * w_z[sel]) / np.sum(w_z[sel] ** 2))
