@@ -55,9 +55,50 @@ def fork() -> int:
     (BLAS's pool): the children here only draw or compile and leave with ``os._exit``."""
     sys.stdout.flush()
     sys.stderr.flush()
+    fonts = _font_offsets()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        return os.fork()
+        pid = os.fork()
+    if pid == 0:
+        _own_font_files(fonts)
+    return pid
+
+
+_FONT_SUFFIXES = (".ttf", ".otf", ".ttc", ".pfb", ".pfa", ".afm")
+
+
+def _font_offsets() -> dict[int, tuple[str, int]]:
+    """The font files this process has open (``{fd: (path, offset)}``), read before a
+    fork while no other code of this process can move their offsets (Linux's
+    ``/proc/self/fd``; empty elsewhere)."""
+    out: dict[int, tuple[str, int]] = {}
+    with contextlib.suppress(OSError):
+        for name in os.listdir("/proc/self/fd"):
+            with contextlib.suppress(OSError, ValueError):
+                fd = int(name)
+                path = os.readlink(f"/proc/self/fd/{name}")
+                if path.lower().endswith(_FONT_SUFFIXES) and os.path.isfile(path):
+                    out[fd] = (path, os.lseek(fd, 0, os.SEEK_CUR))
+    return out
+
+
+def _own_font_files(fonts: dict[int, tuple[str, int]]) -> None:
+    """In a forked child: each inherited font file descriptor replaced by a new open file
+    description of the same file at the same offset. A descriptor inherited through
+    ``fork`` shares its offset with the parent, and FreeType (matplotlib's ``FT2Font``)
+    reads glyphs by seek-then-read on it: matplotlib empties its font cache in a child
+    (``os.register_at_fork``), but fonts held elsewhere (its mathtext font sets) are
+    used again, and a parent and a child drawing at once moved each other's offsets
+    (glyphs read from the wrong place: ``FT_Load_Glyph ... invalid outline``, ``too many
+    hints``, a figure of the report lost)."""
+    for fd, (path, offset) in fonts.items():
+        with contextlib.suppress(OSError):
+            new = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+            try:
+                os.lseek(new, offset, os.SEEK_SET)
+                os.dup2(new, fd, inheritable=os.get_inheritable(fd))
+            finally:
+                os.close(new)
 
 
 def fork_map(fn: Callable[[T], R], items: Sequence[T], *, workers: int | None = None) -> list[R]:

@@ -146,3 +146,31 @@ def test_helper_without_fork_runs_here_and_an_unused_one_is_stopped(monkeypatch)
         h.close()  # never given a call: stopped and reaped
         with pytest.raises(ChildProcessError):
             os.waitpid(pid, 0)
+
+
+@needs_fork
+def test_a_forked_child_reads_its_fonts_through_its_own_file_offsets():
+    """FreeType reads glyphs by seek-then-read on the font file's descriptor; one inherited
+    through fork shares its offset with the parent, so a parent and a child drawing at once
+    read glyphs from each other's positions (figures lost to ``FT_Load_Glyph ... invalid
+    outline``). After imunav._parallel.fork the child's font descriptors are its own."""
+    from matplotlib import font_manager
+
+    from imunav._parallel import _font_offsets, fork
+
+    path = font_manager.findfont("DejaVu Sans")
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.lseek(fd, 100, os.SEEK_SET)
+        assert fd in _font_offsets()
+        pid = fork()
+        if pid == 0:  # pragma: no cover - the child
+            ok = os.lseek(fd, 0, os.SEEK_CUR) == 100  # the parent's offset, kept
+            os.lseek(fd, 5000, os.SEEK_SET)
+            os.read(fd, 10)
+            os._exit(0 if ok else 3)
+        _, status = os.waitpid(pid, 0)
+        assert os.waitstatus_to_exitcode(status) == 0
+        assert os.lseek(fd, 0, os.SEEK_CUR) == 100  # untouched by the child's reads
+    finally:
+        os.close(fd)
