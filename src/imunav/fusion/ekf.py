@@ -61,7 +61,7 @@ from .states import (
     X_QUAT,
     X_VEL,
 )
-from .strapdown import end_correction, mech_step, q_from_rotvec, q_mul, q_normalize, q_to_dcm
+from .strapdown import _rotvec_q, end_correction, mech_step, q_correct, q_to_dcm
 
 __all__ = [
     "PRM", "N_PRM", "N_PIECES", "AIDING_NONE", "AIDING_CAR", "AIDING_ALL",
@@ -127,7 +127,8 @@ def build_epochs(t_s: np.ndarray, fix_valid_s: np.ndarray, epoch_s: float, i_sta
 @kernel(F8_2D, F8, F8, **OPTIONS)
 def mount_matrix(c_vb0, dm0, dm1):  # pragma: no cover - compiled
     """``C_vb = exp(-[dm x]) C_vb0`` with ``dm = (0, dm0, dm1)`` (pitch, yaw)."""
-    q = q_from_rotvec(0.0, -dm0, -dm1)
+    q = np.empty(4)
+    q[0], q[1], q[2], q[3] = _rotvec_q(0.0, -dm0, -dm1)
     r = np.empty((3, 3))
     q_to_dcm(q, r)
     out = np.empty((3, 3))
@@ -144,17 +145,6 @@ def _copy_2d(src, dst):  # pragma: no cover - compiled
     for i in range(src.shape[0]):
         for j in range(src.shape[1]):
             dst[i, j] = src[i, j]
-
-
-@helper
-def _skew_into(m, r0, c0, a0, a1, a2, scale):  # pragma: no cover - compiled
-    """m[r0:r0+3, c0:c0+3] += scale * [a x]."""
-    m[r0 + 0, c0 + 1] += -scale * a2
-    m[r0 + 0, c0 + 2] += scale * a1
-    m[r0 + 1, c0 + 0] += scale * a2
-    m[r0 + 1, c0 + 2] += -scale * a0
-    m[r0 + 2, c0 + 0] += -scale * a1
-    m[r0 + 2, c0 + 1] += scale * a0
 
 
 @helper
@@ -180,8 +170,14 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
             phi[E_POS + i, E_BG + j] = pieces[34 + 3 * i + j]
             phi[E_POS + i, E_ATT + j] = -pieces[43 + 3 * i + j]
             phi[E_POS + i, E_BA + j] = -pieces[52 + 3 * i + j]
-    _skew_into(phi, E_VEL, E_VEL, pieces[22], pieces[23], pieces[24], -tt)
-    _skew_into(phi, E_ATT, E_ATT, pieces[19], pieces[20], pieces[21], -tt)
+    # - [w x] T blocks: [a x][i, j] = -a_k for (i, j, k) a cyclic order, +a_k otherwise
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                k = 3 - i - j
+                sgn = tt if (j - i) % 3 == 1 else -tt
+                phi[E_VEL + i, E_VEL + j] += sgn * pieces[22 + k]
+                phi[E_ATT + i, E_ATT + j] += sgn * pieces[19 + k]
     tau = prm[_GB_TAU]
     for i in range(2):
         phi[E_GB + i, E_GB + i] = math.exp(-tt / tau)
@@ -203,6 +199,46 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
     if i_lever >= 0:
         for i in range(3):
             qd[i_lever + i, i_lever + i] = prm[_Q_LEVER] * tt
+
+
+@helper
+def _accumulate(pieces, fcross, c1, f1, dt):  # pragma: no cover - compiled
+    """Add one IMU step to the pieces of ``int F dt`` (:data:`N_PIECES`), with the
+    end-of-step attitude ``c1`` = ``C_nb(k+1)`` and bias-corrected force ``f1`` (body);
+    ``fcross`` (3, 3) scratch for ``[f_n x]``."""
+    pieces[0] += dt
+    fn0 = c1[0, 0] * f1[0] + c1[0, 1] * f1[1] + c1[0, 2] * f1[2]
+    fn1 = c1[1, 0] * f1[0] + c1[1, 1] * f1[1] + c1[1, 2] * f1[2]
+    fn2 = c1[2, 0] * f1[0] + c1[2, 1] * f1[1] + c1[2, 2] * f1[2]
+    fcross[0, 1] = -fn2
+    fcross[0, 2] = fn1
+    fcross[1, 0] = fn2
+    fcross[1, 2] = -fn0
+    fcross[2, 0] = -fn1
+    fcross[2, 1] = fn0
+    for a in range(3):
+        for b in range(3):
+            pieces[1 + 3 * a + b] += c1[a, b] * dt
+    pieces[10 + 1] += -fn2 * dt
+    pieces[10 + 2] += fn1 * dt
+    pieces[10 + 3] += fn2 * dt
+    pieces[10 + 5] += -fn0 * dt
+    pieces[10 + 6] += -fn1 * dt
+    pieces[10 + 7] += fn0 * dt
+    # K1 += [f x] (sum C dt) dt, then K2 += K1 dt, K3 += (sum [f x] dt) dt,
+    # K4 += (sum C dt) dt
+    # (midpoint rule: each running sum less half of this step's increment)
+    hdt = 0.5 * dt
+    for a in range(3):
+        for b in range(3):
+            k1 = (fcross[a, 0] * (pieces[1 + b] - c1[0, b] * hdt)
+                  + fcross[a, 1] * (pieces[4 + b] - c1[1, b] * hdt)
+                  + fcross[a, 2] * (pieces[7 + b] - c1[2, b] * hdt)) * dt
+            pieces[25 + 3 * a + b] += k1
+            pieces[34 + 3 * a + b] += (pieces[25 + 3 * a + b] - 0.5 * k1) * dt
+            pieces[43 + 3 * a + b] += (pieces[10 + 3 * a + b]
+                                       - fcross[a, b] * hdt) * dt
+            pieces[52 + 3 * a + b] += (pieces[1 + 3 * a + b] - c1[a, b] * hdt) * dt
 
 
 @helper
@@ -239,11 +275,7 @@ def _inject(x, dx, i_mount, i_lever):  # pragma: no cover - compiled
         x[X_BA + i] += dx[E_BA + i]
     for i in range(2):
         x[X_GB + i] += dx[E_GB + i]
-    dq = q_from_rotvec(dx[E_ATT], dx[E_ATT + 1], dx[E_ATT + 2])
-    qn = q_mul(dq, x[X_QUAT:X_QUAT + 4])
-    q_normalize(qn)
-    for i in range(4):
-        x[X_QUAT + i] = qn[i]
+    q_correct(x, X_QUAT, dx[E_ATT], dx[E_ATT + 1], dx[E_ATT + 2], x, X_QUAT)
     if i_mount >= 0:
         x[X_MOUNT] += dx[i_mount]
         x[X_MOUNT + 1] += dx[i_mount + 1]
@@ -347,40 +379,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
             end_correction(gyro, k, dt, dw)
             end_correction(acc, k, dt, df)
             mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1)
-            # accumulate int F dt with the end-of-step attitude and force
-            pieces[0] += dt
-            fn0 = c1[0, 0] * f1[0] + c1[0, 1] * f1[1] + c1[0, 2] * f1[2]
-            fn1 = c1[1, 0] * f1[0] + c1[1, 1] * f1[1] + c1[1, 2] * f1[2]
-            fn2 = c1[2, 0] * f1[0] + c1[2, 1] * f1[1] + c1[2, 2] * f1[2]
-            fcross[0, 1] = -fn2
-            fcross[0, 2] = fn1
-            fcross[1, 0] = fn2
-            fcross[1, 2] = -fn0
-            fcross[2, 0] = -fn1
-            fcross[2, 1] = fn0
-            for a in range(3):
-                for b in range(3):
-                    pieces[1 + 3 * a + b] += c1[a, b] * dt
-            pieces[10 + 1] += -fn2 * dt
-            pieces[10 + 2] += fn1 * dt
-            pieces[10 + 3] += fn2 * dt
-            pieces[10 + 5] += -fn0 * dt
-            pieces[10 + 6] += -fn1 * dt
-            pieces[10 + 7] += fn0 * dt
-            # K1 += [f x] (sum C dt) dt, then K2 += K1 dt, K3 += (sum [f x] dt) dt,
-            # K4 += (sum C dt) dt
-            # (midpoint rule: each running sum less half of this step's increment)
-            hdt = 0.5 * dt
-            for a in range(3):
-                for b in range(3):
-                    k1 = (fcross[a, 0] * (pieces[1 + b] - c1[0, b] * hdt)
-                          + fcross[a, 1] * (pieces[4 + b] - c1[1, b] * hdt)
-                          + fcross[a, 2] * (pieces[7 + b] - c1[2, b] * hdt)) * dt
-                    pieces[25 + 3 * a + b] += k1
-                    pieces[34 + 3 * a + b] += (pieces[25 + 3 * a + b] - 0.5 * k1) * dt
-                    pieces[43 + 3 * a + b] += (pieces[10 + 3 * a + b]
-                                               - fcross[a, b] * hdt) * dt
-                    pieces[52 + 3 * a + b] += (pieces[1 + 3 * a + b] - c1[a, b] * hdt) * dt
+            _accumulate(pieces, fcross, c1, f1, dt)
             if store:
                 for j in range(10):
                     nav_out[k + 1, j] = x[j]

@@ -28,8 +28,10 @@ __all__ = ["gps_position", "gps_velocity", "nonholonomic", "zero_velocity", "zer
 
 
 @helper
-def _clear(h, z, r, rows):  # pragma: no cover - compiled
-    for i in range(rows):
+def _clear(h, z, r):  # pragma: no cover - compiled
+    """Zero every row of ``h``, ``z``, ``r`` (no row-count argument: a constant one would
+    be typed as a literal and compile this once per count)."""
+    for i in range(h.shape[0]):
         z[i] = 0.0
         r[i] = 0.0
         for j in range(h.shape[1]):
@@ -42,7 +44,7 @@ def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_
     """Rows 0-2 (N, E, D). ``dt_back``: epoch time minus the fix's time of validity, s;
     ``fix_pos`` (3,) NED m; ``sig_h``/``sig_v`` 1-sigma of the fix's white error, m;
     ``i_lever``: first lever-arm error state or -1. Returns the row count (3)."""
-    _clear(h, z, r, 3)
+    _clear(h, z, r)
     cl = np.empty(3)
     for i in range(3):
         cl[i] = c_nb[i, 0] * lever_b[0] + c_nb[i, 1] * lever_b[1] + c_nb[i, 2] * lever_b[2]
@@ -65,14 +67,14 @@ def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_
         for i in range(3):
             for j in range(3):
                 h[i, i_lever + j] = c_nb[i, j]
-    return 3
+    return np.int64(3)  # a plain int64: see _clear
 
 
 @helper
 def gps_velocity(vel, c_nb, w_b, lever_b, fix_vel, sig, h, z, r):  # pragma: no cover
     """Rows 0-1 (N, E): ``fix_vel`` (2,) NED m/s, ``w_b`` the bias-corrected body rate.
     Returns 2."""
-    _clear(h, z, r, 2)
+    _clear(h, z, r)
     wl0 = w_b[1] * lever_b[2] - w_b[2] * lever_b[1]
     wl1 = w_b[2] * lever_b[0] - w_b[0] * lever_b[2]
     wl2 = w_b[0] * lever_b[1] - w_b[1] * lever_b[0]
@@ -81,7 +83,7 @@ def gps_velocity(vel, c_nb, w_b, lever_b, fix_vel, sig, h, z, r):  # pragma: no 
         z[i] = fix_vel[i] - pred
         h[i, E_VEL + i] = 1.0
         r[i] = sig * sig
-    return 2
+    return np.int64(2)  # a plain int64: see _clear
 
 
 @helper
@@ -89,7 +91,7 @@ def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragm
     """Rows 0-1: the car's lateral (y) and vertical (z) velocity, zero. ``c_vb`` the
     current IMU-to-car rotation; ``i_mount`` the first mounting error state or -1.
     Returns 2."""
-    _clear(h, z, r, 2)
+    _clear(h, z, r)
     # A = C_vb C_nb^T (nav -> car)
     a = np.empty((3, 3))
     for i in range(3):
@@ -114,30 +116,30 @@ def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragm
         h[0, i_mount + 1] = -vv[0]
         h[1, i_mount + 0] = vv[0]
         h[1, i_mount + 1] = 0.0
-    return 2
+    return np.int64(2)  # a plain int64: see _clear
 
 
 @helper
 def zero_velocity(vel, sig, h, z, r):  # pragma: no cover - compiled
     """Rows 0-2: ``v = 0`` (NED). Returns 3."""
-    _clear(h, z, r, 3)
+    _clear(h, z, r)
     for i in range(3):
         z[i] = -vel[i]
         h[i, E_VEL + i] = 1.0
         r[i] = sig * sig
-    return 3
+    return np.int64(3)  # a plain int64: see _clear
 
 
 @helper
 def zero_rotation(bg, c_nb, w_ie_n, gyro_mean_b, sig, h, z, r):  # pragma: no cover
     """Rows 0-2: ``gyro_mean_b = b_g + C_nb^T w_ie`` (body). Returns 3."""
-    _clear(h, z, r, 3)
+    _clear(h, z, r)
     for i in range(3):
         e = c_nb[0, i] * w_ie_n[0] + c_nb[1, i] * w_ie_n[1] + c_nb[2, i] * w_ie_n[2]
         z[i] = gyro_mean_b[i] - bg[i] - e
         h[i, E_BG + i] = 1.0
         r[i] = sig * sig
-    return 3
+    return np.int64(3)  # a plain int64: see _clear
 
 
 @helper

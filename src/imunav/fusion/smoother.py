@@ -24,7 +24,7 @@ from .._jit import F8_1D, F8_2D, I8, I8_1D, kernel
 from ._compiled import F8_3D, OPTIONS, helper
 from .ekf import N_PIECES, build_transition, propagate
 from .states import E_ATT, E_POS, E_VEL
-from .strapdown import q_from_rotvec, q_mul, q_normalize
+from .strapdown import q_correct
 
 __all__ = ["rts", "smoothed_trajectory"]
 
@@ -209,8 +209,4 @@ def smoothed_trajectory(t, nav, ep_idx, ep_u, ds, e0, e1, out):  # pragma: no co
             for j in range(3):
                 out[k, j] = nav[k, j] + corr[E_POS + j]
                 out[k, 3 + j] = nav[k, 3 + j] + corr[E_VEL + j]
-            dq = q_from_rotvec(corr[E_ATT], corr[E_ATT + 1], corr[E_ATT + 2])
-            qn = q_mul(dq, nav[k, 6:10])
-            q_normalize(qn)
-            for j in range(4):
-                out[k, 6 + j] = qn[j]
+            q_correct(nav[k], 6, corr[E_ATT], corr[E_ATT + 1], corr[E_ATT + 2], out[k], 6)

@@ -73,34 +73,6 @@ def earth_model(lat_deg: float, alt_m: float = 0.0) -> EarthModel:
 
 # ----------------------------------------------------------------- rotations (compiled)
 @helper
-def q_mul(a, b):  # pragma: no cover - compiled
-    """Hamilton product a * b of scalar-first quaternions."""
-    out = np.empty(4)
-    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
-    return out
-
-
-@helper
-def q_from_rotvec(r0, r1, r2):  # pragma: no cover - compiled
-    """Quaternion of a rotation vector (exact exponential map)."""
-    a = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-    out = np.empty(4)
-    if a < 1e-8:
-        out[0] = 1.0 - a * a / 8.0
-        s = 0.5 - a * a / 48.0
-    else:
-        out[0] = math.cos(0.5 * a)
-        s = math.sin(0.5 * a) / a
-    out[1] = r0 * s
-    out[2] = r1 * s
-    out[3] = r2 * s
-    return out
-
-
-@helper
 def _rotvec_q(r0, r1, r2):  # pragma: no cover - compiled
     """(w, x, y, z) of a rotation vector, as scalars."""
     a2 = r0 * r0 + r1 * r1 + r2 * r2
@@ -115,12 +87,20 @@ def _rotvec_q(r0, r1, r2):  # pragma: no cover - compiled
 
 
 @helper
-def q_normalize(q):  # pragma: no cover - compiled
-    s = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if q[0] < 0.0:
+def q_correct(q, iq, r0, r1, r2, out, io):  # pragma: no cover - compiled
+    """``out[io:io+4] = q(r) * q[iq:iq+4]``, normalised with a non-negative scalar part:
+    the attitude ``q_nb`` corrected by a navigation-frame rotation vector ``r`` (rad), as
+    the filter's error injection and the smoother apply it (``out`` may be ``q``)."""
+    aw, ax, ay, az = _rotvec_q(r0, r1, r2)
+    bw, bx, by, bz = q[iq], q[iq + 1], q[iq + 2], q[iq + 3]
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    s = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
         s = -s
-    for i in range(4):
-        q[i] *= s
+    out[io], out[io + 1], out[io + 2], out[io + 3] = w * s, x * s, y * s, z * s
 
 
 @helper
