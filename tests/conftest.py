@@ -25,3 +25,13 @@ def artifacts_dir() -> Path:
     """Where tests keep artifacts for humans (screenshots, reports): test-artifacts/."""
     ARTIFACTS.mkdir(exist_ok=True)
     return ARTIFACTS
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The batch tests run last. A Dask client leaves process-wide threads behind (its
+    offload executor, its IO loop), and a process running other threads does not fork
+    (:func:`imunav._parallel.can_fork`: a child would inherit their locks held): run
+    before the others, they turned the forked renderer, ``fork_map`` and the compile-ahead
+    helper off for the rest of the session, and the tests that check them failed."""
+    items.sort(key=lambda item: "tests/batch/" in item.nodeid.replace("\\", "/")
+               or item.nodeid.startswith("batch/"))
