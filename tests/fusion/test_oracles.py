@@ -50,13 +50,20 @@ def _truth_state(run, i):
     return pos, vel, q0
 
 
-@pytest.mark.parametrize("scenario,start_s,limit_mm", [
-    ("stationary", 0.0, 1.0),   # Earth rate in the gyro, gravity, nothing else
-    ("driving", 0.0, 1.0),      # stop, pull away, straight
-    ("driving", 100.0, 3.0),    # a minute of turns (the simulator's own floor ~2 mm)
+@pytest.mark.parametrize("scenario,start_s,continuity,limit_mm", [
+    ("stationary", 0.0, 2, 1.0),   # Earth rate in the gyro, gravity, nothing else
+    ("driving", 0.0, 2, 1.0),      # stop, pull away, straight
+    # minutes of turns, on knot curves smooth enough to be sampled (SimParams.
+    # knot_continuity: with the default smootherstep the pitch rate of the suspension has
+    # a kink at every knot, which costs any mechanisation of 40 Hz samples 1-2 mm): the
+    # fourth-order mechanisation drifts 0.02-0.03 mm, the second-order one before it
+    # (trapezoid with end corrections, linear coning) 1.8-2.2 mm
+    ("driving", 60.0, 4, 0.1),
+    ("driving", 100.0, 4, 0.1),
+    ("driving", 130.0, 4, 0.1),
 ])
-def test_mechanisation_against_noise_free_simulation(scenario, start_s, limit_mm):
-    params = replace(SimParams(), **QUIET)
+def test_mechanisation_against_noise_free_simulation(scenario, start_s, continuity, limit_mm):
+    params = replace(SimParams(), **QUIET, knot_continuity=continuity)
     run = simulate(scenario, seed=1, duration_s=200.0 if scenario == "driving" else 70.0,
                    params=params)
     imu = run.recording.imu
@@ -70,6 +77,56 @@ def test_mechanisation_against_noise_free_simulation(scenario, start_s, limit_mm
                                 earth=earth_model(params.start_lat_deg, params.start_alt_m))
     drift_mm = 1e3 * np.linalg.norm(p_out[-1] - pos[i1 - 1])
     assert drift_mm < limit_mm, drift_mm
+
+
+def _weave(t):
+    """An analytic drive with exact derivatives: a 40 s circle of 60 m radius with a 4 m,
+    7 s weave and 1.5 m hills, yaw along the track, roll and pitch oscillating (3 s, 5 s:
+    the body rate changes direction, which is what coning terms are about). Returns
+    pos, vel, acc (NED, m, m/s, m/s^2), C_nb (N, 3, 3) and the body rate relative to NED
+    (rad/s)."""
+    r, w, a, wa, hh, wh = 60.0, 2 * np.pi / 40.0, 4.0, 2 * np.pi / 7.0, 1.5, 2 * np.pi / 23.0
+    s, c, sa, ca = np.sin(w * t), np.cos(w * t), np.sin(wa * t), np.cos(wa * t)
+    pos = np.stack([r * s + a * sa, r * (1 - c) + 0.3 * a * (1 - ca), hh * np.sin(wh * t)], 1)
+    vel = np.stack([r * w * c + a * wa * ca, r * w * s + 0.3 * a * wa * sa,
+                    hh * wh * np.cos(wh * t)], 1)
+    acc = np.stack([-r * w * w * s - a * wa * wa * sa, r * w * w * c + 0.3 * a * wa * wa * ca,
+                    -hh * wh * wh * np.sin(wh * t)], 1)
+    yaw = np.arctan2(vel[:, 1], vel[:, 0])
+    yaw_d = ((vel[:, 0] * acc[:, 1] - vel[:, 1] * acc[:, 0])
+             / (vel[:, 0] ** 2 + vel[:, 1] ** 2))
+    roll, roll_d = 0.05 * np.sin(2 * np.pi * t / 3), 0.05 * 2 * np.pi / 3 * np.cos(2 * np.pi * t / 3)
+    ph = 2 * np.pi * t / 5 + 0.4
+    pitch, pitch_d = 0.03 * np.sin(ph), 0.03 * 2 * np.pi / 5 * np.cos(ph)
+    c_nb = np.stack([euler_to_mat(y, p, r_) for y, p, r_ in zip(yaw, pitch, roll, strict=True)])
+    sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
+    w_nb_b = np.stack([roll_d - yaw_d * sp, pitch_d * cr + yaw_d * sr * cp,
+                       -pitch_d * sr + yaw_d * cr * cp], 1)  # ZYX Euler rates -> body
+    return pos, vel, acc, c_nb, w_nb_b
+
+
+def test_mechanisation_against_analytic_weave():
+    """A minute of hard turns, weaving, hills and rolling at 40 Hz, the IMU synthesised
+    exactly from the navigation equations (Earth rate, transport rate, Coriolis, gravity
+    of the origin): the gyro reads ``w_nb_b + C_bn (w_ie + w_en)`` and the accelerometer
+    ``C_bn (a - g + (2 w_ie + w_en) x v)``. The mechanisation drifts 0.03 mm (fourth
+    order: 0.001 mm at 80 Hz); the plain trapezoid, a missing coning term or a first step
+    without its end correction drift 10-100 mm."""
+    em = earth_model(42.34, 10.0)
+    e = em.array
+    t = np.arange(2401) / 40.0
+    pos, vel, acc, c_nb, w_nb_b = _weave(t)
+    w_en = np.stack([vel[:, 1] / e[5], -vel[:, 0] / e[4], -vel[:, 1] * e[6] / e[5]], 1)
+    c_bn = np.swapaxes(c_nb, 1, 2)
+    gyro = w_nb_b + np.einsum("nij,nj->ni", c_bn, e[None, 1:4] + w_en)
+    f_n = acc - [0.0, 0.0, e[0]] + np.cross(2 * e[None, 1:4] + w_en, vel)
+    p_out, v_out, q_out = strapdown(t, gyro, np.einsum("nij,nj->ni", c_bn, f_n),
+                                    pos0_n_m=pos[0], vel0_n_mps=vel[0],
+                                    q0_nb=mat_to_quat(c_nb[0]), earth=em)
+    drift_mm = 1e3 * np.abs(p_out - pos).max()
+    assert drift_mm < 0.1, drift_mm
+    att = np.einsum("nij,nkj->nik", quat_to_mat(q_out), c_nb)  # C_hat C^T = I + [phi x]
+    assert np.abs(att[:, 2, 1]).max() < 1e-7 and np.abs(att[:, 1, 0]).max() < 1e-7
 
 
 def test_earth_rate_matters():

@@ -10,7 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from imunav.sim import ProfileBuilder, Scenario, SimParams, simulate
-from imunav.sim.vehicle import cumulative_integral, smooth_knots, vehicle_kinematics
+from imunav.sim.vehicle import (
+    cumulative_integral,
+    smooth_knots,
+    smoothstep_coefficients,
+    vehicle_kinematics,
+)
 
 BOSTON_G = 9.8035  # normal gravity at 42.34 N, sea level (textbook value), m/s^2
 LEVEL = dict(
@@ -285,6 +290,53 @@ def test_integral_of_knot_curve_is_exact_at_the_knots(knots):
     expect = np.concatenate([[0.0], np.cumsum(np.diff(kt) * 0.5 * (kv[1:] + kv[:-1]))])
     got = np.interp(kt, t, integ)
     assert np.allclose(got, expect, atol=1e-5 * (1 + np.abs(expect)))
+
+
+@pytest.mark.parametrize("k", [2, 3, 4, 5, 6])
+def test_smoothstep_rises_with_k_flat_derivatives(k):
+    """The smoothstep of continuity k: 0 to 1, its first k derivatives zero at both ends,
+    the (k+1)-th not; k = 2 is the smootherstep, whose own expressions the default runs
+    keep (the polynomial path gives the same curve to rounding)."""
+    from numpy.polynomial import polynomial as P
+
+    c = smoothstep_coefficients(k)
+    assert P.polyval(0.0, c) == 0.0 and P.polyval(1.0, c) == pytest.approx(1.0, abs=1e-12)
+    d = c
+    for m in range(1, k + 2):
+        d = P.polyder(d)
+        ends = [P.polyval(0.0, d), P.polyval(1.0, d)]
+        if m <= k:
+            assert np.allclose(ends, 0.0, atol=1e-9), (m, ends)
+        else:
+            assert abs(ends[0]) > 1.0 and abs(ends[1]) > 1.0
+    kt, kv = np.array([0.0, 2.0, 3.5, 6.0]), np.array([0.0, 4.0, 4.0, -1.0])
+    t = np.linspace(-1.0, 7.0, 2001)
+    ref = smooth_knots(t, kt, kv)
+    got = smooth_knots(t, kt, kv, k)
+    if k == 2:
+        from imunav.sim.vehicle import _smooth_knots_poly
+
+        for a, b in zip(ref, _smooth_knots_poly(t, kt, kv, 2), strict=True):
+            assert np.allclose(a, b, rtol=0, atol=1e-9)
+    # the derivatives against central differences (away from the knots, where the
+    # smootherstep's third derivative jumps), and the knots held
+    h = 1e-4
+    away = np.abs(t[:, None] - kt[None, :]).min(axis=1) > 3 * h
+    for m in range(3):
+        lo, hi = smooth_knots(t - h, kt, kv, k)[m], smooth_knots(t + h, kt, kv, k)[m]
+        assert np.allclose(((hi - lo) / (2 * h))[away], got[m + 1][away],
+                           atol=2e-3 * 10 ** m)
+    assert np.allclose(np.interp(kt, t, got[0]), kv, atol=0.02)
+
+
+def test_knot_continuity_default_is_the_smootherstep():
+    """The default runs stay bit for bit (the reference metrics depend on them)."""
+    a = simulate("driving", rate_hz=10.0, duration_s=60.0).recording.imu.gyro_b
+    b = simulate("driving", rate_hz=10.0, duration_s=60.0,
+                 params=replace(SimParams(), knot_continuity=2)).recording.imu.gyro_b
+    c = simulate("driving", rate_hz=10.0, duration_s=60.0,
+                 params=replace(SimParams(), knot_continuity=4)).recording.imu.gyro_b
+    assert np.array_equal(a, b) and not np.allclose(a, c, rtol=0, atol=1e-6)
 
 
 def test_driving_loop_returns_to_start_with_enough_turns_and_stops():

@@ -64,7 +64,7 @@ from .states import (
     X_SG,
     X_VEL,
 )
-from .strapdown import _rotvec_q, end_correction, mech_step, q_correct, q_to_dcm
+from .strapdown import _rotvec_q, end_rates, gauss_rates, mech_step, q_correct, q_to_dcm
 
 __all__ = [
     "PRM", "N_PRM", "N_PIECES", "AIDING_NONE", "AIDING_CAR", "AIDING_ALL",
@@ -390,8 +390,8 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
     w1 = np.empty(3)
     f0 = np.empty(3)
     f1 = np.empty(3)
-    dw = np.empty(3)
-    df = np.empty(3)
+    wg = np.empty(6)
+    df = np.empty(6)
     i_scale = int(prm[_I_SCALE])
     n_pieces = N_PIECES_SCALE if i_scale >= 0 else N_PIECES
     pieces = np.zeros(N_PIECES_SCALE)
@@ -436,19 +436,22 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
         pos = x[X_POS:X_POS + 3]
         vel = x[X_VEL:X_VEL + 3]
         q = x[X_QUAT:X_QUAT + 4]
+        bg = x[X_BG:X_BG + 3]
         for k in range(i, i_next):
             dt = t[k + 1] - t[k]
             for j in range(3):
                 w1[j] = (gyro[k + 1, j] - x[X_BG + j]) * isg[j]
                 f1[j] = (acc[k + 1, j] - x[X_BA + j]) * isa[j]
                 gsum[j] += gyro[k + 1, j]
-            end_correction(gyro, k, dt, dw)
-            end_correction(acc, k, dt, df)
+            gauss_rates(t, gyro, k, bg, wg)
+            ec = end_rates(acc, k, dt, df)
             if i_scale >= 0:
                 for j in range(3):
-                    dw[j] *= isg[j]
+                    wg[j] *= isg[j]
+                    wg[3 + j] *= isg[j]
                     df[j] *= isa[j]
-            mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1)
+                    df[3 + j] *= isa[j]
+            mech_step(pos, vel, q, w0, w1, f0, f1, wg, df, ec, dt, earth, c0, c1)
             _accumulate(pieces, fcross, c1, f1, dt)
             if i_scale >= 0:
                 _scale_pieces(pieces, c1, w1, f1, fcross, dt)

@@ -1,20 +1,26 @@
 """Strapdown inertial mechanisation in a local-level NED frame (compiled).
 
 Between two IMU samples ``k`` and ``k+1`` (rates and specific forces are instantaneous
-samples, bias-corrected):
+samples, bias-corrected), fourth-order accurate in the sample period:
 
-* attitude: ``q_nb(k+1) = q(-zeta) * q_nb(k) * q(alpha)`` with the body rotation vector
-  ``alpha = (w_k + w_k1) dt / 2 + (w_k x w_k1) dt^2 / 12`` (a linearly varying rate,
-  coning term included) and the navigation-frame rotation ``zeta = (w_ie + w_en) dt``
-  (Earth rate plus transport rate);
-* velocity: ``v(k+1) = v(k) + (C_nb(k) f_k + C_nb(k+1) f_k1) dt / 2
-  + (g_n - (2 w_ie + w_en) x v(k)) dt`` (trapezoid in the navigation frame);
-* position: ``p(k+1) = p(k) + (v(k) + v(k+1)) dt / 2``, metres on the tangent plane;
-* the rotation and velocity increments carry the Euler-Maclaurin end correction of the
-  trapezoid (:func:`end_correction`), which makes the whole run fourth-order accurate in
-  the sample period (a noise-free simulated drive at 40 Hz drifts well below 1 mm per
-  minute on straights and about 2 mm in a minute of turns; the plain trapezoid drifts
-  about 10 mm in a minute of turns).
+* attitude: ``q_nb(k+1) = q(-zeta) * q_nb(k) * q(alpha)`` with the body rotation vector of
+  the fourth-order Magnus step ``alpha = (A1 + A2) dt / 2 + sqrt(3) (A1 x A2) dt^2 / 12``
+  from the rates ``A1, A2`` at the step's two Gauss-Legendre points (the cubic through
+  samples ``k-1 .. k+2``, :func:`gauss_rates`), and the navigation-frame rotation
+  ``zeta = (w_ie + w_en) dt`` (Earth rate plus the transport rate at the mid-step
+  velocity);
+* velocity: ``v(k+1) = v(k) + (C_nb(k) f_k + C_nb(k+1) f_k1) dt / 2 - dt^2 / 12 ((C f)'(k+1)
+  - (C f)'(k)) + (g_n - (2 w_ie + w_en) x v) dt``: the trapezoid of the navigation-frame
+  force with its Euler-Maclaurin end correction, ``(C f)' = C (f' + w x f)`` from central
+  differences of ``f`` (:func:`end_rates`: the body frame's rotation within the step
+  included), Coriolis as a trapezoid;
+* position: ``p(k+1) = p(k) + (v(k) + v(k+1)) dt / 2 - dt^2 / 12 (a(k+1) - a(k))``, metres
+  on the tangent plane, with ``a = v'`` known at both ends.
+
+A noise-free simulated drive at 40 Hz drifts 0.03 mm in a minute of turns (on knot curves
+smooth enough to be sampled: ``SimParams.knot_continuity``), the second-order scheme before
+it (trapezoid with end corrections, linear coning term) about 2 mm, the plain trapezoid
+about 10 mm (``tests/fusion/test_oracles.py``).
 
 Gravity and the Earth rate are those of the drive's origin (:class:`EarthModel`): over a
 car drive of tens of kilometres they change by less than 1e-4 m/s^2 and 1e-8 rad/s, far
@@ -121,24 +127,34 @@ def q_to_dcm(q, c):  # pragma: no cover - compiled
 
 
 @helper
-def mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1):  # pragma: no cover
+def mech_step(pos, vel, q, w0, w1, f0, f1, wg, df, ec, dt, earth, c0, c1):  # pragma: no cover
     """One mechanisation step in place (``pos``, ``vel``, ``q``); ``w0, w1, f0, f1``: the
-    bias-corrected body rates and specific forces at both ends; ``dw``, ``df`` the
-    end corrections of :func:`end_correction` (rad, m/s; zeros for the plain trapezoid);
-    ``c0`` holds ``C_nb(k)`` on entry, ``c1`` receives ``C_nb(k+1)``."""
-    # navigation-frame rate: Earth rate + transport rate (at the start velocity)
-    wen0 = vel[1] / earth[5]
-    wen1 = -vel[0] / earth[4]
-    wen2 = -vel[1] * earth[6] / earth[5]
+    bias-corrected body rates and specific forces at both ends; ``wg`` (6,) the rates at
+    the step's two Gauss-Legendre points (:func:`gauss_rates`, rad/s), ``df`` (6,) the
+    specific force's rates of change at both ends (:func:`end_rates`, body, m/s^3) and
+    ``ec`` their weight (1, or 0 for the plain trapezoid); ``c0`` holds ``C_nb(k)`` on
+    entry, ``c1`` receives ``C_nb(k+1)``. Scalar arithmetic throughout: no temporary
+    arrays, as this runs once per IMU sample."""
+    # navigation-frame rate: Earth rate + transport rate, the latter at the mid-step
+    # velocity predicted from the start (the start velocity alone is a first-order
+    # error: 0.4 mm in a minute of turns)
+    h = 0.5 * dt
+    vm0 = vel[0] + h * (c0[0, 0] * f0[0] + c0[0, 1] * f0[1] + c0[0, 2] * f0[2])
+    vm1 = vel[1] + h * (c0[1, 0] * f0[0] + c0[1, 1] * f0[1] + c0[1, 2] * f0[2])
+    wen0 = vm1 / earth[5]
+    wen1 = -vm0 / earth[4]
+    wen2 = -vm1 * earth[6] / earth[5]
     win0 = earth[1] + wen0
     win1 = earth[2] + wen1
     win2 = earth[3] + wen2
-    h = 0.5 * dt
-    a0 = (w0[0] + w1[0]) * h + (w0[1] * w1[2] - w0[2] * w1[1]) * dt * dt / 12.0 + dw[0]
-    a1 = (w0[1] + w1[1]) * h + (w0[2] * w1[0] - w0[0] * w1[2]) * dt * dt / 12.0 + dw[1]
-    a2 = (w0[2] + w1[2]) * h + (w0[0] * w1[1] - w0[1] * w1[0]) * dt * dt / 12.0 + dw[2]
-    # q <- q(-zeta) * q * q(alpha), scalar arithmetic (no temporary arrays: this runs
-    # once per IMU sample)
+    # body rotation vector: the fourth-order Magnus step from the two Gauss points,
+    # alpha = dt (A1 + A2) / 2 + sqrt(3) dt^2 / 12 (A1 x A2) (for a linear rate the
+    # second term is the classic coning term dt^2 / 12 (w0 x w1))
+    c3 = _SQRT3_12 * dt * dt
+    a0 = (wg[0] + wg[3]) * h + (wg[1] * wg[5] - wg[2] * wg[4]) * c3
+    a1 = (wg[1] + wg[4]) * h + (wg[2] * wg[3] - wg[0] * wg[5]) * c3
+    a2 = (wg[2] + wg[5]) * h + (wg[0] * wg[4] - wg[1] * wg[3]) * c3
+    # q <- q(-zeta) * q * q(alpha); the two rotations act on opposite sides and commute
     bw, bx, by, bz = _rotvec_q(a0, a1, a2)
     w, x, y, z = q[0], q[1], q[2], q[3]
     tw = w * bw - x * bx - y * by - z * bz
@@ -155,38 +171,121 @@ def mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1):  # pragma
         s = -s
     q[0], q[1], q[2], q[3] = w * s, x * s, y * s, z * s
     q_to_dcm(q, c1)
-    # Coriolis and gravity at the start velocity
+    # the rate of change of the navigation-frame force C f at both ends, (C f)' =
+    # C (f' + w x f), for the Euler-Maclaurin correction of the trapezoid of C f: in a
+    # turn C rotates within the step, and the body-frame f' alone misses it (the
+    # navigation frame's own rotation, 1e-4 rad/s, is left out: its correction
+    # telescopes to 1e-8 m/s over a run)
+    g00 = df[0] + w0[1] * f0[2] - w0[2] * f0[1]
+    g01 = df[1] + w0[2] * f0[0] - w0[0] * f0[2]
+    g02 = df[2] + w0[0] * f0[1] - w0[1] * f0[0]
+    g10 = df[3] + w1[1] * f1[2] - w1[2] * f1[1]
+    g11 = df[4] + w1[2] * f1[0] - w1[0] * f1[2]
+    g12 = df[5] + w1[0] * f1[1] - w1[1] * f1[0]
+    e12 = ec * dt * dt / 12.0
+    # C f at both ends (n0*, n1*), the trapezoid of C f with its end correction (fa*)
+    n00 = c0[0, 0] * f0[0] + c0[0, 1] * f0[1] + c0[0, 2] * f0[2]
+    n01 = c0[1, 0] * f0[0] + c0[1, 1] * f0[1] + c0[1, 2] * f0[2]
+    n02 = c0[2, 0] * f0[0] + c0[2, 1] * f0[1] + c0[2, 2] * f0[2]
+    n10 = c1[0, 0] * f1[0] + c1[0, 1] * f1[1] + c1[0, 2] * f1[2]
+    n11 = c1[1, 0] * f1[0] + c1[1, 1] * f1[1] + c1[1, 2] * f1[2]
+    n12 = c1[2, 0] * f1[0] + c1[2, 1] * f1[1] + c1[2, 2] * f1[2]
+    fa0 = (n00 + n10) * h - e12 * (c1[0, 0] * g10 + c1[0, 1] * g11 + c1[0, 2] * g12
+                                   - c0[0, 0] * g00 - c0[0, 1] * g01 - c0[0, 2] * g02)
+    fa1 = (n01 + n11) * h - e12 * (c1[1, 0] * g10 + c1[1, 1] * g11 + c1[1, 2] * g12
+                                   - c0[1, 0] * g00 - c0[1, 1] * g01 - c0[1, 2] * g02)
+    fa2 = (n02 + n12) * h - e12 * (c1[2, 0] * g10 + c1[2, 1] * g11 + c1[2, 2] * g12
+                                   - c0[2, 0] * g00 - c0[2, 1] * g01 - c0[2, 2] * g02)
+    # Coriolis: trapezoid, its end value from the end velocity predicted without it
     c2x = 2.0 * earth[1] + wen0
     c2y = 2.0 * earth[2] + wen1
     c2z = 2.0 * earth[3] + wen2
-    cor0 = c2y * vel[2] - c2z * vel[1]
-    cor1 = c2z * vel[0] - c2x * vel[2]
-    cor2 = c2x * vel[1] - c2y * vel[0]
-    for i in range(3):
-        fn = (c0[i, 0] * f0[0] + c0[i, 1] * f0[1] + c0[i, 2] * f0[2]
-              + c1[i, 0] * f1[0] + c1[i, 1] * f1[1] + c1[i, 2] * f1[2]) * h
-        fn += c0[i, 0] * df[0] + c0[i, 1] * df[1] + c0[i, 2] * df[2]
-        cor = cor0 if i == 0 else (cor1 if i == 1 else cor2)
-        g = earth[0] if i == 2 else 0.0
-        v_new = vel[i] + fn + (g - cor) * dt
-        pos[i] += (vel[i] + v_new) * h
-        vel[i] = v_new
+    v0, v1, v2 = vel[0], vel[1], vel[2]
+    cs0 = c2y * v2 - c2z * v1
+    cs1 = c2z * v0 - c2x * v2
+    cs2 = c2x * v1 - c2y * v0
+    p0 = v0 + fa0 - cs0 * dt
+    p1 = v1 + fa1 - cs1 * dt
+    p2 = v2 + fa2 + (earth[0] - cs2) * dt
+    ce0 = c2y * p2 - c2z * p1
+    ce1 = c2z * p0 - c2x * p2
+    ce2 = c2x * p1 - c2y * p0
+    u0 = v0 + fa0 - 0.5 * (cs0 + ce0) * dt
+    u1 = v1 + fa1 - 0.5 * (cs1 + ce1) * dt
+    u2 = v2 + fa2 + (earth[0] - 0.5 * (cs2 + ce2)) * dt
+    # position: the trapezoid of v with its end correction -dt^2/12 (a(k+1) - a(k)),
+    # a = C f + g - Coriolis known exactly at both ends
+    e12 = dt * dt / 12.0
+    pos[0] += (v0 + u0) * h - e12 * (n10 - n00 - (ce0 - cs0))
+    pos[1] += (v1 + u1) * h - e12 * (n11 - n01 - (ce1 - cs1))
+    pos[2] += (v2 + u2) * h - e12 * (n12 - n02 - (ce2 - cs2))
+    vel[0], vel[1], vel[2] = u0, u1, u2
 
 
 @helper
-def end_correction(x, k, dt, out):  # pragma: no cover - compiled
-    """Euler-Maclaurin end correction of the trapezoid over samples ``k, k+1`` of
-    ``x`` (N, 3): ``-dt^2/12 (x'(k+1) - x'(k))`` with central-difference derivatives,
-    ``-(dt/24) (x[k+2] - x[k+1] - x[k] + x[k-1])``; the sum over a run telescopes into a
-    fourth-order rule (a constant bias cancels). Zero at the ends of the array."""
+def end_rates(x, k, dt, out):  # pragma: no cover - compiled
+    """Rates of change of ``x`` (N, 3) at samples ``k`` and ``k+1`` into ``out`` (6,):
+    central differences, second-order one-sided ones at the first and last sample (so
+    that the first step of a run is as accurate as the others). Returns 1.0, or 0.0 (and
+    zeros: the plain trapezoid) for fewer than 3 samples."""
     n = x.shape[0]
-    if k < 1 or k + 2 >= n:
-        for j in range(3):
+    if n < 3:
+        for j in range(6):
             out[j] = 0.0
+        return 0.0
+    c = 0.5 / dt
+    for g in range(2):
+        i = k + g
+        for j in range(3):
+            if i == 0:
+                d = -3.0 * x[0, j] + 4.0 * x[1, j] - x[2, j]
+            elif i == n - 1:
+                d = 3.0 * x[i, j] - 4.0 * x[i - 1, j] + x[i - 2, j]
+            else:
+                d = x[i + 1, j] - x[i - 1, j]
+            out[3 * g + j] = c * d
+    return 1.0
+
+
+_SQRT3_12 = math.sqrt(3.0) / 12.0
+_GL1 = 0.5 - math.sqrt(3.0) / 6.0
+_GL2 = 0.5 + math.sqrt(3.0) / 6.0
+
+
+@helper
+def gauss_rates(t, x, k, b, out):  # pragma: no cover - compiled
+    """``x`` (N, 3) less ``b`` (3,) at the two Gauss-Legendre points of the step from
+    sample ``k`` to ``k+1`` (``t_k + (1/2 -+ sqrt(3)/6) dt``) into ``out`` (6,): the
+    cubic through samples ``k-1 .. k+2`` at their own times (shifted to the four nearest
+    samples at the ends of the array: a line there would make the first step alone cost
+    0.6 urad, 10 mm after a minute), or the line through ``k`` and ``k+1`` for fewer than
+    4 samples."""
+    n = x.shape[0]
+    dt = t[k + 1] - t[k]
+    if n < 4:
+        for j in range(3):
+            out[j] = x[k, j] + _GL1 * (x[k + 1, j] - x[k, j]) - b[j]
+            out[3 + j] = x[k, j] + _GL2 * (x[k + 1, j] - x[k, j]) - b[j]
         return
-    c = -dt / 24.0
-    for j in range(3):
-        out[j] = c * (x[k + 2, j] - x[k + 1, j] - x[k, j] + x[k - 1, j])
+    s0 = min(max(k - 1, 0), n - 4)
+    ta, tb, tc, td = t[s0], t[s0 + 1], t[s0 + 2], t[s0 + 3]
+    # the Lagrange basis' denominators, shared by both points
+    dab, dac, dad = ta - tb, ta - tc, ta - td
+    dbc, dbd, dcd = tb - tc, tb - td, tc - td
+    ia = 1.0 / (dab * dac * dad)
+    ib = -1.0 / (dab * dbc * dbd)
+    ic = 1.0 / (dac * dbc * dcd)
+    id_ = -1.0 / (dad * dbd * dcd)
+    for g in range(2):
+        tau = t[k] + (_GL1 if g == 0 else _GL2) * dt
+        xa, xb, xc, xd = tau - ta, tau - tb, tau - tc, tau - td
+        la = xb * xc * xd * ia
+        lb = xa * xc * xd * ib
+        lc = xa * xb * xd * ic
+        ld = xa * xb * xc * id_
+        for j in range(3):
+            out[3 * g + j] = (la * x[s0, j] + lb * x[s0 + 1, j] + lc * x[s0 + 2, j]
+                              + ld * x[s0 + 3, j]) - b[j]
 
 
 @kernel(F8_1D, F8_2D, F8_2D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8_2D, F8_2D,
@@ -203,8 +302,8 @@ def _strapdown_kernel(t, gyro, acc, pos0, vel0, q0, bg, ba, earth, i0, i1,
     w1 = np.empty(3)
     f0 = np.empty(3)
     f1 = np.empty(3)
-    dw = np.empty(3)
-    df = np.empty(3)
+    wg = np.empty(6)
+    df = np.empty(6)
     for j in range(3):
         w0[j] = gyro[i0, j] - bg[j]
         f0[j] = acc[i0, j] - ba[j]
@@ -218,9 +317,9 @@ def _strapdown_kernel(t, gyro, acc, pos0, vel0, q0, bg, ba, earth, i0, i1,
             w1[j] = gyro[k + 1, j] - bg[j]
             f1[j] = acc[k + 1, j] - ba[j]
         dt = t[k + 1] - t[k]
-        end_correction(gyro, k, dt, dw)
-        end_correction(acc, k, dt, df)
-        mech_step(pos, vel, q, w0, w1, f0, f1, dw, df, dt, earth, c0, c1)
+        gauss_rates(t, gyro, k, bg, wg)
+        ec = end_rates(acc, k, dt, df)
+        mech_step(pos, vel, q, w0, w1, f0, f1, wg, df, ec, dt, earth, c0, c1)
         r = k + 1 - i0
         for j in range(3):
             pos_out[r, j] = pos[j]

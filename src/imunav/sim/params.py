@@ -129,6 +129,14 @@ class SimParams:
     sample (the Ruggles car idling shows about 8e-4 rad/s in total)."""
     include_earth_rate: bool = True
     """Add the Earth's rotation (15 deg/h) and the transport rate to the gyro truth."""
+    knot_continuity: int = 2
+    """How many derivatives of speed, yaw rate and grade are continuous at the profile's
+    knots: 2, the smootherstep ``10u^3 - 15u^4 + 6u^5``, or 3-6, the smoothstep of degree
+    ``2k + 1``. The suspension pitches with the acceleration, so with 2 the pitch rate's
+    own rate of change (the jerk's) jumps at every knot, and so does the force of the
+    IMU's lever arm: a kink between samples that no mechanisation of 40 Hz samples
+    integrates to better than about 2 mm in a minute of turns. The noise-free
+    mechanisation test uses 4 (the gyro then has four continuous derivatives)."""
 
     # -- accelerometer (VN-100 datasheet) --------------------------------------------
     acc_noise_density: float = 0.14 * _G_MG

@@ -31,6 +31,7 @@ __all__ = [
     "RoadBumps",
     "Kinematics",
     "smooth_knots",
+    "smoothstep_coefficients",
     "cumulative_integral",
     "euler_zyx_to_mat",
     "vehicle_kinematics",
@@ -57,13 +58,29 @@ class Profile:
         return float(self.t_s[-1])
 
 
+def smoothstep_coefficients(continuity: int) -> np.ndarray:
+    """Power-series coefficients (lowest first) of the smoothstep of degree ``2k + 1``
+    that rises from 0 to 1 on [0, 1] with its first ``k`` derivatives zero at both ends
+    (``k = continuity``; 2 is the smootherstep ``10u^3 - 15u^4 + 6u^5``)."""
+    from math import comb
+
+    k = int(continuity)
+    c = np.zeros(2 * k + 2)
+    for j in range(k + 1):
+        c[k + 1 + j] = comb(k + j, j) * comb(2 * k + 1, k - j) * (-1) ** j
+    return c
+
+
 def smooth_knots(
-    t: np.ndarray, knot_t: np.ndarray, knot_v: np.ndarray
+    t: np.ndarray, knot_t: np.ndarray, knot_v: np.ndarray, continuity: int = 2
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Value and first three time derivatives of the smootherstep knot curve at ``t``.
+    """Value and first three time derivatives of the smoothstep knot curve at ``t``
+    (:func:`smoothstep_coefficients`; the default 2 is the smootherstep).
 
     Before the first knot and after the last the value is held.
     """
+    if continuity != 2:
+        return _smooth_knots_poly(t, knot_t, knot_v, continuity)
     t = np.asarray(t, float)
     kt = np.asarray(knot_t, float)
     kv = np.asarray(knot_v, float)
@@ -83,6 +100,30 @@ def smooth_knots(
     f2 = np.where(inside, dv * s2 / span**2, 0.0)
     f3 = np.where(inside, dv * s3 / span**3, 0.0)
     return f, f1, f2, f3
+
+
+def _smooth_knots_poly(t, knot_t, knot_v, continuity):
+    """:func:`smooth_knots` for any smoothstep (the smootherstep keeps its own
+    expressions there, so that the default runs stay bit for bit)."""
+    from numpy.polynomial import polynomial as P
+
+    if not 2 <= int(continuity) <= 6:
+        raise ValueError(f"knot continuity must be 2 to 6, not {continuity}")
+    t = np.asarray(t, float)
+    kt = np.asarray(knot_t, float)
+    kv = np.asarray(knot_v, float)
+    i = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, kt.size - 2)
+    t0, t1 = kt[i], kt[i + 1]
+    span = t1 - t0
+    u = np.clip((t - t0) / span, 0.0, 1.0)
+    inside = (t >= t0) & (t <= t1)
+    dv = kv[i + 1] - kv[i]
+    c = smoothstep_coefficients(continuity)
+    out = [kv[i] + dv * P.polyval(u, c)]
+    for d in range(1, 4):
+        c = P.polyder(c)
+        out.append(np.where(inside, dv * P.polyval(u, c) / span**d, 0.0))
+    return out[0], out[1], out[2], out[3]
 
 
 def cumulative_integral(t: np.ndarray, f: np.ndarray, df: np.ndarray) -> np.ndarray:
@@ -214,9 +255,10 @@ def vehicle_kinematics(profile: Profile, t: np.ndarray, params: SimParams,
     """
     t = np.asarray(t, float)
     kt = profile.t_s
-    v, v1, v2, v3 = smooth_knots(t, kt, profile.speed_mps)
-    w, w1, w2, _ = smooth_knots(t, kt, profile.yaw_rate_radps)
-    g, g1, g2, _ = smooth_knots(t, kt, profile.grade_rad)
+    kc = params.knot_continuity
+    v, v1, v2, v3 = smooth_knots(t, kt, profile.speed_mps, kc)
+    w, w1, w2, _ = smooth_knots(t, kt, profile.yaw_rate_radps, kc)
+    g, g1, g2, _ = smooth_knots(t, kt, profile.grade_rad, kc)
 
     yaw = profile.initial_yaw_rad + cumulative_integral(t, w, w1)
     dist = cumulative_integral(t, v, v1)
