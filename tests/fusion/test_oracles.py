@@ -79,6 +79,47 @@ def test_mechanisation_against_noise_free_simulation(scenario, start_s, continui
     assert drift_mm < limit_mm, drift_mm
 
 
+@pytest.mark.parametrize("scale", [False, True])
+def test_filter_mechanisation_against_noise_free_simulation(scale):
+    """The filter's own free-inertial mechanisation (``filter_run`` without aiding, its
+    epochs every 0.5 s) over a minute of turns, with biases (and scale factors) put into
+    the IMU and given in the state: the same 0.1 mm as :func:`strapdown`, so the biases
+    and ``1 / (1 + s)`` reach the Gauss-point rates and the force rates (a scale factor
+    of 1e-3 left out of them drifts metres)."""
+    params = replace(SimParams(), **QUIET, knot_continuity=4)
+    run = simulate("driving", seed=1, duration_s=200.0, params=params)
+    imu = run.recording.imu
+    t = np.ascontiguousarray(imu.stamp_s - imu.stamp_s[0])
+    bg, ba = np.array([2e-4, -1e-4, 3e-4]), np.array([0.02, -0.01, 0.03])
+    sg = np.array([1e-3, -2e-3, 3e-3]) if scale else np.zeros(3)
+    sa = np.array([-2e-3, 1e-3, 2e-3]) if scale else np.zeros(3)
+    gyro = np.ascontiguousarray(imu.gyro_b * (1 + sg) + bg)
+    acc = np.ascontiguousarray(imu.acc_b * (1 + sa) + ba)
+    lay = state_layout(False, False, scale)
+    n = lay.n
+    em = earth_model(params.start_lat_deg, params.start_alt_m)
+    i0 = 100 * 40
+    ep_idx = (i0 + 20 * np.arange(121)).astype(np.int64)
+    e = ep_idx.shape[0]
+    pos, vel, q0 = _truth_state(run, i0)
+    x0 = np.zeros(NX)
+    x0[0:3], x0[3:6], x0[6:10], x0[10:13], x0[13:16] = pos[i0], vel[i0], q0, bg, ba
+    x0[23:26], x0[26:29] = sg, sa
+    prm = np.zeros(len(PRM))
+    prm[PRM["gb_tau"]] = 1000.0
+    prm[PRM["i_scale"]] = lay.scale
+    nav = np.zeros((t.shape[0], 10))
+    filter_run(t, gyro, acc, ep_idx, np.full(e, -1, np.int64), np.zeros(e, bool),
+               np.zeros(1), np.zeros((1, 3)), np.ones(1), np.ones(1), np.zeros((1, 2)),
+               np.zeros(1, bool), em.array, prm, n, -1, -1, np.eye(3), x0, np.eye(n), 0,
+               e - 1, AIDING_NONE, True, nav, np.zeros((e, NX)), np.zeros((e, n, n)),
+               np.zeros((e, N_PIECES_SCALE if scale else N_PIECES)), np.zeros((e, n)),
+               np.zeros(1, np.int8), np.zeros(1), np.full((e, 3), np.nan), np.zeros(e))
+    i1 = ep_idx[-1]
+    drift_mm = 1e3 * np.linalg.norm(nav[i1, 0:3] - pos[i1])
+    assert drift_mm < 0.1, drift_mm
+
+
 def _weave(t):
     """An analytic drive with exact derivatives: a 40 s circle of 60 m radius with a 4 m,
     7 s weave and 1.5 m hills, yaw along the track, roll and pitch oscillating (3 s, 5 s:
