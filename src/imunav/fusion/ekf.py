@@ -410,6 +410,10 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
     c_vb = mount_matrix(c_vb0, x[X_MOUNT], x[X_MOUNT + 1])
     w_ie = earth[1:4].copy()
     reject_run = 0
+    # row counts as plain int64, not literals: _nis compiles once (a literal 1 and a
+    # literal 2 were two specialisations)
+    one = np.int64(1)
+    two = np.int64(2)
     store_p = store and ep_p.shape[0] == ep_idx.shape[0]
     i = ep_idx[e0]
     q_to_dcm(x[X_QUAT:X_QUAT + 4], c0)
@@ -490,7 +494,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 lever = x[X_LEVER:X_LEVER + 3]
                 rows = gps_position(pos, vel, c0, gb, lever, t[i] - fix_tv[fx], fix_pos[fx],
                                     fix_sig_h[fx], fix_sig_v[fx], i_lever, h, z, r)
-                nis = _nis(p_mat, h, z, r, 2, ph)
+                nis = _nis(p_mat, h, z, r, two, ph)
                 if store:
                     fix_nis[fx] = nis
                 if nis > prm[_GATE_POS] and reject_run < prm[_MAX_REJECT]:
@@ -508,7 +512,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                             w1[j] = (gyro[i, j] - x[X_BG + j]) * isg[j]
                         rows = gps_velocity(vel, c0, w1, lever, fix_vel[fx],
                                             prm[_GPS_VEL_SIG], h, z, r)
-                        if _nis(p_mat, h, z, r, 2, ph) <= prm[_GATE_VEL]:
+                        if _nis(p_mat, h, z, r, two, ph) <= prm[_GATE_VEL]:
                             _apply_rows(p_mat, dx, h, z, r, rows, ph)
         if aiding >= AIDING_CAR:
             stop = ep_stop[e] and prm[_USE_ZUPT] > 0
@@ -516,7 +520,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 # a stop seen by the IMU alone can be a smooth deceleration: the zero
                 # velocity must agree with the filter's own velocity and its covariance
                 rows = zero_velocity(vel, prm[_ZUPT], h, z, r)
-                stop = (_nis(p_mat, h, z, r, 2, ph) <= prm[_GATE_POS]
+                stop = (_nis(p_mat, h, z, r, two, ph) <= prm[_GATE_POS]
                         and speed <= prm[_ZUPT_MAX_SPEED])
             if stop:
                 _apply_rows(p_mat, dx, h, z, r, rows, ph)
@@ -544,7 +548,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                     z0 = z[0]
                     for j in range(n):
                         z[0] -= h[0, j] * dx[j]
-                    nis = _nis(p_mat, h, z, r, 1, ph)
+                    nis = _nis(p_mat, h, z, r, one, ph)
                     z[0] = z0
                     if nis <= prm[_GATE_MAG]:
                         _apply_rows(p_mat, dx, h, z, r, rows, ph)
