@@ -25,8 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import Row, format_table, timed  # noqa: E402
 
-__all__ = ["make_drive", "bench_filter", "bench_outages", "bench_filterpy", "fusion_rows",
-           "main"]
+__all__ = ["make_drive", "bench_parts", "bench_filter", "bench_outages", "bench_filterpy",
+           "fusion_rows", "main"]
 
 
 def make_drive(n: int, rate_hz: float = 40.0, seed: int = 7):
@@ -49,6 +49,38 @@ def _filter_and_smooth(res) -> None:
         ds, sig)
     nav = np.empty_like(fw.nav)
     smoothed_trajectory(pb.t_s, fw.nav, pb.epoch_idx, fw.ep_u, ds, 0, e - 1, nav)
+
+
+def bench_parts(res, repeat: int = 3) -> dict[str, object]:
+    """Best CPU (and wall) of each part of :func:`_filter_and_smooth` on its own: the
+    forward filter (``filter_run``: mechanisation at the IMU rate, covariance and updates
+    at the epochs, epochs stored), the RTS smoother (``rts``) and the smoothed IMU-rate
+    trajectory (``smoothed_trajectory``)."""
+    from _common import Seconds
+
+    from imunav.fusion.core import _run_forward
+    from imunav.fusion.smoother import rts, smoothed_trajectory
+
+    pb = res.problem
+    e, n = pb.epoch_idx.shape[0], pb.layout.n
+    box = {}
+
+    def forward():
+        box["fw"] = _run_forward(pb, res.forward.ep_x[0], res.forward.ep_p[0])
+
+    def best(fn):
+        runs = [timed(fn) for _ in range(max(repeat, 1))]
+        return Seconds(min(runs), min(r.cpu for r in runs))
+
+    out: dict[str, object] = {"filter_run": best(forward)}
+    fw = box["fw"]
+    ds, sig = np.zeros((e, n)), np.zeros((e, n))
+    out["rts"] = best(lambda: rts(fw.ep_p, fw.ep_m, fw.ep_u, pb.prm, n, pb.layout.mount,
+                                  pb.layout.lever, 0, e - 1, ds, sig))
+    nav = np.empty_like(fw.nav)
+    out["smoothed_trajectory"] = best(lambda: smoothed_trajectory(
+        pb.t_s, fw.nav, pb.epoch_idx, fw.ep_u, ds, 0, e - 1, nav))
+    return out
 
 
 def bench_filter(rec, repeat: int = 3):
@@ -142,6 +174,10 @@ def fusion_rows(n: int, quick: bool = False, repeat: int = 3) -> list[Row]:
         rows.append(Row(f"fusion: filter + RTS smoother ({rate:.0f} Hz)", "imunav.fusion", n,
                         float(sec), n, note=f"{e:,} epochs, {res.layout.n} states",
                         cpu_seconds=sec.cpu))
+        for part, ps in bench_parts(res, repeat).items():
+            rows.append(Row(f"fusion: filter + RTS smoother ({rate:.0f} Hz)",
+                            f"(its part {part}, on its own)", n, float(ps), n,
+                            note=f"best of {repeat}", cpu_seconds=ps.cpu))
         rows.append(Row(f"fusion: filter + RTS smoother ({rate:.0f} Hz)",
                         "(whole fuse(): stops, alignment, mounting pass, latency, outputs)",
                         n, float(whole), n, note="one run", cpu_seconds=whole.cpu))
