@@ -151,14 +151,10 @@ def test_import_of_bags_as_users_have_them_gives_rosbags_numbers(rows):
     assert all(r.measured_n > 2400 for r in ours)  # 60 s of 40 Hz IMU + 1 Hz GPS
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known regression, issue 16 (open): the GPS/INS fusion stage that imunav analyze now "
-    "runs raises the analysis' tracemalloc peak to 8.0x the IMU input and what it keeps to "
-    "5.8x; the 5x bound stays, the fusion's memory is the open work (strict: this marker "
-    "must go when the bound holds again)"))
 def test_analysis_memory_is_a_few_times_the_input(rows):
     """The warm analysis allocates at most a few times the IMU input (tracemalloc peak) and
-    its result keeps less than that (measured 3.8x and 2.7x at 100,000 and 1,000,000)."""
+    its result keeps less than that (with the GPS/INS fusion, 100,000 samples: peak 4.5x /
+    4.2x and kept 3.1x / 2.9x at 40 / 200 Hz)."""
     mem = [r for r in rows if r.task.startswith("analyze:") and "memory" in r.impl]
     assert len(mem) == 2
     for r in mem:

@@ -123,12 +123,12 @@ STAGES = (
     ("calibration", "calibrating the magnetometer on the circles"),
     ("declination", "declination from the World Magnetic Model"),
     ("gps", "GPS velocity and course"),
+    ("fusion", "GPS/INS fusion and outage test"),
     ("heading", "heading estimates"),
     ("ahrs", "Madgwick / Mahony filters"),
     ("velocity", "forward velocity"),
     ("dynamics", "dynamics check (w X' vs y''_obs)"),
     ("deadreckon", "dead reckoning vs GPS"),
-    ("fusion", "GPS/INS fusion and outage test"),
     ("noise", "VN-100 datasheet navigation budget"),
     ("truth", "comparison with the simulation truth"),
 )
@@ -882,6 +882,14 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         drive = _stage_prepare(driving, s)
         if not drive.has_gps:
             raise StageSkipped("no GPS in the driving run")
+    # the fusion first: its working set (the IMU-rate trajectory and a covariance per
+    # filter epoch, ~3.4x the IMU input at 40 Hz) is the analysis' largest, and it is
+    # smallest next to what the later stages keep (their results, ~2.5x); its own kept
+    # result (UTM track, epoch states) is 0.5x
+    fusion = fusion_out = None
+    fusion_sum: dict = {}
+    with stages.run("fusion"):
+        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive, cal, decl_rad)
     mag_cal = cal.apply(driving.require_imu().mag_b)  # the calibrated field, once
 
     heading: HeadingResult | None = None
@@ -924,11 +932,6 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
     with stages.run("deadreckon"):
         deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics,
                                               replace(s, deadreckon_heading=dr_key))
-
-    fusion = fusion_out = None
-    fusion_sum: dict = {}
-    with stages.run("fusion"):
-        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive, cal, decl_rad)
 
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None

@@ -171,11 +171,11 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
             imu, train_gps, settings, drive=train_drive)
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
-        if not ok.any():
-            continue
-        d = np.interp(t_ref[ok], res.stamp_s, res.v_mps) - v_ref[ok]
-        sq += float(d @ d)
-        n += int(ok.sum())
+        if ok.any():
+            d = np.interp(t_ref[ok], res.stamp_s, res.v_mps) - v_ref[ok]
+            sq += float(d @ d)
+            n += int(ok.sum())
+        res = None  # not alive while the next fold is fitted (memory: ~0.5x the IMU input)
     return math.sqrt(sq / n) if n else float("nan")
 
 

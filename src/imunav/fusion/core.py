@@ -305,8 +305,9 @@ class ForwardRun:
     """(E, NX) nominal state after each epoch's update."""
     ep_p: np.ndarray
     """(E, n, n) covariance after each epoch's update."""
-    ep_m: np.ndarray
-    """(E, N_PIECES) pieces of the transition into each epoch."""
+    ep_m: np.ndarray | None
+    """(E, N_PIECES) pieces of the transition into each epoch (None in a result: only the
+    smoother reads them)."""
     ep_u: np.ndarray
     """(E, n) correction applied at each epoch."""
     fix_status: np.ndarray
@@ -826,7 +827,8 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
     else:
         sig = np.sqrt(np.maximum(np.diagonal(fw.ep_p, axis1=1, axis2=2), 0.0))
         states = fw.ep_x.copy()
-    fw = replace(fw, nav=None)
+    # the transition pieces only serve the smoother (the outage test rebuilds its own)
+    fw = replace(fw, nav=None, ep_m=None)
     return _result(rec, t, t0, nav, fw, pb, states, sig, mount, latency, al, s, notes,
                    mag_info, ds)
 
@@ -854,7 +856,7 @@ def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> 
     return out
 
 
-def _utm_track(nav: np.ndarray, origin, zone: int | None, chunk: int = 1 << 16):
+def _utm_track(nav: np.ndarray, origin, zone: int | None, chunk: int = 1 << 13):
     """(easting m (N,), northing m (N,), zone) of the positions ``nav[:, 0:3]``, in
     chunks: the projections' temporaries stay the size of a chunk (the same numbers as
     one call: the transforms are per point and the zone is fixed by the first point)."""
