@@ -1,8 +1,10 @@
 """The magnetic heading update on simulated drives with known truth: a clean calibrated
 magnetometer holds the heading through a long GPS outage with stops and slow driving
-(where the gyro alone drifts); a nearby magnet turning the field is rejected by the
-chi-square gate; a hard-iron jump that the gate lets partly through is caught by the
-consistency score and the update dropped; and without a magnetometer nothing changes."""
+(where the gyro alone drifts) and the benefit score (the outage test's errors with and
+without it, against the withheld GPS) keeps it; a nearby magnet turning the field by
+30 deg is rejected by the chi-square gate; disturbances that pass the field test and the
+gate (a magnet turning it by 10 deg, a hard-iron jump) make the outages worse, and the
+score drops the update, as the truth confirms; without a magnetometer nothing changes."""
 
 from __future__ import annotations
 
@@ -57,7 +59,11 @@ def test_clean_magnetometer_holds_the_heading_in_a_long_outage(sim, without_mag)
     res = _fuse(run.recording, cal, "auto")
     m = res.magnetometer
     assert m.available and m.used, m
-    assert m.mean_nis <= m.nis_limit and m.tested > 1000 and m.rejected <= 5
+    assert m.tested > 1000 and m.rejected <= 5
+    # the score: its outage errors are smaller (measured 0.88 of those without)
+    assert m.score_windows >= 20 and m.benefit_ratio < 0.95, m
+    assert set(m.outage_error_with_m) == {"30", "60"}
+    assert "smaller outage errors" in m.reason
     off = _heading_rms_deg(without_mag, run)
     on = _heading_rms_deg(res, run)
     assert off > 1.0  # the gyro alone drifts over eight minutes
@@ -65,39 +71,61 @@ def test_clean_magnetometer_holds_the_heading_in_a_long_outage(sim, without_mag)
     assert not without_mag.magnetometer.used
 
 
-def test_nearby_magnet_is_rejected_by_the_gate(sim, without_mag):
-    """The field turned by 30 deg for 200 s (its magnitude nearly unchanged, so the field
-    test passes it): the gate rejects it and the heading is no worse than without the
-    magnetometer; the score sees the rejections and 'auto' drops the update."""
-    run, cal = sim
+def _magnet(run, cal, angle_deg):
+    """The field turned by ``angle_deg`` for 200 s (its magnitude unchanged)."""
     imu = run.recording.imu
     t = imu.stamp_s - imu.stamp_s[0]
     mag = imu.mag_b.copy()
     k = (t >= 150.0) & (t < 350.0)
-    a = np.radians(30.0)
+    a = np.radians(angle_deg)
     h = cal.hard_iron_t
     d = mag[k, :2] - h
     mag[k, 0] = h[0] + np.cos(a) * d[:, 0] - np.sin(a) * d[:, 1]
     mag[k, 1] = h[1] + np.sin(a) * d[:, 0] + np.cos(a) * d[:, 1]
-    rec = _with_mag(run, mag)
+    return _with_mag(run, mag)
+
+
+def test_nearby_magnet_is_rejected_by_the_gate(sim, without_mag):
+    """The field turned by 30 deg for 200 s (its magnitude nearly unchanged, so the field
+    test passes it): the gate rejects it and the heading is no worse than without the
+    magnetometer; the rest of the drive's field is clean, so the benefit score sees
+    little either way (measured 0.97)."""
+    run, cal = sim
+    rec = _magnet(run, cal, 30.0)
     on = _fuse(rec, cal, "on")
     m = on.magnetometer
-    assert m.disturbed_fraction < 0.1  # the field test alone misses it
+    assert m.used and m.disturbed_fraction < 0.1  # the field test alone misses it
     ep_t = on.epoch_t_s
     in_k = (ep_t >= 152.0) & (ep_t < 350.0)
     nis = on.forward.mag_nis
     assert np.mean(nis[in_k & np.isfinite(nis)] < 0) > 0.9  # gated out
     assert _heading_rms_deg(on, run) <= _heading_rms_deg(without_mag, run) + 0.1
     auto = _fuse(rec, cal, "auto")
-    assert not auto.magnetometer.used
-    assert auto.magnetometer.mean_nis > auto.magnetometer.nis_limit
+    assert 0.8 < auto.magnetometer.benefit_ratio < 1.2
+    assert _heading_rms_deg(auto, run) <= _heading_rms_deg(without_mag, run) + 0.1
+
+
+def test_magnet_that_passes_the_gate_is_not_used(sim, without_mag):
+    """The field turned by 10 deg for 200 s: within the field test and mostly within the
+    gate (3 sigma), so the update pulls the heading off; the outage errors grow with it
+    (measured 3.2x those without) and 'auto' keeps the trajectory without it. The truth
+    agrees: forced on, the heading is worse."""
+    run, cal = sim
+    rec = _magnet(run, cal, 10.0)
+    auto = _fuse(rec, cal, "auto")
+    m = auto.magnetometer
+    assert m.available and not m.used, m
+    assert m.benefit_ratio > 1.5 and "no smaller outage errors" in m.reason
     np.testing.assert_allclose(auto.pos_n_m, without_mag.pos_n_m, atol=1e-9)
+    on = _fuse(rec, cal, "on")
+    assert _heading_rms_deg(on, run) > _heading_rms_deg(without_mag, run) + 0.5
 
 
 def test_hard_iron_jump_is_dropped_by_the_score(sim, without_mag):
     """A 0.09 gauss hard-iron jump half-way: steady heading errors that would pull the
-    heading through the outage ('on' makes it worse); 'auto' sees the inconsistent
-    innovations and keeps the trajectory without the magnetometer."""
+    heading through the outage ('on' makes it worse); 'auto' sees the outage errors grow
+    with it (measured 1.18x those without) and keeps the trajectory without the
+    magnetometer."""
     run, cal = sim
     imu = run.recording.imu
     t = imu.stamp_s - imu.stamp_s[0]
@@ -106,8 +134,9 @@ def test_hard_iron_jump_is_dropped_by_the_score(sim, without_mag):
     rec = _with_mag(run, mag)
     auto = _fuse(rec, cal, "auto")
     m = auto.magnetometer
-    assert not m.used and m.mean_nis > m.nis_limit, m
+    assert not m.used and m.benefit_ratio > 1.05, m
     assert "not used" in m.reason
+    np.testing.assert_allclose(auto.pos_n_m, without_mag.pos_n_m, atol=1e-9)
     assert _heading_rms_deg(auto, run) == pytest.approx(_heading_rms_deg(without_mag, run))
     on = _fuse(rec, cal, "on")
     assert _heading_rms_deg(on, run) > _heading_rms_deg(without_mag, run)

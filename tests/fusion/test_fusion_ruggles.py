@@ -66,9 +66,9 @@ def test_same_trajectory_without_mag_and_upside_down(ruggles, drop_mag, flip_x):
 
 
 def test_magnetometer_aiding_with_the_circles_calibration(ruggles):
-    """With the calibration of the circles run the magnetic heading is offered; the town's
-    field (steel, other cars) makes its innovations inconsistent, so 'auto' keeps the
-    trajectory without it, says so, and the outage medians hold."""
+    """With the calibration of the circles run the magnetic heading is offered and scored
+    by its benefit on the outage windows; the choice follows the score, is said, and the
+    outage medians hold either way."""
     from imunav.calibration import fit_calibration
     from imunav.fusion import FusionSettings
 
@@ -79,7 +79,8 @@ def test_magnetometer_aiding_with_the_circles_calibration(ruggles):
     m = res.magnetometer
     assert m.available and m.tested > 100
     assert np.isfinite(m.mean_nis) and np.isfinite(m.nis_limit)
-    assert m.used == (m.mean_nis <= m.nis_limit)
+    assert m.score_windows >= 20 and np.isfinite(m.benefit_ratio)
+    assert m.used == (m.benefit_ratio < 1.0)
     assert ("used: " if m.used else "not used: ") in m.reason
     assert abs(m.declination_deg + 14.1) < 0.5  # WMM, Boston 2024
     out = evaluate_outages(res, (30.0, 60.0))

@@ -49,11 +49,12 @@ def register(sub) -> None:
     p.add_argument("--calibration", default=None, metavar="C",
                    help="calibration.json from `imunav calibrate`: adds the magnetic heading "
                    "update (tilt-compensated with the filter's attitude, gated by the "
-                   "disturbance test and a chi-square gate), used where its innovations are "
-                   "consistent (see --mag-aiding)")
+                   "disturbance test and a chi-square gate), used where it helps (see "
+                   "--mag-aiding)")
     p.add_argument("--mag-aiding", default="auto", metavar="auto|on|off",
-                   help="with --calibration: auto (default: kept when consistent with its "
-                   "noise), on, or off")
+                   help="with --calibration: auto (default: kept when the outage test's "
+                   "30 s and 60 s windows end closer to the withheld GPS with it than "
+                   "without; fuse.json magnetometer.benefit_ratio), on, or off")
     p.add_argument("--declination", default=None, metavar="DEG",
                    type=number_in(-90.0, 90.0, flag="--declination", what="the declination",
                                   unit="deg"),

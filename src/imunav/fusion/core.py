@@ -164,8 +164,11 @@ class FusionSettings:
     """The magnetometer's hard/soft-iron calibration (``imunav calibrate``'s
     ``calibration.json``, or the analysis' own); None: no magnetometer aiding."""
     mag_aiding: str = "auto"
-    """With a calibration: 'auto' (the magnetic heading update is kept when its
-    innovations are consistent with its noise: :class:`MagAiding`), 'on' or 'off'."""
+    """With a calibration: 'auto' (the magnetic heading update is kept where it makes the
+    outage test's errors smaller: :class:`MagAiding`), 'on' or 'off'."""
+    mag_score_outages_s: tuple[float, ...] = (30.0, 60.0)
+    """Outage durations whose windows score the magnetometer's benefit with 'auto', s (the
+    heading error shows in the position after tens of seconds without GPS)."""
     declination_deg: float | None = None
     """Magnetic declination, degrees east; None: the WMM at the first fix."""
     mag_heading_sigma_deg: float = 3.0
@@ -193,6 +196,11 @@ class FusionSettings:
         if self.mag_aiding not in ("auto", "on", "off"):
             raise ImunavError(f"FusionSettings.mag_aiding must be 'auto', 'on' or 'off', not "
                               f"{self.mag_aiding!r}")
+        if not self.mag_score_outages_s or not all(
+                isinstance(d, int | float) and math.isfinite(d) and d > 0
+                for d in self.mag_score_outages_s):
+            raise ImunavError("FusionSettings.mag_score_outages_s must be positive durations "
+                              f"in seconds, not {self.mag_score_outages_s!r}")
         for a, b in self.withhold:
             if not (math.isfinite(a) and math.isfinite(b) and b > a):
                 raise ImunavError(f"withhold window {a}:{b}: give A:B with A < B, seconds")
@@ -323,15 +331,24 @@ class ForwardRun:
 class MagAiding:
     """What the magnetic heading update did, and why it is used or not.
 
-    The choice with ``mag_aiding='auto'`` is the data's: the forward filter runs with the
-    update, and keeps it when the mean normalised innovation squared of its tested
-    epochs (rejected ones counted at the gate) is within the 99.9 % bound of a consistent
-    filter (chi-square, one degree of freedom per 10 s of updates: the innovations of a
-    slowly varying heading error are correlated), else runs again without it. On the
-    simulator a clean magnetometer scores 0.05 against a bound of 1.7 and is kept; a
-    hard-iron jump (steady heading errors that the field test and the gate leave partly
-    through) scores 2.6 and a nearby magnet turning the field by 30 deg (which the gate
-    removes) 3.5: both are dropped, and the trajectory is the one without."""
+    The choice with ``mag_aiding='auto'`` is by its benefit on this drive's data: the
+    forward filter runs with the update and without it, and the outage test's windows of
+    ``mag_score_outages_s`` (30 and 60 s, four start offsets; the GPS withheld, the car
+    constraints and, in the run with it, the magnetic heading kept) are run from both, the
+    same windows for both. The score is the ratio of the summed horizontal errors at the
+    windows' ends against their GPS fixes, with / without; the update is used when it is
+    below 1 (the magnetometer carries the car closer to where the withheld GPS says it
+    is). Why this score: the magnetometer matters where the GPS is missing (with GPS the
+    heading is observable from the track), the errors are measured against fixes the
+    filter did not see in that window, and the decision is one bit chosen on dozens of
+    windows. The mean normalised innovation squared (the update's consistency with its
+    noise) is reported too, but it does not decide: a consistent update can still make the
+    outages worse (the simulated demo: NIS 0.05, 60 s outage median 3.5 m with it and 3.1
+    m without) and an inconsistent one better. On the simulator a clean magnetometer
+    through a long outage with stops and slow driving scores well below 1 and is used; a
+    hard-iron jump (steady heading errors the field test and the gate leave partly
+    through) and a nearby magnet that the gate lets through score above 1 and are not.
+    Without a window to score on (a drive shorter than the windows), it is not used."""
 
     available: bool
     """A calibration and a magnetometer in the recording."""
@@ -355,7 +372,17 @@ class MagAiding:
     mean_nis: float = float("nan")
     """The score: mean normalised innovation squared, rejected ones at the gate."""
     nis_limit: float = float("nan")
-    """Its 99.9 % bound for a consistent update."""
+    """Its 99.9 % bound for a consistent update (reported; the choice is by benefit)."""
+    score_windows: int = 0
+    """Outage windows the benefit was scored on (the same for the runs with and without)."""
+    benefit_ratio: float = float("nan")
+    """The score: summed outage errors with the magnetic heading / without, on the same
+    windows (used when below 1 with 'auto')."""
+    outage_error_with_m: dict = field(default_factory=dict)
+    """{duration s: median outage error with the magnetic heading, m} of the scored
+    windows."""
+    outage_error_without_m: dict = field(default_factory=dict)
+    """{duration s: the same without it, m}."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -706,6 +733,37 @@ def _mag_score(fw: ForwardRun, pb: FilterProblem, info: MagAiding, gate: float) 
     return replace(info, tested=k, rejected=int(rej.sum()), mean_nis=score, nis_limit=lim)
 
 
+def _benefit_score(info: MagAiding, durations_s, per: list, err_on: np.ndarray,
+                   err_off: np.ndarray) -> MagAiding:
+    """``info`` with the benefit score of the windows ``per`` (one list per duration) and
+    their errors with (``err_on``) and without (``err_off``) the magnetic heading, m."""
+    med_on, med_off = {}, {}
+    k = 0
+    for dur, ws in zip(durations_s, per, strict=True):
+        if ws:
+            med_on[f"{dur:g}"] = float(np.median(err_on[k:k + len(ws)]))
+            med_off[f"{dur:g}"] = float(np.median(err_off[k:k + len(ws)]))
+        k += len(ws)
+    tot_off = float(np.sum(err_off))
+    ratio = float(np.sum(err_on)) / tot_off if tot_off > 0 else float("nan")
+    return replace(info, score_windows=int(err_on.size), benefit_ratio=ratio,
+                   outage_error_with_m=med_on, outage_error_without_m=med_off)
+
+
+def _benefit_reason(info: MagAiding) -> str:
+    """The sentence of the benefit score (after 'used: ' / 'not used: ')."""
+    if info.score_windows == 0:
+        return ("no outage window to score its benefit on (the drive is shorter than the "
+                "windows, or never moving)")
+    parts = ", ".join(f"{d} s median {info.outage_error_with_m[d]:.2f} m with, "
+                      f"{info.outage_error_without_m[d]:.2f} m without"
+                      for d in info.outage_error_with_m)
+    return (f"{'smaller' if info.benefit_ratio < 1.0 else 'no smaller'} outage errors "
+            f"with it: {info.benefit_ratio:.3f} of those without on the same "
+            f"{info.score_windows} windows ({parts}); mean NIS {info.mean_nis:.2f}, "
+            f"99.9 % bound {info.nis_limit:.2f}")
+
+
 def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult:
     """GPS-aided inertial navigation of one drive (see the module doc)."""
     from ..stationary import detect_stationary
@@ -797,20 +855,38 @@ def fuse(rec: Recording, settings: FusionSettings | None = None) -> FusionResult
     fw = _run_forward(pb, x0, p0)
     if mag is not None:
         mag_info = _mag_score(fw, pb, mag_info, s.mag_gate_chi2)
-        keep = s.mag_aiding == "on" or (mag_info.tested > 0
-                                        and mag_info.mean_nis <= mag_info.nis_limit)
-        how = ("asked for (--mag-aiding on)" if s.mag_aiding == "on" else
-               f"its innovations are {'' if keep else 'not '}consistent with its noise: mean "
-               f"NIS {mag_info.mean_nis:.2f}, 99.9 % bound {mag_info.nis_limit:.2f}")
+        pb_off = replace(pb, prm=prm.copy())
+        pb_off.prm[PRM["use_mag"]] = 0.0
+        held_on = True  # fw is the run with the magnetic heading
+        if mag_info.tested == 0:  # no update was applied: the run is the one without
+            keep, how, held_on = False, "", False
+        elif s.mag_aiding == "on":
+            keep, how = True, "asked for (--mag-aiding on)"
+        else:
+            # the benefit: the same outage windows from the runs with and without; one
+            # forward run is held at a time (memory), the chosen one run again if needed
+            from .outages import outage_windows, window_errors_m
+
+            per = outage_windows(pb, fw, tuple(s.mag_score_outages_s))
+            wins = [w for ws in per for w in ws]
+            if wins:
+                err_on = window_errors_m(pb, fw, wins)
+                fw = None
+                fw = _run_forward(pb_off, x0, p0)
+                held_on = False
+                err_off = window_errors_m(pb_off, fw, wins)
+                mag_info = _benefit_score(mag_info, s.mag_score_outages_s, per, err_on,
+                                          err_off)
+            keep = bool(wins) and mag_info.benefit_ratio < 1.0
+            how = _benefit_reason(mag_info)
         mag_info = replace(mag_info, used=keep, reason=(
             ("used: " if keep else "not used: ") + how) if mag_info.tested else
             "not used: " + mag_info.reason)
+        if keep != held_on:  # run the chosen one (again: the same numbers)
+            fw = None
+            fw = _run_forward(pb if keep else pb_off, x0, p0)
         if not keep:
-            del fw
-            prm = prm.copy()
-            prm[PRM["use_mag"]] = 0.0
-            pb = replace(pb, prm=prm)
-            fw = _run_forward(pb, x0, p0)
+            pb = pb_off
     e = pb.epoch_idx.shape[0]
     n = layout.n
     ds = None

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core import FusionResult
+from ..errors import ImunavError
+from .core import FilterProblem, ForwardRun, FusionResult
 from .ekf import AIDING_CAR, AIDING_NONE, FIX_INVALID, FIX_STALE, filter_run
 from .states import X_BA, X_BG, X_LEVER, X_POS, X_QUAT, X_VEL
 from .strapdown import _strapdown_kernel, quat_to_mat
@@ -69,12 +70,11 @@ class OutageResult:
         return float("nan")
 
 
-def _windows(res: FusionResult, durations_s: tuple[float, ...], offsets: int,
-             converge_s: float, min_speed_mps: float
+def _windows(pb: FilterProblem, fw: ForwardRun, durations_s: tuple[float, ...],
+             offsets: int, converge_s: float, min_speed_mps: float
              ) -> list[list[tuple[int, int, int]]]:
     """For each duration, its windows as (start epoch, end epoch, withheld fix), in order
-    of their starts (see the module doc)."""
-    pb, fw = res.problem, res.forward
+    of their starts (see the module doc), from the forward run ``fw`` of ``pb``."""
     t = pb.t_s
     ep_t = t[pb.epoch_idx]
     usable = (fw.fix_status != FIX_INVALID) & (fw.fix_status != FIX_STALE)
@@ -104,10 +104,11 @@ def _windows(res: FusionResult, durations_s: tuple[float, ...], offsets: int,
     return out
 
 
-def _outage_states(res: FusionResult, ends_by_start: dict[int, list[int]]
+def _outage_states(pb: FilterProblem, fw: ForwardRun, ends_by_start: dict[int, list[int]],
+                   free_inertial: bool = True
                    ) -> tuple[dict[tuple[int, int], np.ndarray], dict[tuple[int, int], np.ndarray]]:
     """The state at every (start epoch, end epoch) asked for: with the car constraints and
-    free inertial.
+    (``free_inertial``) free inertial.
 
     Windows of several durations share their start (every 30 s and 60 s start is a 10 s
     start): from each start the filter runs once, to the earliest end first, and goes on
@@ -116,7 +117,6 @@ def _outage_states(res: FusionResult, ends_by_start: dict[int, list[int]]
     the start). Free inertial needs no covariance: one mechanisation
     (``_strapdown_kernel``, the filter's own ``mech_step``) from each start to its last
     end, read at each end's IMU sample."""
-    pb, fw = res.problem, res.forward
     t, n = pb.t_s, pb.layout.n
     gyro, acc = pb.gyro_b, pb.acc_b
     dummy2 = np.zeros((1, 1))
@@ -137,6 +137,8 @@ def _outage_states(res: FusionResult, ends_by_start: dict[int, list[int]]
                 dummy2, status, nis, pb.epoch_mag_b, dummy1)
             car[(ea, eb)] = x
             e_from = eb
+        if not free_inertial:
+            continue
         x0 = fw.ep_x[ea]
         if pb.layout.scale >= 0:
             # scale-factor states: the mechanisation of ``_strapdown_kernel`` has biases
@@ -177,37 +179,65 @@ def evaluate_outages(
 ) -> OutageResult:
     """The outage test (see the module doc). ``truth_pos_n_m`` (N, 3): the true IMU
     position on the fusion's tangent plane at every IMU sample (simulated runs)."""
-    pb = res.problem
-    t = pb.t_s
-    ep_t = t[pb.epoch_idx]
-    windows = _windows(res, durations_s, offsets, converge_s, min_speed_mps)
-    ends: dict[int, set[int]] = {}
-    for wins in windows:
-        for ea, eb, _ in wins:
-            ends.setdefault(ea, set()).add(eb)
-    car, free = _outage_states(res, {ea: sorted(e) for ea, e in sorted(ends.items())})
-
-    def errors_m(states: dict[tuple[int, int], np.ndarray],
-                 wins: list[tuple[int, int, int]]) -> np.ndarray:
-        """(W,) horizontal error at each window's end, m (all windows at once)."""
-        if not wins:
-            return np.zeros(0)
-        ea, eb, fx = (np.asarray(v, np.int64) for v in zip(*wins, strict=True))
-        x = np.stack([states[(a, b)] for a, b, _ in wins])
-        i_b = pb.epoch_idx[eb]
-        if truth_pos_n_m is not None:
-            d = x[:, X_POS:X_POS + 2] - truth_pos_n_m[i_b, :2]
-        else:
-            c = quat_to_mat(x[:, X_QUAT:X_QUAT + 4])
-            ant = (x[:, X_POS:X_POS + 3]
-                   - x[:, X_VEL:X_VEL + 3] * (t[i_b] - pb.fix_t_s[fx])[:, None]
-                   + np.einsum("wij,wj->wi", c, x[:, X_LEVER:X_LEVER + 3]))
-            d = ant[:, :2] - pb.fix_pos_n_m[fx, :2]
-        return np.hypot(d[:, 0], d[:, 1])
-
+    pb, fw = res.problem, res.forward
+    if pb is None or fw is None:
+        raise ImunavError("the outage test needs the filter's inputs and epochs: run it on "
+                          "the result of fuse(), not on FusionResult.slim()")
+    ep_t = pb.t_s[pb.epoch_idx]
+    windows = _windows(pb, fw, durations_s, offsets, converge_s, min_speed_mps)
+    car, free = _outage_states(pb, fw, _ends_by_start(windows))
     stats = []
     for dur, wins in zip(durations_s, windows, strict=True):
         stats.append(OutageStats(
             float(dur), len(wins), np.asarray([ep_t[ea] for ea, _, _ in wins], float),
-            errors_m(car, wins), errors_m(free, wins)))
+            _window_errors_m(pb, car, wins, truth_pos_n_m),
+            _window_errors_m(pb, free, wins, truth_pos_n_m)))
     return OutageResult("truth" if truth_pos_n_m is not None else "gps", tuple(stats))
+
+
+def _ends_by_start(windows: list[list[tuple[int, int, int]]]) -> dict[int, list[int]]:
+    """{start epoch: its windows' end epochs, sorted}, starts in order."""
+    ends: dict[int, set[int]] = {}
+    for wins in windows:
+        for ea, eb, _ in wins:
+            ends.setdefault(ea, set()).add(eb)
+    return {ea: sorted(e) for ea, e in sorted(ends.items())}
+
+
+def _window_errors_m(pb: FilterProblem, states: dict[tuple[int, int], np.ndarray],
+                     wins: list[tuple[int, int, int]],
+                     truth_pos_n_m: np.ndarray | None = None) -> np.ndarray:
+    """(W,) horizontal error at each window's end, m (all windows at once): the predicted
+    antenna position against the window's GPS fix, or the IMU position against the truth."""
+    if not wins:
+        return np.zeros(0)
+    t = pb.t_s
+    ea, eb, fx = (np.asarray(v, np.int64) for v in zip(*wins, strict=True))
+    x = np.stack([states[(a, b)] for a, b, _ in wins])
+    i_b = pb.epoch_idx[eb]
+    if truth_pos_n_m is not None:
+        d = x[:, X_POS:X_POS + 2] - truth_pos_n_m[i_b, :2]
+    else:
+        c = quat_to_mat(x[:, X_QUAT:X_QUAT + 4])
+        ant = (x[:, X_POS:X_POS + 3]
+               - x[:, X_VEL:X_VEL + 3] * (t[i_b] - pb.fix_t_s[fx])[:, None]
+               + np.einsum("wij,wj->wi", c, x[:, X_LEVER:X_LEVER + 3]))
+        d = ant[:, :2] - pb.fix_pos_n_m[fx, :2]
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+def outage_windows(pb: FilterProblem, fw: ForwardRun, durations_s: tuple[float, ...], *,
+                   offsets: int = 4, converge_s: float = 60.0, min_speed_mps: float = 2.0
+                   ) -> list[list[tuple[int, int, int]]]:
+    """The outage test's windows (start epoch, end epoch, GPS fix at the end) of each of
+    ``durations_s`` from a forward run, as :func:`evaluate_outages` places them (the
+    magnetometer's benefit score compares two runs on the same windows)."""
+    return _windows(pb, fw, durations_s, offsets, converge_s, min_speed_mps)
+
+
+def window_errors_m(pb: FilterProblem, fw: ForwardRun, wins: list[tuple[int, int, int]]
+                    ) -> np.ndarray:
+    """(W,) the GPS/INS error (car constraints, no GPS) at the end of each window of
+    ``wins`` against its GPS fix, m, from the forward run ``fw`` of ``pb``."""
+    car, _ = _outage_states(pb, fw, _ends_by_start([wins]), free_inertial=False)
+    return _window_errors_m(pb, car, wins)

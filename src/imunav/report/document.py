@@ -462,8 +462,18 @@ def _fig11(a: Any, m: dict):
            f"{fmt(mt.get('roll_deg'), '.1f')}, pitch {fmt(mt.get('pitch_deg'), '.2f')} +/- "
            f"{fmt(mt.get('pitch_sigma_deg'), '.2f')}, yaw {fmt(mt.get('yaw_deg'), '.2f')} +/- "
            f"{fmt(mt.get('yaw_sigma_deg'), '.2f')} deg. Quality: {f.get('quality')}"
-           + (f" ({f.get('quality_reason')})" if f.get("quality_reason") else "") + ".")
+           + (f" ({f.get('quality_reason')})" if f.get("quality_reason") else "") + "."
+           + _mag_sentence(f.get("magnetometer") or {}))
     return fig, cap
+
+
+def _mag_sentence(mg: dict) -> str:
+    """The magnetometer's choice with its benefit score (the outage windows' errors with
+    and without it: ``MagAiding.reason``), one sentence; empty when the fusion had no
+    calibrated magnetometer."""
+    if not mg.get("available"):
+        return ""
+    return f" Magnetic heading update {mg.get('reason')}."
 
 
 # --------------------------------------------------------------------------- sections
