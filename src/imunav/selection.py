@@ -243,6 +243,7 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
             q = StageQuality("velocity", (*q.flags, scale))
         cands.append(VelocityCandidate(method, pitch, float(full.score.rms_mps), held,
                                        q.level, q.reason))
+        full = None  # not alive while the next candidate is fitted (memory: ~0.4x the IMU input)
     scored = [c for c in cands if math.isfinite(c.rms_heldout_mps)]
     if not scored:
         return VelocityChoice("interp", "none", tuple(cands),
