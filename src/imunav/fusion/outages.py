@@ -16,14 +16,17 @@ runs, ``truth_pos_n_m``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import ImunavError
-from .core import FilterProblem, ForwardRun, FusionResult
 from .ekf import AIDING_CAR, AIDING_NONE, FIX_INVALID, FIX_STALE, filter_run
 from .states import X_BA, X_BG, X_LEVER, X_POS, X_QUAT, X_VEL
 from .strapdown import _strapdown_kernel, quat_to_mat
+
+if TYPE_CHECKING:  # core runs the windows for the magnetometer's score (no cycle)
+    from .core import FilterProblem, ForwardRun, FusionResult
 
 __all__ = ["OutageStats", "OutageResult", "evaluate_outages"]
 
