@@ -149,3 +149,19 @@ def test_no_magnetometer_is_no_aiding(sim, without_mag):
     assert not res.magnetometer.available and not res.magnetometer.used
     assert "no magnetometer" in res.magnetometer.reason
     np.testing.assert_allclose(res.pos_n_m, without_mag.pos_n_m, atol=1e-9)
+
+
+def test_no_window_to_score_on_is_not_used(sim):
+    """An 85 s drive has no 30 s outage window after its first minute: the benefit cannot
+    be measured, and the update is not used (said so), whatever its consistency."""
+    from imunav.sim import get_scenario
+
+    _, cal = sim
+    run = simulate(get_scenario("driving", duration_s=85.0), seed=1)
+    res = fuse(run.recording, FusionSettings(mag_calibration=cal))
+    m = res.magnetometer
+    assert m.available and m.tested > 100 and m.mean_nis < m.nis_limit  # consistent
+    assert not m.used and m.score_windows == 0 and not np.isfinite(m.benefit_ratio)
+    assert "no outage window" in m.reason
+    off = fuse(run.recording, FusionSettings(mag_calibration=cal, mag_aiding="off"))
+    np.testing.assert_allclose(res.pos_n_m, off.pos_n_m, atol=1e-9)
