@@ -171,11 +171,11 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
             imu, train_gps, settings, drive=train_drive)
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
-        if not ok.any():
-            continue
-        d = np.interp(t_ref[ok], res.stamp_s, res.v_mps) - v_ref[ok]
-        sq += float(d @ d)
-        n += int(ok.sum())
+        if ok.any():
+            d = np.interp(t_ref[ok], res.stamp_s, res.v_mps) - v_ref[ok]
+            sq += float(d @ d)
+            n += int(ok.sum())
+        res = None  # not alive while the next fold is fitted (memory: ~0.5x the IMU input)
     return math.sqrt(sq / n) if n else float("nan")
 
 
@@ -243,6 +243,7 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
             q = StageQuality("velocity", (*q.flags, scale))
         cands.append(VelocityCandidate(method, pitch, float(full.score.rms_mps), held,
                                        q.level, q.reason))
+        full = None  # not alive while the next candidate is fitted (memory: ~0.4x the IMU input)
     scored = [c for c in cands if math.isfinite(c.rms_heldout_mps)]
     if not scored:
         return VelocityChoice("interp", "none", tuple(cands),
