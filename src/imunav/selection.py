@@ -146,17 +146,18 @@ def heldout_training(gps: GpsData, drive: Any = None
 
 
 def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
-                    drive: Any = None, folds: Any = None) -> float:
+                    drive: Any = None, folds: Any = None, fold_fits: Any = None) -> float:
     """RMS of the forward velocity of ``settings`` on GPS fixes held out of its fit, m/s:
     two folds of alternate fixes (:func:`heldout_folds`), each predicted by the fit on the
     others. ``full`` is the fit with every fix (its lag-corrected GPS speed is the
     reference). ``drive``: the :class:`imunav.prepare.PreparedDrive` of ``imu`` and
-    ``gps``; ``folds``: :func:`heldout_training` of it (computed here when None)."""
+    ``gps``; ``folds``: :func:`heldout_training` of it (computed here when None);
+    ``fold_fits``: the two fits of ``settings`` on those folds when already made."""
     from .velocity import forward_velocity
 
     lag = float(settings.gps_lag_s or 0.0)
     fold = heldout_folds(gps)
-    if folds is None:
+    if folds is None and fold_fits is None:
         folds = heldout_training(gps, drive)
     # the reference: the full fit's GPS speed at its (lag-corrected) fix times
     t_ref = np.asarray(full.gps_stamp_s, float)
@@ -166,9 +167,12 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
     for k in (0, 1):
         # 'lab' and 'interp' never fit the GPS speed (GPS only vetoes stops): their fit
         # with every fix is their prediction of any of them (saves two fits each)
-        train_gps, train_drive = folds[k]
-        res = full if full.method in ("lab", "interp") else forward_velocity(
-            imu, train_gps, settings, drive=train_drive)
+        if full.method in ("lab", "interp"):
+            res = full
+        elif fold_fits is not None:
+            res = fold_fits[k]
+        else:
+            res = forward_velocity(imu, folds[k][0], settings, drive=folds[k][1])
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
         if not ok.any():
@@ -210,7 +214,7 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     shares: stops, GPS speed, pitch reference, w^2, computed once).
     """
     from .errors import ImunavError
-    from .velocity import DynamicsSettings, dynamics_channels, forward_velocity
+    from .velocity import DynamicsSettings, dynamics_channels, forward_velocities
 
     if gps is None or len(gps) < 6:
         return VelocityChoice("interp", "none", (), "no GPS to score the candidates: "
@@ -218,23 +222,41 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     base = replace(settings, gps_fit_scale=False)
     folds = heldout_training(gps, drive)  # the two training GPS sets, once
     channels = dynamics_channels(imu, DynamicsSettings().lowpass_hz)  # and the IMU's
-    cands: list[VelocityCandidate] = []
-    for method, pitch in velocity_candidates(imu):
-        s = replace(base, method=method, pitch_source=pitch)
+    pairs = velocity_candidates(imu)
+    todo = [replace(base, method=m, pitch_source=p) for m, p in pairs]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the chosen one warns later
+        # every candidate on the same GPS shares one preparation (forward_velocities)
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # the chosen one warns later
-                full = forward_velocity(imu, gps, s, drive=drive)
-                if (full.method, full.pitch_source) != (method, pitch):
-                    cands.append(VelocityCandidate(
-                        method, pitch, float("nan"), float("nan"), "failed",
-                        f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
-                    continue
-                held = heldout_rms_mps(imu, gps, s, full, drive=drive, folds=folds)
-        except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
+            fulls: list[Any] = forward_velocities(imu, gps, todo, drive=drive)
+        except (ImunavError, ValueError, np.linalg.LinAlgError) as err:  # the shared part
+            fulls = [err] * len(todo)
+        # 'lab' and 'interp' never fit the GPS speed: no fold fits (heldout_rms_mps)
+        refit = [i for i, (f, (m, p)) in enumerate(zip(fulls, pairs, strict=True))
+                 if not isinstance(f, Exception) and (f.method, f.pitch_source) == (m, p)
+                 and f.method not in ("lab", "interp")]
+        on_folds = []
+        for g, d in folds:
+            try:
+                on_folds.append(forward_velocities(imu, g, [todo[i] for i in refit], drive=d))
+            except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
+                on_folds.append([err] * len(refit))
+    fold_fits = {i: (on_folds[0][j], on_folds[1][j]) for j, i in enumerate(refit)}
+    cands: list[VelocityCandidate] = []
+    for i, ((method, pitch), s, full) in enumerate(zip(pairs, todo, fulls, strict=True)):
+        err = full if isinstance(full, Exception) else next(
+            (f for f in fold_fits.get(i, ()) if isinstance(f, Exception)), None)
+        if err is not None:
             cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
                                            "failed", f"cannot run here: {err}"))
             continue
+        if (full.method, full.pitch_source) != (method, pitch):
+            cands.append(VelocityCandidate(
+                method, pitch, float("nan"), float("nan"), "failed",
+                f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
+            continue
+        held = heldout_rms_mps(imu, gps, s, full, drive=drive, folds=folds,
+                               fold_fits=fold_fits.get(i))
         q = check_velocity(full, mean_speed_mps, heldout_rms_mps=held, limits=limits)
         # and by the IMU alone: w v against the lateral acceleration (a GPS-fitted velocity
         # follows a wrong GPS speed; this does not)

@@ -49,6 +49,7 @@ from ._dynamics import (
     dynamics_check,
 )
 from ._forward import (
+    forward_velocities,
     forward_velocity,
 )
 from ._lever_arm import (
@@ -76,6 +77,7 @@ __all__ = [
     "DynamicsSettings",
     "DynamicsResult",
     "forward_velocity",
+    "forward_velocities",
     "forward_acceleration",
     "pitch_from_imu",
     "score_vs_gps",

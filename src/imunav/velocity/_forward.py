@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from .._signals import _fill_nan, _median_dt
-from ..errors import InsufficientDataError
+from ..errors import ImunavError, InsufficientDataError
 from ..gpsvel import estimate_gps_latency
 from ..model import GpsData, ImuData
-from ..prepare import PreparedDrive, gps_pitch_reference, yaw_rate_squared
+from ..prepare import PitchReference, PreparedDrive, gps_pitch_reference, yaw_rate_squared
 from ..stationary import detect_stationary, gps_speed_at, stationary_periods
 from ..units import STANDARD_GRAVITY
 from ._bias import (
@@ -27,7 +28,7 @@ from ._pitch import _PitchModel
 from ._score import score_vs_gps
 from ._settings import VelocityResult, VelocitySettings
 
-__all__ = ["forward_velocity"]
+__all__ = ["forward_velocity", "forward_velocities"]
 
 
 def forward_velocity(
@@ -53,6 +54,43 @@ def forward_velocity(
     """
     s = settings or VelocitySettings()
     return _prepare(imu, gps, s, drive).solve(s.lever_arm_m)
+
+
+_VARIANT_FIELDS = ("method", "pitch_source", "gps_fit_scale", "pitch_tau_s")
+"""The settings :func:`forward_velocities` may vary between its entries."""
+
+
+def forward_velocities(
+    imu: ImuData,
+    gps: GpsData | None,
+    settings: Sequence[VelocitySettings],
+    *,
+    drive: PreparedDrive | None = None,
+) -> list[VelocityResult | Exception]:
+    """:func:`forward_velocity` of each of ``settings`` (the same numbers), which may differ
+    only in ``method``, ``pitch_source``, ``gps_fit_scale`` and ``pitch_tau_s``: what does
+    not depend on those (the GPS latency and speed at the fixes and the IMU stamps, the
+    stops, the raw integral, the checks of the record) is computed once for all. An entry
+    that cannot run is the error it raised (:class:`imunav.errors.ImunavError`,
+    ``ValueError``, ``numpy.linalg.LinAlgError``) instead of a result; a problem of the
+    shared part raises. The velocity choice (:func:`imunav.selection.choose_velocity`)
+    fits its candidates this way."""
+    if not settings:
+        return []
+    first = settings[0]
+    keep = {f: getattr(first, f) for f in _VARIANT_FIELDS}
+    for s in settings[1:]:
+        if replace(s, **keep) != first:
+            raise ValueError("forward_velocities: the settings may differ only in "
+                             + ", ".join(_VARIANT_FIELDS))
+    common = _prepare_common(imu, gps, first, drive)
+    out: list[VelocityResult | Exception] = []
+    for s in settings:
+        try:
+            out.append(_finish(common, s).solve(s.lever_arm_m))
+        except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
+            out.append(err)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,6 +209,39 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
              drive: PreparedDrive | None = None) -> _Prepared:
     """The lever-arm-independent part of :func:`forward_velocity` (see :class:`_Prepared`);
     the shared parts from ``drive`` when given."""
+    return _finish(_prepare_common(imu, gps, s, drive), s)
+
+
+@dataclass(frozen=True, eq=False)
+class _Common:
+    """What :func:`_prepare` computes that does not depend on the method and the pitch
+    source (:data:`_VARIANT_FIELDS`)."""
+
+    imu: ImuData
+    gps: GpsData | None
+    """The GPS on the IMU clock (the latency removed), or None."""
+    t: np.ndarray
+    dt: float
+    ax: np.ndarray
+    w2: np.ndarray | None
+    still: np.ndarray
+    starts: np.ndarray
+    stops: np.ndarray
+    tg: np.ndarray
+    sg: np.ndarray
+    have_gps: bool
+    sp_imu: np.ndarray | None
+    sp_default: np.ndarray | None
+    ref: PitchReference | None
+    v_raw: np.ndarray
+    lag: float
+    lag_std: float
+    notes: tuple[str, ...]
+
+
+def _prepare_common(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
+                    drive: PreparedDrive | None = None) -> _Common:
+    """The part of :func:`_prepare` shared by every method and pitch source."""
     own = drive  # the drive whose GPS answers apply (None: compute them here)
     if drive is not None and not _check_drive(drive, imu, gps, s):
         own = None
@@ -250,6 +321,20 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
                                   gps_speed_imu_mps=sp_default)
         starts, stops = stationary_periods(still)
 
+    return _Common(
+        imu=imu, gps=gps, t=t, dt=dt, ax=ax,
+        w2=yaw_rate_squared(imu, dt) if drive is None else drive.w2_rps2, still=still,
+        starts=starts, stops=stops, tg=tg, sg=sg, have_gps=have_gps, sp_imu=sp_imu,
+        sp_default=sp_default, ref=ref, v_raw=cumulative_trapezoid(ax, t, initial=0.0),
+        lag=lag, lag_std=lag_std, notes=tuple(notes))
+
+
+def _finish(c: _Common, s: VelocitySettings) -> _Prepared:
+    """:func:`_prepare` of the shared part ``c``: the method (with its fallbacks) and the
+    pitch model of ``s``."""
+    imu, gps, t, dt, still, tg = c.imu, c.gps, c.t, c.dt, c.still, c.tg
+    starts, have_gps, sp_imu, sp_default, ref = c.starts, c.have_gps, c.sp_imu, c.sp_default, c.ref
+    notes = list(c.notes)
     method = s.method
     if method == "auto":
         method = "gps_ls" if have_gps else "interp"
@@ -294,9 +379,7 @@ def _prepare(imu: ImuData, gps: GpsData | None, s: VelocitySettings,
                              "GPS-aided pitch (pitch source 'none')")
     pitch = _PitchModel.build(imu, psource, gps, still, s.pitch_tau_s, t, dt, ref)
     return _Prepared(
-        s=s, t=t, dt=dt, ax=ax, w2=yaw_rate_squared(imu, dt) if drive is None else drive.w2_rps2,
-        still=still,
-        starts=starts, stops=stops, tg=tg, sg=sg, method=method, pitch=pitch,
-        v_raw=cumulative_trapezoid(ax, t, initial=0.0), lag=lag, lag_std=lag_std,
+        s=s, t=t, dt=dt, ax=c.ax, w2=c.w2, still=still, starts=starts, stops=c.stops, tg=tg,
+        sg=c.sg, method=method, pitch=pitch, v_raw=c.v_raw, lag=c.lag, lag_std=c.lag_std,
         notes=tuple(notes),
     )
