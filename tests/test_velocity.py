@@ -765,3 +765,84 @@ def test_a_few_gps_fixes_in_a_long_drive_fall_back_to_no_pitch():
     assert res.pitch_source == "none"
     assert any("covers only" in str(w.message) for w in caught)
     assert np.all(np.isfinite(res.v_mps))
+
+
+# ------------------------------------------------- shared preparation (forward_velocities)
+
+
+def _same_result(a, b) -> bool:
+    """Every field of two VelocityResults equal (arrays bit for bit, NaN where NaN)."""
+    from dataclasses import fields, is_dataclass
+
+    for f in fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if is_dataclass(x):  # the scores (NaN without GPS)
+            if type(x) is not type(y) or not _same_result(x, y):
+                return False
+        elif isinstance(x, np.ndarray):
+            if x.shape != y.shape or not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
+                return False
+        elif isinstance(x, float) and np.isnan(x):
+            if not (isinstance(y, float) and np.isnan(y)):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+@pytest.mark.parametrize("with_drive", [False, True])
+def test_forward_velocities_equal_one_forward_velocity_each(sim_run, with_drive):
+    # oracle: forward_velocity of each setting on its own (its own preparation)
+    from imunav.prepare import PrepareSettings, prepare_drive
+    from imunav.selection import velocity_candidates
+    from imunav.velocity import forward_velocities
+
+    rec = sim_run.recording
+    base = VelocitySettings(gps_lag_s=0.0)
+    todo = [replace(base, method=m, pitch_source=p) for m, p in velocity_candidates(rec.imu)]
+    todo += [replace(base, gps_fit_scale=True), replace(base, method="gps_ls", pitch_tau_s=30.0)]
+    drive = (prepare_drive(rec.imu, rec.gps, PrepareSettings.from_velocity(base))
+             if with_drive else None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        got = forward_velocities(rec.imu, rec.gps, todo, drive=drive)
+        want = [forward_velocity(rec.imu, rec.gps, s, drive=drive) for s in todo]
+    assert len(got) == len(todo)
+    for s, g, w in zip(todo, got, want, strict=True):
+        assert _same_result(g, w), s
+    # the comparison itself can fail: two different candidates differ
+    assert not _same_result(got[0], got[-3])
+
+
+def test_forward_velocities_refuse_settings_that_differ_elsewhere(sim_run):
+    from imunav.velocity import forward_velocities
+
+    rec = sim_run.recording
+    assert forward_velocities(rec.imu, rec.gps, []) == []
+    with pytest.raises(ValueError, match="may differ only in"):
+        forward_velocities(rec.imu, rec.gps, [VelocitySettings(),
+                                              VelocitySettings(gps_max_gap_s=5.0)])
+
+
+def test_forward_velocities_return_the_error_of_an_entry_that_cannot_run(monkeypatch):
+    # deliberate failure of one entry's own part (its pitch model): the batch hands back
+    # that error in its place and the other entries are what forward_velocity gives
+    import imunav.velocity._forward as F
+    from imunav.velocity import forward_velocities
+
+    imu, _, _ = make_drive()
+    good = VelocitySettings(method="lab", pitch_source="none")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        want = forward_velocity(imu, None, good)
+        build = F._PitchModel.build
+
+        def failing(imu_, psource, *args):
+            if psource == "acc":
+                raise np.linalg.LinAlgError("deliberate")
+            return build(imu_, psource, *args)
+
+        monkeypatch.setattr(F._PitchModel, "build", staticmethod(failing))
+        out = forward_velocities(imu, None, [replace(good, pitch_source="acc"), good])
+    assert isinstance(out[0], np.linalg.LinAlgError)
+    assert _same_result(out[1], want)

@@ -255,8 +255,15 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
                 method, pitch, float("nan"), float("nan"), "failed",
                 f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
             continue
-        held = heldout_rms_mps(imu, gps, s, full, drive=drive, folds=folds,
-                               fold_fits=fold_fits.get(i))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # as for the fits above
+                held = heldout_rms_mps(imu, gps, s, full, drive=drive, folds=folds,
+                                       fold_fits=fold_fits.get(i))
+        except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
+            cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
+                                           "failed", f"cannot run here: {err}"))
+            continue
         q = check_velocity(full, mean_speed_mps, heldout_rms_mps=held, limits=limits)
         # and by the IMU alone: w v against the lateral acceleration (a GPS-fitted velocity
         # follows a wrong GPS speed; this does not)
