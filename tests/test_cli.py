@@ -1,5 +1,6 @@
 """The CLI's own mechanisms: output checks before work, one-line errors and warnings."""
 
+import sys
 import warnings
 
 import pytest
@@ -96,3 +97,31 @@ def test_bad_numeric_options_are_one_line_before_any_work(argv, flag, capsys, tm
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and flag in err and "Traceback" not in err
+
+
+def _entry(code: str, *args: str):
+    import os
+    import subprocess
+
+    # block-buffered standard streams, as a user's pipe has them (not PYTHONUNBUFFERED)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          timeout=300, env=env)
+
+
+def test_the_console_entry_flushes_runs_atexit_and_keeps_the_exit_code():
+    # entry() leaves with os._exit (no interpreter teardown): what it prints, what an
+    # atexit handler prints after it and the exit code must all still arrive
+    code = ("import atexit, sys; atexit.register(lambda: print('atexit ran'));"
+            "sys.argv = ['imunav', *sys.argv[1:]]; from imunav.cli import entry; entry()")
+    r = _entry(code, "info", "/nonexistent/run.bag")
+    assert r.returncode == 2
+    assert "/nonexistent/run.bag" in r.stderr and r.stdout == "atexit ran\n"
+
+
+def test_the_console_entry_delivers_a_long_output_whole(tmp_path):
+    # more than any stdio buffer, written just before the quick exit
+    code = ("import sys; sys.argv = ['imunav', 'nothing'];"
+            "import imunav.cli as c; c.main = lambda: (print('x' * 200000), 0)[1]; c.entry()")
+    r = _entry(code)
+    assert r.returncode == 0 and r.stdout == "x" * 200000 + "\n"

@@ -166,5 +166,25 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def entry() -> None:
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point: :func:`main`, then a quick exit (:func:`_exit_now`)."""
+    _exit_now(main())
+
+
+def _exit_now(code: int) -> None:
+    """Leave the process with ``code`` once the standard streams are flushed and the
+    ``atexit`` handlers (``weakref.finalize`` included) have run, without the interpreter's
+    teardown: that frees the modules of numpy, scipy, numba and pyproj object by object,
+    0.35-0.45 s of CPU after ``imunav analyze`` of the one-hour drive (7 % of the command),
+    with nothing left for the user (every file is written and closed by then; the children
+    this process forked leave with ``os._exit`` too, imunav._parallel)."""
+    import atexit
+
+    try:
+        atexit._run_exitfuncs()  # what the interpreter runs first at exit (CPython)
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe (`imunav ... | head`)
+                code = code or 1
+        os._exit(code)
