@@ -125,3 +125,21 @@ def test_the_console_entry_delivers_a_long_output_whole(tmp_path):
             "import imunav.cli as c; c.main = lambda: (print('x' * 200000), 0)[1]; c.entry()")
     r = _entry(code)
     assert r.returncode == 0 and r.stdout == "x" * 200000 + "\n"
+
+
+def test_analyze_leaves_matplotlib_to_the_renderer(tmp_path):
+    # the figures are drawn in the forked renderer: the command's own process never
+    # imports matplotlib or the figures' code (0.45 s of CPU), and the report is whole
+    import os
+
+    if not hasattr(os, "fork") or os.environ.get("IMUNAV_FORK") == "0":
+        pytest.skip("no forked renderer here: the figures are drawn in-process")
+    out = tmp_path / "demo"
+    code = ("import sys; from imunav.cli import main;"
+            f"rc = main(['demo', '--duration', '120', '-o', {str(out)!r}]);"
+            "print(rc, 'matplotlib' in sys.modules, 'imunav.report.figures' in sys.modules)")
+    r = _entry(code)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[-1] == "0 False False"
+    assert (out / "report.html").stat().st_size > 10_000
+    assert len(list((out / "figures").glob("fig*.png"))) >= 8

@@ -45,12 +45,12 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import _ahead, sim
+from . import _ahead
 from ._jit import compile_ahead
 from ._parallel import Helper
 from .ahrs import madgwick, mahony
@@ -88,6 +88,9 @@ from .velocity import (
     forward_velocity_with_lever_arm,
     moving_mean_speed_mps,
 )
+
+if TYPE_CHECKING:  # the simulator (and scipy.ndimage) only for the demo: run_demo imports it
+    from . import sim
 
 __all__ = [
     "AnalyzeSettings",
@@ -1024,6 +1027,15 @@ def _yaw_deg(a: Any) -> np.ndarray:
     return angle_deg_for_csv(np.degrees(np.asarray(a, float)), 3)
 
 
+def _build_report(analysis: Analysis, metrics: dict) -> Any:
+    """:func:`imunav.report.document.build_report`, imported where it runs: handed to the
+    renderer by name, so that this process never imports the figures' code and matplotlib
+    (0.45 s of CPU) when a renderer draws them."""
+    from .report.document import build_report
+
+    return build_report(analysis, metrics)
+
+
 def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = True,
                   report: bool = True, progress: Progress | None = None,
                   renderer: Helper | None = None) -> OutputFiles:
@@ -1054,7 +1066,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
     # Outputs of an earlier run into the same folder that this run will not write (a
     # figure whose stage is now missing, gps.csv of a run that had GPS) must not linger
     # next to the new ones: remove exactly those names, nothing else.
-    from .report.document import FIGURE_KEYS
+    from .report.keys import FIGURE_KEYS
 
     for name in (*_OUTPUT_NAMES, *(f"figures/{k}.png" for k in FIGURE_KEYS)):
         stale = out / name
@@ -1062,10 +1074,8 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
             stale.unlink()
     metrics = collect_metrics(a)
     if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
-        from .report.document import build_report
-
         note("drawing the figures")
-        drawn = (renderer or Helper()).submit(build_report, a, metrics)
+        drawn = (renderer or Helper()).submit(_build_report, a, metrics)
     note("writing calibration.json and the CSV time series")
     cal_path = None
     if a.calibration is not None:
@@ -1158,6 +1168,8 @@ def run_demo(out_dir: str | Path, *, seed: int = 0, rate_hz: float = 40.0,
              renderer: Helper | None = None) -> tuple[Analysis, OutputFiles]:
     """Simulate a circles run and a driving run, analyse them with their truth, and write
     everything into ``out_dir`` (``renderer``: as :func:`write_outputs`)."""
+    from . import sim
+
     kw: dict[str, Any] = {"seed": seed, "rate_hz": rate_hz}
     t_sim = time.perf_counter()
     circles = sim.simulate("circles", **kw)
