@@ -267,6 +267,8 @@ from imunav.analyze import analyze, load_runs, write_outputs
 from imunav.cli import main  # noqa: F401  (what the command imports too)
 def mark(label, i=0, n=0):
     marks.append((label, time.perf_counter(), time.process_time(), kids()))
+from imunav.report.renderer import start_renderer
+renderer = start_renderer()  # as the command: matplotlib prepared on the other core
 mark("import (imunav.io.load)")
 circles, driving = load_runs([sys.argv[1]], [sys.argv[2]])
 from imunav.analyze import STAGES
@@ -275,21 +277,24 @@ def prog(label, i, n):
     mark(labels.get(label, label))
 a = analyze(circles, driving, progress=prog)
 mark("outputs: imports (report, figures)")
-write_outputs(a, sys.argv[3], progress=prog)
+write_outputs(a, sys.argv[3], progress=prog, renderer=renderer)
 mark("END")
 out = []
 for (l, w, c, k), (_, w1, c1, k1) in zip(marks, marks[1:]):
     out.append((l, w1 - w, c1 - c, k1 - k))
 print(json.dumps(out))
+sys.stdout.flush()
+os._exit(0)  # as the command leaves (imunav.cli.entry)
 """
 
 
 def analyze_parts(circles: Path, drive: Path, out: Path) -> list[tuple[str, float, float]]:
     """(part, wall s, CPU s) of ``imunav analyze``'s work in a fresh process (warm numba
-    cache), the way the command runs it: Python start-up, imports, ``imunav.io.load``,
-    each analysis stage, the outputs' own imports, the CSVs and metrics, the figures
-    (their forked processes' CPU included), report.html. CPU: this process's user +
-    system time plus that of the processes it forked and waited for."""
+    cache), the way the command runs it (the renderer forked before the import, the quick
+    exit): Python start-up and exit, imports, ``imunav.io.load``, each analysis stage, the
+    outputs' own imports, the CSVs and metrics, the wait for the renderer's figures (its
+    CPU and that of the process it forks included), report.html. CPU: this process's
+    user + system time plus that of the processes it forked and waited for."""
     import json
     import resource
 
@@ -304,11 +309,13 @@ def analyze_parts(circles: Path, drive: Path, out: Path) -> list[tuple[str, floa
     parts = [(label, w, c + k) for label, w, c, k in json.loads(res.stdout.splitlines()[-1])
              if label != "stage truth" or w > 1e-3]
     labels = {"writing calibration.json and the CSV time series": "outputs: CSV, metrics.json",
-              "drawing the figures": "outputs: figures (forked)",
+              "drawing the figures": "outputs: figures handed to the renderer",
+              "waiting for the figures": "outputs: waiting for the renderer",
               "writing report.html and figures/": "outputs: report.html, PNG files"}
     parts = [(labels.get(p, p), w, c) for p, w, c in parts]
     inner_w, inner_c = sum(p[1] for p in parts), sum(p[2] for p in parts)
-    return [("python start-up", wall - inner_w, cpu - inner_c), *parts, ("TOTAL", wall, cpu)]
+    return [("python start-up and exit", wall - inner_w, cpu - inner_c), *parts,
+            ("TOTAL", wall, cpu)]
 
 
 def commands_table(folder: Path, drive_s: float = 3600.0, still_s: float = 7200.0,

@@ -682,3 +682,63 @@ def test_demo_metrics_have_the_fusion(tmp_path):
     assert f["quality"] == "ok"
     html = (tmp_path / "demo" / "report.html").read_text()
     assert "GPS/INS fusion and the outage test" in html
+
+
+# ------------------------------------------- the fusion stage on the second core
+
+
+@pytest.fixture(scope="module")
+def short_runs():
+    return (simulate("circles", seed=4, rate_hz=40).recording,
+            simulate("driving", seed=5, rate_hz=40, duration_s=240.0).recording)
+
+
+def _numbers(a) -> str:
+    from imunav.report.metrics import collect_metrics, to_json_text
+
+    # every number of metrics.json but the wall times
+    return re.sub(r'"[a-z_]*seconds[a-z_]*": [-0-9.e+]+', "", to_json_text(collect_metrics(a)))
+
+
+def test_forked_fusion_gives_the_numbers_of_an_in_process_one(short_runs, monkeypatch):
+    from imunav._parallel import can_fork
+
+    if not can_fork():
+        pytest.skip("no fork here: the fusion runs in-process either way")
+    forked = analyze(*short_runs)
+    assert dict((st.key, st.state) for st in forked.stages)["fusion"] == "ok"
+    monkeypatch.setenv("IMUNAV_FORK", "0")
+    here = analyze(*short_runs)
+    assert _numbers(forked) == _numbers(here)
+    for name in ("t_s", "pos_e_m", "vel_n_mps"):
+        x, y = getattr(forked.fusion, name, None), getattr(here.fusion, name, None)
+        if x is not None:
+            assert np.array_equal(x, y, equal_nan=True)
+
+
+@pytest.mark.parametrize("fork", ["1", "0"])
+def test_a_failing_or_warning_fusion_is_reported_as_in_process(short_runs, monkeypatch, fork):
+    # deliberate failure: the forked stage hands it back to this process, which runs it
+    # again, so the stage's status and the warning are those of a run here
+    import warnings
+
+    import imunav.analyze as A
+
+    monkeypatch.setenv("IMUNAV_FORK", fork)
+
+    def broken(*args):
+        raise ValueError("deliberately broken fusion")
+
+    monkeypatch.setattr(A, "_stage_fusion", broken)
+    a = analyze(*short_runs)
+    st = {s.key: s for s in a.stages}["fusion"]
+    assert st.state == "failed" and st.message == "ValueError: deliberately broken fusion"
+
+    def warning(*args):
+        warnings.warn("deliberate fusion warning", RuntimeWarning, stacklevel=1)
+        return None, None, {"deliberate": 1}
+
+    monkeypatch.setattr(A, "_stage_fusion", warning)
+    with pytest.warns(RuntimeWarning, match="deliberate fusion warning"):
+        a = analyze(*short_runs)
+    assert a.fusion_summary == {"deliberate": 1}

@@ -23,7 +23,8 @@ import warnings
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
-__all__ = ["cpus_available", "can_fork", "fork", "fork_map", "Helper", "start_helper"]
+__all__ = ["cpus_available", "can_fork", "fork", "fork_map", "Helper", "start_helper",
+           "fork_call"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -224,6 +225,10 @@ class Helper:
         """Stop a helper that is still waiting or running (its call is dropped)."""
         self._stop()
 
+    def __del__(self) -> None:  # nobody will read its answer (an error in between): stopped
+        with contextlib.suppress(Exception):
+            self._stop()
+
     def __enter__(self) -> Helper:
         return self
 
@@ -265,3 +270,36 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
     os.close(req_r)
     os.close(ans_w)
     return Helper(pid, req_w, ans_r)
+
+
+def fork_call(fn: Callable[..., R], *args) -> Helper:
+    """``fn(*args)`` started now in a forked process, while this one goes on; the
+    :class:`Helper`'s :meth:`~Helper.result` waits for its pickled answer. The child starts
+    with this process' values (``fn`` and ``args`` are not pickled), so a result needs no
+    more than what ``fn`` returns to travel back. Where :func:`can_fork` does not allow it,
+    or the child dies or answers nothing readable, the call runs here at :meth:`result`
+    with the same code on the same values."""
+    h = Helper()
+    h._call = (fn, args)
+    if not can_fork():
+        return h
+    ans_r, ans_w = os.pipe()
+    try:
+        pid = fork()
+    except OSError:
+        os.close(ans_r)
+        os.close(ans_w)
+        return h
+    if pid == 0:  # pragma: no cover - the child (coverage does not follow a fork)
+        code = 0
+        try:
+            os.close(ans_r)
+            answer = pickle.dumps((fn(*args),), protocol=pickle.HIGHEST_PROTOCOL)
+            with os.fdopen(ans_w, "wb") as f:
+                f.write(answer)
+        except BaseException:  # noqa: BLE001 - never return into the parent's code
+            code = 1
+        os._exit(code)
+    os.close(ans_w)
+    h._pid, h._answer_fd = pid, ans_r
+    return h

@@ -770,6 +770,43 @@ def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive |
     return res.slim(), out, summary
 
 
+def _fusion_quietly(*args: Any) -> Any:
+    """:func:`_stage_fusion` for :func:`_start_fusion`'s process: its result, or None when it
+    raised or warned (the stage is then run again in the analysis' own process, so that
+    its error, traceback and warnings are exactly those of a run there)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            out = _stage_fusion(*args)
+        except Exception:  # noqa: BLE001 - redone where the stage runs (see above)
+            return None
+    return None if caught else out
+
+
+def _start_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive | None,
+                  calibration: MagCalibration | None, declination_rad: float) -> Helper | None:
+    """The fusion stage started in a forked process (:func:`imunav._parallel.fork_call`)
+    where it can run (GPS, asked for, a second CPU), or None: it then runs in its place."""
+    from ._parallel import can_fork, fork_call
+
+    if drive is None or not drive.has_gps or not s.run_fusion or not can_fork():
+        return None
+    return fork_call(_fusion_quietly, driving, s, drive, calibration, declination_rad)
+
+
+def _fusion_result(job: Helper | None, driving: Recording, s: AnalyzeSettings,
+                   drive: PreparedDrive | None, calibration: MagCalibration | None,
+                   declination_rad: float) -> Any:
+    """:func:`_stage_fusion`'s answer: from ``job`` (:func:`_start_fusion`) when it has one,
+    else computed here (the same code on the same values)."""
+    got = job.result() if job is not None else None
+    if got is None:
+        got = _stage_fusion(driving, s, drive, calibration, declination_rad)
+    return got
+
+
 def _stage_noise(velocity: VelocityResult | None, gps_vel: GpsVelocity | None,
                  measured: ImuNoise | None = None
                  ) -> tuple[NavigationBudget, NavigationBudget | None]:
@@ -885,6 +922,8 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         drive = _stage_prepare(driving, s)
         if not drive.has_gps:
             raise StageSkipped("no GPS in the driving run")
+    # the fusion needs only what is known by now: it runs on the second core meanwhile
+    fusion_job = _start_fusion(driving, s, drive, cal, decl_rad)
     mag_cal = cal.apply(driving.require_imu().mag_b)  # the calibrated field, once
 
     heading: HeadingResult | None = None
@@ -931,7 +970,8 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
     fusion = fusion_out = None
     fusion_sum: dict = {}
     with stages.run("fusion"):
-        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive, cal, decl_rad)
+        fusion, fusion_out, fusion_sum = _fusion_result(fusion_job, driving, s, drive, cal,
+                                                        decl_rad)
 
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None
@@ -1121,6 +1161,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         return OutputFiles(out_dir=out, report_html=None, metrics_json=out / "metrics.json",
                            calibration_json=cal_path, csv=tuple(csvs), figures=(),
                            seconds=time.perf_counter() - t_start)
+    note("waiting for the figures")
     doc, pngs = drawn.result()
     note("writing report.html and figures/")
     if figures:
