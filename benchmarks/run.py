@@ -620,12 +620,22 @@ def _bench_analyze_one(analyze, circles, drive, rate: float, repeat: int) -> lis
     res = box[best]
     box.clear()
     # memory of one more (warm) run: everything the analysis allocates, at its peak, and
-    # what its result keeps (start-up allocations such as compiling are not counted)
-    tracemalloc.start()
-    kept = [None]
-    t_mem = timed(lambda: kept.__setitem__(0, analyze(circles, drive)))
-    retained, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    # what its result keeps (start-up allocations such as compiling are not counted); in
+    # one process (IMUNAV_FORK=0): the fusion stage forked to the second core would
+    # allocate in a process tracemalloc does not see
+    fork_env = os.environ.get("IMUNAV_FORK")
+    os.environ["IMUNAV_FORK"] = "0"
+    try:
+        tracemalloc.start()
+        kept = [None]
+        t_mem = timed(lambda: kept.__setitem__(0, analyze(circles, drive)))
+        retained, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    finally:
+        if fork_env is None:
+            os.environ.pop("IMUNAV_FORK", None)
+        else:
+            os.environ["IMUNAV_FORK"] = fork_env
     kept.clear()
     rows = [
         Row(
@@ -640,7 +650,7 @@ def _bench_analyze_one(analyze, circles, drive, rate: float, repeat: int) -> lis
         ),
         Row(
             task,
-            "  memory (tracemalloc, a warm run)",
+            "  memory (tracemalloc, a warm run, one process)",
             nd,
             t_mem,
             nd,

@@ -45,12 +45,12 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import _ahead, sim
+from . import _ahead
 from ._jit import compile_ahead
 from ._parallel import Helper
 from .ahrs import madgwick, mahony
@@ -88,6 +88,9 @@ from .velocity import (
     forward_velocity_with_lever_arm,
     moving_mean_speed_mps,
 )
+
+if TYPE_CHECKING:  # the simulator (and scipy.ndimage) only for the demo: run_demo imports it
+    from . import sim
 
 __all__ = [
     "AnalyzeSettings",
@@ -477,7 +480,7 @@ class StageSkipped(Exception):
 
 
 class _Stages:
-    """The status of every stage, in the order they ran, and the progress calls.
+    """The status of every stage, and the progress calls.
 
     ``with stages.run(key):`` around one stage call records ``ok``, ``skipped`` (the stage
     raised :class:`StageSkipped`, or a stream it needs is missing) or ``failed`` (it
@@ -490,6 +493,11 @@ class _Stages:
         self._progress = progress
         self._index = {k: i + 1 for i, (k, _) in enumerate(STAGES)}
         self._labels = dict(STAGES)
+
+    def in_order(self) -> tuple[StageStatus, ...]:
+        """The statuses in the order of :data:`STAGES` (a stage forked to another core
+        finishes later than its place: its status goes in its place all the same)."""
+        return tuple(sorted(self.statuses, key=lambda st: self._index.get(st.key, 0)))
 
     def skip(self, key: str, message: str) -> None:
         """Record a stage that was not run at all."""
@@ -767,6 +775,43 @@ def _stage_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive |
     return res.slim(), out, summary
 
 
+def _fusion_quietly(*args: Any) -> Any:
+    """:func:`_stage_fusion` for :func:`_start_fusion`'s process: its result, or None when it
+    raised or warned (the stage is then run again in the analysis' own process, so that
+    its error, traceback and warnings are exactly those of a run there)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            out = _stage_fusion(*args)
+        except Exception:  # noqa: BLE001 - redone where the stage runs (see above)
+            return None
+    return None if caught else out
+
+
+def _start_fusion(driving: Recording, s: AnalyzeSettings, drive: PreparedDrive | None,
+                  calibration: MagCalibration | None, declination_rad: float) -> Helper | None:
+    """The fusion stage started in a forked process (:func:`imunav._parallel.fork_call`)
+    where it can run (GPS, asked for, a second CPU), or None: it then runs in its place."""
+    from ._parallel import can_fork, fork_call
+
+    if drive is None or not drive.has_gps or not s.run_fusion or not can_fork():
+        return None
+    return fork_call(_fusion_quietly, driving, s, drive, calibration, declination_rad)
+
+
+def _fusion_result(job: Helper | None, driving: Recording, s: AnalyzeSettings,
+                   drive: PreparedDrive | None, calibration: MagCalibration | None,
+                   declination_rad: float) -> Any:
+    """:func:`_stage_fusion`'s answer: from ``job`` (:func:`_start_fusion`) when it has one,
+    else computed here (the same code on the same values)."""
+    got = job.result() if job is not None else None
+    if got is None:
+        got = _stage_fusion(driving, s, drive, calibration, declination_rad)
+    return got
+
+
 def _stage_noise(velocity: VelocityResult | None, gps_vel: GpsVelocity | None,
                  measured: ImuNoise | None = None
                  ) -> tuple[NavigationBudget, NavigationBudget | None]:
@@ -882,14 +927,17 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         drive = _stage_prepare(driving, s)
         if not drive.has_gps:
             raise StageSkipped("no GPS in the driving run")
-    # the fusion first: its working set (the IMU-rate trajectory and a covariance per
-    # filter epoch, ~3.4x the IMU input at 40 Hz) is the analysis' largest, and it is
-    # smallest next to what the later stages keep (their results, ~2.5x); its own kept
-    # result (UTM track, epoch states) is 0.5x
+    # the fusion needs only what is known by now: it runs on the second core meanwhile
+    # (_start_fusion). Where it cannot, it runs here first: its working set (the IMU-rate
+    # trajectory and a covariance per filter epoch, ~3.4x the IMU input at 40 Hz) is the
+    # analysis' largest, and it is smallest next to what the later stages keep (their
+    # results, ~2.5x); its own kept result (UTM track, epoch states) is 0.5x
+    fusion_job = _start_fusion(driving, s, drive, cal, decl_rad)
     fusion = fusion_out = None
     fusion_sum: dict = {}
-    with stages.run("fusion"):
-        fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive, cal, decl_rad)
+    if fusion_job is None:
+        with stages.run("fusion"):
+            fusion, fusion_out, fusion_sum = _stage_fusion(driving, s, drive, cal, decl_rad)
     mag_cal = cal.apply(driving.require_imu().mag_b)  # the calibrated field, once
 
     heading: HeadingResult | None = None
@@ -933,6 +981,11 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics,
                                               replace(s, deadreckon_heading=dr_key))
 
+    if fusion_job is not None:
+        with stages.run("fusion"):
+            fusion, fusion_out, fusion_sum = _fusion_result(fusion_job, driving, s, drive, cal,
+                                                            decl_rad)
+
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None
     with stages.run("noise"):
@@ -954,7 +1007,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         mean_speed_mps=_mean_speed(drive), dynamics=dynamics, deadreckon=deadreckon)
     has_gps = drive is not None and drive.has_gps
     return Analysis(
-        circles=circles, driving=driving, settings=s, stages=tuple(stages.statuses),
+        circles=circles, driving=driving, settings=s, stages=stages.in_order(),
         calibration=cal, declination_rad=float(decl_rad), declination_source=decl_src,
         gps_vel=drive.gps_vel if drive is not None else None,
         heading=heading, ahrs=ahrs, velocity=velocity, dynamics=dynamics,
@@ -1027,6 +1080,15 @@ def _yaw_deg(a: Any) -> np.ndarray:
     return angle_deg_for_csv(np.degrees(np.asarray(a, float)), 3)
 
 
+def _build_report(analysis: Analysis, metrics: dict) -> Any:
+    """:func:`imunav.report.document.build_report`, imported where it runs: handed to the
+    renderer by name, so that this process never imports the figures' code and matplotlib
+    (0.45 s of CPU) when a renderer draws them."""
+    from .report.document import build_report
+
+    return build_report(analysis, metrics)
+
+
 def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = True,
                   report: bool = True, progress: Progress | None = None,
                   renderer: Helper | None = None) -> OutputFiles:
@@ -1057,7 +1119,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
     # Outputs of an earlier run into the same folder that this run will not write (a
     # figure whose stage is now missing, gps.csv of a run that had GPS) must not linger
     # next to the new ones: remove exactly those names, nothing else.
-    from .report.document import FIGURE_KEYS
+    from .report.keys import FIGURE_KEYS
 
     for name in (*_OUTPUT_NAMES, *(f"figures/{k}.png" for k in FIGURE_KEYS)):
         stale = out / name
@@ -1065,10 +1127,8 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
             stale.unlink()
     metrics = collect_metrics(a)
     if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
-        from .report.document import build_report
-
         note("drawing the figures")
-        drawn = (renderer or Helper()).submit(build_report, a, metrics)
+        drawn = (renderer or Helper()).submit(_build_report, a, metrics)
     note("writing calibration.json and the CSV time series")
     cal_path = None
     if a.calibration is not None:
@@ -1114,6 +1174,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         return OutputFiles(out_dir=out, report_html=None, metrics_json=out / "metrics.json",
                            calibration_json=cal_path, csv=tuple(csvs), figures=(),
                            seconds=time.perf_counter() - t_start)
+    note("waiting for the figures")
     doc, pngs = drawn.result()
     note("writing report.html and figures/")
     if figures:
@@ -1161,6 +1222,8 @@ def run_demo(out_dir: str | Path, *, seed: int = 0, rate_hz: float = 40.0,
              renderer: Helper | None = None) -> tuple[Analysis, OutputFiles]:
     """Simulate a circles run and a driving run, analyse them with their truth, and write
     everything into ``out_dir`` (``renderer``: as :func:`write_outputs`)."""
+    from . import sim
+
     kw: dict[str, Any] = {"seed": seed, "rate_hz": rate_hz}
     t_sim = time.perf_counter()
     circles = sim.simulate("circles", **kw)
