@@ -120,6 +120,29 @@ def test_filter_mechanisation_against_noise_free_simulation(scale):
     assert drift_mm < 0.1, drift_mm
 
 
+def test_mechanisation_across_a_dropout_keeps_to_the_chord():
+    """A 1 s dropout in a noisy gyro at rest: the step across it is integrated with the
+    second-order rules (the samples on both sides are 25 ms apart, the gap 1 s: a cubic
+    through them turns the noise into a slope, 0.6-7.4 mrad over the gap for seeds 1-3;
+    the chord 0.3-0.9 mrad, the Earth rate 0.09 mrad)."""
+    quiet = {k: v for k, v in QUIET.items() if k != "gyro_noise_density"}
+    params = replace(SimParams(), **quiet)
+    em = earth_model(params.start_lat_deg, params.start_alt_m)
+    worst = 0.0
+    for seed in (1, 2, 3):
+        run = simulate("stationary", seed=seed, duration_s=30.0, params=params)
+        imu = run.recording.imu
+        keep = np.ones(len(imu), bool)
+        keep[400:440] = False
+        t = (imu.stamp_s - imu.stamp_s[0])[keep][396:404]
+        pos, vel, q0 = _truth_state(run, 0)
+        _, _, q = strapdown(t, imu.gyro_b[keep][396:404], imu.acc_b[keep][396:404],
+                            pos0_n_m=pos[0], vel0_n_mps=vel[0], q0_nb=q0, earth=em)
+        c = quat_to_mat(q[-1]) @ quat_to_mat(q[0]).T
+        worst = max(worst, float(np.arccos(np.clip((np.trace(c) - 1) / 2, -1, 1))))
+    assert worst < 1.5e-3, worst
+
+
 def _weave(t):
     """An analytic drive with exact derivatives: a 40 s circle of 60 m radius with a 4 m,
     7 s weave and 1.5 m hills, yaw along the track, roll and pitch oscillating (3 s, 5 s:

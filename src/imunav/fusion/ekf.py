@@ -448,7 +448,7 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 f1[j] = (acc[k + 1, j] - x[X_BA + j]) * isa[j]
                 gsum[j] += gyro[k + 1, j]
             gauss_rates(t, gyro, k, bg, wg)
-            ec = end_rates(acc, k, dt, df)
+            ec = end_rates(t, acc, k, dt, df)
             if i_scale >= 0:
                 for j in range(3):
                     wg[j] *= isg[j]

@@ -223,13 +223,15 @@ def mech_step(pos, vel, q, w0, w1, f0, f1, wg, df, ec, dt, earth, c0, c1):  # pr
 
 
 @helper
-def end_rates(x, k, dt, out):  # pragma: no cover - compiled
+def end_rates(t, x, k, dt, out):  # pragma: no cover - compiled
     """Rates of change of ``x`` (N, 3) at samples ``k`` and ``k+1`` into ``out`` (6,):
     central differences, second-order one-sided ones at the first and last sample (so
     that the first step of a run is as accurate as the others). Returns 1.0, or 0.0 (and
-    zeros: the plain trapezoid) for fewer than 3 samples."""
+    zeros: the plain trapezoid) for fewer than 3 samples or where the samples around the
+    step are unevenly spaced (:data:`_UNEVEN`: a dropout, where differences across the gap
+    are no derivative)."""
     n = x.shape[0]
-    if n < 3:
+    if n < 3 or _uneven(t, min(max(k - 1, 0), n - 3), min(k + 2, n - 1)):
         for j in range(6):
             out[j] = 0.0
         return 0.0
@@ -250,6 +252,25 @@ def end_rates(x, k, dt, out):  # pragma: no cover - compiled
 _SQRT3_12 = math.sqrt(3.0) / 12.0
 _GL1 = 0.5 - math.sqrt(3.0) / 6.0
 _GL2 = 0.5 + math.sqrt(3.0) / 6.0
+_UNEVEN = 3.0
+"""Sample intervals around a step differing by more than this factor (a dropout) get the
+second-order rules: a cubic through samples clustered on both sides of a gap turns the
+gyro's noise into a slope (a 1 s gap in 40 Hz VN-100 data: ~3 mrad of attitude, against
+~0.03 mrad for the chord). The Ruggles drive has a few dozen such steps (4-55 ms), the
+simulator none."""
+
+
+@helper
+def _uneven(t, i0, i1):  # pragma: no cover - compiled
+    """Whether the intervals between samples ``i0 .. i1`` differ by more than
+    :data:`_UNEVEN` times."""
+    lo = t[i0 + 1] - t[i0]
+    hi = lo
+    for i in range(i0 + 1, i1):
+        d = t[i + 1] - t[i]
+        lo = min(lo, d)
+        hi = max(hi, d)
+    return hi > _UNEVEN * lo
 
 
 @helper
@@ -259,10 +280,10 @@ def gauss_rates(t, x, k, b, out):  # pragma: no cover - compiled
     cubic through samples ``k-1 .. k+2`` at their own times (shifted to the four nearest
     samples at the ends of the array: a line there would make the first step alone cost
     0.6 urad, 10 mm after a minute), or the line through ``k`` and ``k+1`` for fewer than
-    4 samples."""
+    4 samples or unevenly spaced ones (:data:`_UNEVEN`)."""
     n = x.shape[0]
     dt = t[k + 1] - t[k]
-    if n < 4:
+    if n < 4 or _uneven(t, min(max(k - 1, 0), n - 4), min(max(k - 1, 0), n - 4) + 3):
         for j in range(3):
             out[j] = x[k, j] + _GL1 * (x[k + 1, j] - x[k, j]) - b[j]
             out[3 + j] = x[k, j] + _GL2 * (x[k + 1, j] - x[k, j]) - b[j]
@@ -318,7 +339,7 @@ def _strapdown_kernel(t, gyro, acc, pos0, vel0, q0, bg, ba, earth, i0, i1,
             f1[j] = acc[k + 1, j] - ba[j]
         dt = t[k + 1] - t[k]
         gauss_rates(t, gyro, k, bg, wg)
-        ec = end_rates(acc, k, dt, df)
+        ec = end_rates(t, acc, k, dt, df)
         mech_step(pos, vel, q, w0, w1, f0, f1, wg, df, ec, dt, earth, c0, c1)
         r = k + 1 - i0
         for j in range(3):
