@@ -447,8 +447,8 @@ def filter_run(t, gyro, acc, ep_idx, ep_fix, ep_stop, fix_tv, fix_pos, fix_sig_h
                 w1[j] = (gyro[k + 1, j] - x[X_BG + j]) * isg[j]
                 f1[j] = (acc[k + 1, j] - x[X_BA + j]) * isa[j]
                 gsum[j] += gyro[k + 1, j]
-            gauss_rates(t, gyro, k, bg, wg)
-            ec = end_rates(t, acc, k, dt, df)
+            even = gauss_rates(t, gyro, k, bg, wg)
+            ec = end_rates(acc, k, dt, df, even)
             if i_scale >= 0:
                 for j in range(3):
                     wg[j] *= isg[j]

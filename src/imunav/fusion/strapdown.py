@@ -223,15 +223,15 @@ def mech_step(pos, vel, q, w0, w1, f0, f1, wg, df, ec, dt, earth, c0, c1):  # pr
 
 
 @helper
-def end_rates(t, x, k, dt, out):  # pragma: no cover - compiled
+def end_rates(x, k, dt, out, even):  # pragma: no cover - compiled
     """Rates of change of ``x`` (N, 3) at samples ``k`` and ``k+1`` into ``out`` (6,):
     central differences, second-order one-sided ones at the first and last sample (so
     that the first step of a run is as accurate as the others). Returns 1.0, or 0.0 (and
-    zeros: the plain trapezoid) for fewer than 3 samples or where the samples around the
-    step are unevenly spaced (:data:`_UNEVEN`: a dropout, where differences across the gap
-    are no derivative)."""
+    zeros: the plain trapezoid) for fewer than 3 samples or where ``even`` is 0 (the
+    samples around the step unevenly spaced, :func:`gauss_rates`: a dropout, where
+    differences across the gap are no derivative)."""
     n = x.shape[0]
-    if n < 3 or _uneven(t, min(max(k - 1, 0), n - 3), min(k + 2, n - 1)):
+    if n < 3 or even == 0.0:
         for j in range(6):
             out[j] = 0.0
         return 0.0
@@ -261,38 +261,33 @@ simulator none."""
 
 
 @helper
-def _uneven(t, i0, i1):  # pragma: no cover - compiled
-    """Whether the intervals between samples ``i0 .. i1`` differ by more than
-    :data:`_UNEVEN` times."""
-    lo = t[i0 + 1] - t[i0]
-    hi = lo
-    for i in range(i0 + 1, i1):
-        d = t[i + 1] - t[i]
-        lo = min(lo, d)
-        hi = max(hi, d)
-    return hi > _UNEVEN * lo
-
-
-@helper
 def gauss_rates(t, x, k, b, out):  # pragma: no cover - compiled
     """``x`` (N, 3) less ``b`` (3,) at the two Gauss-Legendre points of the step from
     sample ``k`` to ``k+1`` (``t_k + (1/2 -+ sqrt(3)/6) dt``) into ``out`` (6,): the
     cubic through samples ``k-1 .. k+2`` at their own times (shifted to the four nearest
     samples at the ends of the array: a line there would make the first step alone cost
-    0.6 urad, 10 mm after a minute), or the line through ``k`` and ``k+1`` for fewer than
-    4 samples or unevenly spaced ones (:data:`_UNEVEN`)."""
+    0.6 urad, 10 mm after a minute). Returns 1.0, or 0.0 with the line through ``k`` and
+    ``k+1`` for fewer than 4 samples or where their intervals differ by more than
+    :data:`_UNEVEN` times (then :func:`end_rates` gives the plain trapezoid too)."""
     n = x.shape[0]
     dt = t[k + 1] - t[k]
-    if n < 4 or _uneven(t, min(max(k - 1, 0), n - 4), min(max(k - 1, 0), n - 4) + 3):
+    even = 0.0
+    if n >= 4:
+        s0 = min(max(k - 1, 0), n - 4)
+        ta, tb, tc, td = t[s0], t[s0 + 1], t[s0 + 2], t[s0 + 3]
+        dab, dac, dad = ta - tb, ta - tc, ta - td
+        dbc, dbd, dcd = tb - tc, tb - td, tc - td
+        # the three intervals are -dab, -dbc, -dcd
+        lo = -max(dab, max(dbc, dcd))
+        hi = -min(dab, min(dbc, dcd))
+        if hi <= _UNEVEN * lo:
+            even = 1.0
+    if even == 0.0:
         for j in range(3):
             out[j] = x[k, j] + _GL1 * (x[k + 1, j] - x[k, j]) - b[j]
             out[3 + j] = x[k, j] + _GL2 * (x[k + 1, j] - x[k, j]) - b[j]
-        return
-    s0 = min(max(k - 1, 0), n - 4)
-    ta, tb, tc, td = t[s0], t[s0 + 1], t[s0 + 2], t[s0 + 3]
+        return 0.0
     # the Lagrange basis' denominators, shared by both points
-    dab, dac, dad = ta - tb, ta - tc, ta - td
-    dbc, dbd, dcd = tb - tc, tb - td, tc - td
     ia = 1.0 / (dab * dac * dad)
     ib = -1.0 / (dab * dbc * dbd)
     ic = 1.0 / (dac * dbc * dcd)
@@ -307,6 +302,7 @@ def gauss_rates(t, x, k, b, out):  # pragma: no cover - compiled
         for j in range(3):
             out[3 * g + j] = (la * x[s0, j] + lb * x[s0 + 1, j] + lc * x[s0 + 2, j]
                               + ld * x[s0 + 3, j]) - b[j]
+    return 1.0
 
 
 @kernel(F8_1D, F8_2D, F8_2D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8_2D, F8_2D,
@@ -338,8 +334,8 @@ def _strapdown_kernel(t, gyro, acc, pos0, vel0, q0, bg, ba, earth, i0, i1,
             w1[j] = gyro[k + 1, j] - bg[j]
             f1[j] = acc[k + 1, j] - ba[j]
         dt = t[k + 1] - t[k]
-        gauss_rates(t, gyro, k, bg, wg)
-        ec = end_rates(t, acc, k, dt, df)
+        even = gauss_rates(t, gyro, k, bg, wg)
+        ec = end_rates(acc, k, dt, df, even)
         mech_step(pos, vel, q, w0, w1, f0, f1, wg, df, ec, dt, earth, c0, c1)
         r = k + 1 - i0
         for j in range(3):
