@@ -147,11 +147,19 @@ def stamp_path(modules: Sequence[str]) -> Path:
 
 
 def stamp_text(modules: Sequence[str]) -> str:
-    """What the stamp of a complete cache of ``modules`` says: Python, numba's install
-    and every source file's size and modification time (numba's own index checks those)."""
+    """What the stamp of a complete cache of ``modules`` says: Python, numba's version and
+    every source file's size and modification time (numba's own index checks the version
+    and the source's content). numba by its version file's digest, not by where it is
+    installed: the kernel build of ``pip install -e`` (:mod:`imunav._prebuild`) runs the
+    same numba version from the build environment and its stamps must hold for the
+    install."""
     spec = importlib.util.find_spec("numba")
-    nb = Path(spec.origin) if spec is not None and spec.origin else None
-    lines = [sys.version, f"numba {nb} {nb.stat().st_mtime_ns if nb else 0}"]
+    nb = Path(spec.origin).with_name("_version.py") if spec is not None and spec.origin else None
+    try:
+        version = hashlib.sha1(nb.read_bytes()).hexdigest() if nb else "none"
+    except OSError:
+        version = "unknown"
+    lines = [sys.version, f"numba {version}"]
     for p in _sources(modules):
         st = p.stat()
         lines.append(f"{p} {st.st_size} {st.st_mtime_ns}")
