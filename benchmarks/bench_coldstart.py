@@ -8,6 +8,12 @@ Run: ``.venv/bin/python benchmarks/bench_coldstart.py [--quick] [--repeat K]``.
   compile-ahead helper on a second core, :mod:`imunav._jit`); ``--serial`` rows add the
   same with ``IMUNAV_FORK=0`` (one process, as before the helper).
 * warm: the same command again on the now filled cache (best of ``--repeat``).
+* fresh install: a fresh clone of this repository's HEAD in a temporary folder, its own
+  venv, ``pip install -e .`` timed (the build backend compiles every kernel into numba's
+  in-tree cache, ``_build_backend/imunav_build.py``), then its first ``imunav demo`` with
+  ``NUMBA_CACHE_DIR`` unset (the cache the install filled); the same with
+  ``IMUNAV_BUILD_KERNELS=0`` (no kernel build: the first demo compiles, in-tree cache).
+  pip's CPU includes its build environment and the compile processes.
 * report: ``write_outputs`` (CSV, metrics, figures, the self-contained report) of the
   demo's analysis and of a one-hour 40 Hz drive's, figures drawn in one process and in
   one per CPU (:func:`imunav.report.document.render_figures`).
@@ -38,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import Row, Seconds, format_table, timed  # noqa: E402
 
-__all__ = ["bench_demo_cold_warm", "bench_report", "main"]
+__all__ = ["bench_demo_cold_warm", "bench_fresh_install", "bench_report", "main"]
 
 
 _WRAPPER = (
@@ -56,12 +62,13 @@ reports its own CPU seconds and those of the processes it forked (the compile-ah
 helper, the figure processes) apart: the run's own CPU is its critical path."""
 
 
-def _run_child(args: list[str], env: dict[str, str]) -> tuple[Seconds, float, float]:
+def _run_child(args: list[str], env: dict[str, str], python: str = sys.executable,
+               cwd: str | None = None) -> tuple[Seconds, float, float]:
     """(wall and total CPU seconds, the main process' CPU s, its forked processes' CPU s)
-    of ``imunav ARGS`` in a fresh process."""
+    of ``imunav ARGS`` in a fresh process of ``python``."""
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", _WRAPPER, *args], env=env,
+    out = subprocess.run([python, "-c", _WRAPPER, *args], env=env, cwd=cwd,
                          capture_output=True, text=True)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -112,6 +119,78 @@ def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
         finally:
             shutil.rmtree(cache, ignore_errors=True)
             shutil.rmtree(out, ignore_errors=True)
+    return rows
+
+
+_CACHED = (
+    "import importlib, json\n"
+    "from imunav import _ahead, _jit, _prebuild\n"
+    "for m in _prebuild.planned_modules():\n"
+    "    importlib.import_module(m)\n"
+    "ks = _jit.kernels()\n"
+    "print(json.dumps([len(ks) - len(_jit.missing_from_cache(ks)), len(ks),\n"
+    "                  _ahead.cache_is_warm(_ahead.COMMAND_PLANS['demo'])]))\n"
+)
+"""Run in the fresh install's venv: (kernels found in numba's cache, declared kernels,
+whether the demo plan's stamp says warm)."""
+
+
+def _timed_process(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[Seconds, str]:
+    """Wall and CPU seconds (with every process it waited for) of ``cmd``, and its output."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if out.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited {out.returncode}: {out.stderr[-400:]}")
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return Seconds(wall, cpu), out.stdout + out.stderr
+
+
+def bench_fresh_install(*, without_kernels: bool = True) -> list[Row]:
+    """Rows: ``pip install -e .`` of a fresh clone of HEAD into its own venv, then its first
+    ``imunav demo`` (``NUMBA_CACHE_DIR`` unset); with ``without_kernels`` the same with
+    ``IMUNAV_BUILD_KERNELS=0``. One run each (a fresh install happens once)."""
+    root = Path(__file__).resolve().parents[1]
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    rows: list[Row] = []
+    variants = [("", {})] + ([(" (IMUNAV_BUILD_KERNELS=0)", {"IMUNAV_BUILD_KERNELS": "0"})]
+                             if without_kernels else [])
+    for label, extra in variants:
+        base = Path(tempfile.mkdtemp(prefix="imunav-bench-install-"))
+        try:
+            clone = base / "imunav"
+            subprocess.run(["git", "clone", "-q", str(root), str(clone)], check=True)
+            subprocess.run([sys.executable, "-m", "venv", str(clone / ".venv")], check=True)
+            py = str(clone / ".venv" / "bin" / "python")
+            env = {k: v for k, v in os.environ.items()
+                   if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH", "VIRTUAL_ENV",
+                                "IMUNAV_BUILD_KERNELS")}
+            env.update(extra)
+            note = _load()
+            pip, text = _timed_process([py, "-m", "pip", "install", "-v", "-e", "."], env, clone)
+            built = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("imunav:")]
+            rows.append(Row(f"fresh `pip install -e .`{label}", f"clone of {head}, own venv", 1,
+                            pip, 1, note=f"cpu {pip.cpu:.1f} s incl. the build environment"
+                            + (f"; {built[-1][8:]}" if built else "") + f"; {note}",
+                            cpu_seconds=pip.cpu))
+            found = subprocess.run([py, "-c", _CACHED], env=env, cwd=base, capture_output=True,
+                                   text=True)
+            cached = (json.loads(found.stdout.strip().splitlines()[-1])
+                      if found.returncode == 0 else None)
+            note = _load()
+            first, own, forked = _run_child(["demo", "-o", str(base / "demo"), "--quiet"], env,
+                                            python=py, cwd=str(base))
+            what = (f"{cached[0]} of {cached[1]} kernels cached, demo stamp "
+                    f"{'warm' if cached[2] else 'stale'}" if cached else "cache not read")
+            rows.append(Row(f"demo end to end, first run after a fresh `pip install -e`{label}",
+                            "imunav demo -o DIR", 1, first, 1,
+                            note=f"cpu {first.cpu:.1f} s: run {own:.1f} + forked {forked:.1f}; "
+                            f"NUMBA_CACHE_DIR unset, {what}; {note}", cpu_seconds=first.cpu))
+        finally:
+            shutil.rmtree(base, ignore_errors=True)
     return rows
 
 
@@ -170,9 +249,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="no one-process cold row, no one-hour report, one repeat")
     ap.add_argument("--repeat", type=int, default=3, help="warm runs (best reported)")
+    ap.add_argument("--no-install", action="store_true",
+                    help="no fresh-install rows (two clones, two pip installs)")
+    ap.add_argument("--install-only", action="store_true", help="only the fresh-install rows")
     args = ap.parse_args(argv)
     repeat = 1 if args.quick else args.repeat
+    if args.install_only:
+        print(format_table(bench_fresh_install(without_kernels=not args.quick)))
+        return 0
     rows = bench_demo_cold_warm(repeat, serial=not args.quick)
+    if not args.no_install:
+        rows += bench_fresh_install(without_kernels=not args.quick)
     rows += bench_report(repeat, hour=not args.quick)
     print(f"{os.cpu_count()} CPUs, {_load()} at the end")
     print(format_table(rows))

@@ -723,11 +723,14 @@ def bench_memory(n: int) -> list[Row]:
 
 def bench_coldstart(quick: bool, repeat: int) -> list[Row]:
     """``imunav demo`` from an empty numba cache (fresh process) next to a warm one, and the
-    report/files writing time of the demo and of a one-hour drive (bench_coldstart.py;
-    ``quick``: no one-process cold row and no one-hour drive)."""
+    report/files writing time of the demo and of a one-hour drive, and (not ``quick``) a
+    fresh clone's ``pip install -e`` and first demo (bench_coldstart.py; ``quick``: no
+    one-process cold row, no fresh install and no one-hour drive)."""
     import bench_coldstart as bc
 
     rows = bc.bench_demo_cold_warm(1 if quick else repeat, serial=not quick)
+    if not quick:  # a fresh clone's pip install -e, with and without the kernel build
+        rows += bc.bench_fresh_install()
     return rows + bc.bench_report(1 if quick else repeat, hour=not quick)
 
 
