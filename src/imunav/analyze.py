@@ -1062,10 +1062,10 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
             stale.unlink()
     metrics = collect_metrics(a)
     if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
-        from .report.document import build_report
+        from .report.renderer import draw_report
 
         note("drawing the figures")
-        drawn = (renderer or Helper()).submit(build_report, a, metrics)
+        drawn = (renderer or Helper()).submit(draw_report, a, metrics)
     note("writing calibration.json and the CSV time series")
     cal_path = None
     if a.calibration is not None:

@@ -30,10 +30,10 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
 
 from ._arrays import kernel_array
 from ._jit import B1, B1_1D, F8, F8_1D, F8_2D, I8, I8_1D, compiled, kernel
+from ._signals import cumulative_trapezoid
 from ._stats import median as _median
 from .errors import InsufficientDataError
 from .filters import unwrap

@@ -1,7 +1,11 @@
 """Low-pass filters for heading fusion: first-order and Butterworth, causal or zero-phase.
 
 All filters run on sample index at a nominal rate ``fs_hz`` (the median rate of the
-stream), with :mod:`scipy.signal`, over whole arrays. They start in steady state at the
+stream), over whole arrays: :mod:`scipy.signal`'s own steps (the direct form II
+transposed recursion, its ``lfilter_zi`` steady state, ``filtfilt``'s odd padding) in
+compiled kernels for the filters the analysis and the simulator run, so that a warm run
+never imports ``scipy.signal`` (a second of start-up, it pulls in ``scipy.stats``); each
+kernel's twin is scipy itself, the same bits (``tests/test_jit_twins.py``). They start in steady state at the
 first sample (no start-up transient): causal filters use ``lfilter_zi``/``sosfilt_zi``
 scaled by the first value; zero-phase filters use ``filtfilt``/``sosfiltfilt`` with odd
 padding. High-pass is defined as the complement ``x - lowpass(x)`` so that
@@ -14,13 +18,13 @@ First-order low-pass (causal): ``y[n] = y[n-1] + a (x[n] - y[n-1])`` with
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
-from scipy import signal
 
 from ._arrays import kernel_array
-from ._jit import F8, F8_1D, I8, compiled, kernel
+from ._jit import F8, F8_1D, F8_2D, I8, compiled, kernel, missing_from_cache
 from .errors import ImunavError
 
 __all__ = ["FilterKind", "lowpass", "highpass", "weighted_lowpass", "moving_average",
@@ -94,6 +98,58 @@ def _filtfilt1_kernel(x1, x2, b0, b1, a1, zi):  # pragma: no cover (compiled)
         z1 = v1 * b1 - o1 * a1
         y1[i] = o1
     return y1[_PAD: _PAD + n], y2
+
+
+@kernel(F8_2D, F8, F8, F8, F8_1D, twin=True, nogil=True)
+def _lfilter1_kernel(x, b0, b1, a1, z0):  # pragma: no cover (compiled)
+    """``signal.lfilter([b0, b1], [1, a1], x, axis=0, zi=z0)[0]`` of an (N, K) array: each
+    column's direct form II transposed recursion (``y = z + b0 x``, ``z = x b1 - y a1``),
+    scipy's steps in scipy's order, started at ``z0`` (K,)."""
+    n, k = x.shape
+    y = np.empty((n, k))
+    z = z0.copy()
+    for i in range(n):
+        for j in range(k):
+            v = x[i, j]
+            o = z[j] + b0 * v
+            z[j] = v * b1 - o * a1
+            y[i, j] = o
+    return y
+
+
+@kernel(F8_1D, F8, F8, F8, F8, F8, F8, F8, twin=True, nogil=True)
+def _biquad_filtfilt_kernel(x, b0, b1, b2, a1, a2, zi0, zi1):  # pragma: no cover (compiled)
+    """``signal.sosfiltfilt([[b0, b1, b2, 1, a1, a2]], x)`` of a 1-D array longer than the
+    padding (9): the odd extension by 9 samples at each end, ``sosfilt``'s recursion
+    (``y = b0 x + z0``, ``z0 = b1 x - a1 y + z1``, ``z1 = b2 x - a2 y``) started at
+    ``(zi0, zi1)`` times the first value, forwards, then backwards from the last output,
+    scipy's steps in scipy's order."""
+    n = x.shape[0]
+    pad = 9
+    m = n + 2 * pad
+    e = np.empty(m)
+    for k in range(pad):
+        e[k] = 2 * x[0] - x[pad - k]
+        e[n + pad + k] = 2 * x[n - 1] - x[n - 2 - k]
+    for i in range(n):
+        e[pad + i] = x[i]
+    z0 = zi0 * e[0]
+    z1 = zi1 * e[0]
+    for i in range(m):
+        v = e[i]
+        o = b0 * v + z0
+        z0 = b1 * v - a1 * o + z1
+        z1 = b2 * v - a2 * o
+        e[i] = o
+    z0 = zi0 * e[m - 1]
+    z1 = zi1 * e[m - 1]
+    for i in range(m - 1, -1, -1):
+        v = e[i]
+        o = b0 * v + z0
+        z0 = b1 * v - a1 * o + z1
+        z1 = b2 * v - a2 * o
+        e[i] = o
+    return e[pad: pad + n].copy()
 
 
 @kernel(F8_1D, I8, twin=True, nogil=True)
@@ -178,6 +234,94 @@ def _unwrap_kernel(a):  # pragma: no cover (compiled)
     return out
 
 
+def _ready(dispatcher) -> bool:
+    """Whether to call a kernel whose twin is scipy: it is compiled here or in numba's disk
+    cache. Otherwise (a first run) the twin runs, and the compile-ahead helper of the
+    analysis compiles the kernel for the next run (``imunav.filters`` is in its plan), so
+    that no caller waits for the compiler; a process that only simulates keeps the twin."""
+    if not compiled(dispatcher):
+        return False
+    if dispatcher.overloads:
+        return True
+    spec = getattr(dispatcher, "_imunav_kernel", None)
+    return spec is None or not missing_from_cache([spec])
+
+
+def _lfilter_zi(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``signal.lfilter_zi(b, a)`` of a normalised filter (``a[0] == 1``, ``len(b) ==
+    len(a)``) with its own steps: the steady state ``(I - C^T) zi = b[1:] - a[1:] b[0]``
+    of the companion matrix ``C``, solved by numpy (the same call scipy makes)."""
+    n = a.shape[0]
+    comp = np.zeros((n - 1, n - 1))
+    comp[0] = -a[1:] / a[0]
+    comp[1:, :-1] = np.eye(n - 2)
+    return np.linalg.solve(np.eye(n - 1) - comp.T, b[1:] - a[1:] * b[0])
+
+
+def lfilter1(x: np.ndarray, b0: float, a1: float, *, steady: bool = False) -> np.ndarray:
+    """``signal.lfilter([b0], [1, a1], x, axis=0)`` of (N,) or (N, K) ``x``: the first-order
+    recursion ``y[n] = b0 x[n] - a1 y[n-1]`` (from rest; ``steady=True``: from the steady
+    state of the first value, ``zi = lfilter_zi * x[0]``), bit for bit scipy's."""
+    x = np.asarray(x, float)
+    x2 = x.reshape(x.shape[0], -1)
+    b_coef, a_coef = np.array([b0, 0.0]), np.array([1.0, a1])
+    z0 = (float(_lfilter_zi(b_coef, a_coef)[0]) * x2[0] if steady and x.shape[0]
+          else np.zeros(x2.shape[1]))
+    if x.shape[0] == 0:
+        return x.copy()
+    if not _ready(_lfilter1_kernel):  # the twin: scipy itself
+        from scipy import signal
+
+        return signal.lfilter([b0], [1.0, a1], x, axis=0, zi=z0.reshape((1, *x.shape[1:])))[0]
+    return _lfilter1_kernel(kernel_array(x2, dtype=float), float(b0), 0.0, float(a1),
+                            kernel_array(z0, dtype=float)).reshape(x.shape)
+
+
+def butter2_sos(wn: float) -> np.ndarray:
+    """(1, 6) second-order section of the 2nd-order Butterworth low-pass with cut-off
+    ``wn`` (a fraction of Nyquist, 0 < wn < 1): ``signal.butter(2, wn, output="sos")``
+    bit for bit, by scipy's own steps for this case (the prototype's poles, the prewarped
+    frequency scaling, the bilinear transform, the conjugate pair's polynomial with the
+    double zero at -1, the gain on the numerator), in numpy: the same numbers matter, a
+    last-bit change of a coefficient moved a score the analysis chooses by."""
+    m = np.arange(-1, 2, 2, dtype=np.float64)  # buttap(2)
+    p = -np.exp(1j * np.pi * m / (2 * 2))
+    wo = float(2 * 2.0 * np.tan(np.pi * np.asarray(wn, dtype=np.float64) / 2.0))  # fs = 2
+    p = wo * p  # lp2lp_zpk
+    k = 1.0 * wo**2
+    fs2 = 2.0 * 2.0  # bilinear_zpk
+    p = (fs2 + p) / (fs2 - p)
+    k = k * np.real(np.prod(fs2 - np.zeros(0)) / np.prod(fs2 - p))
+    p = p[np.lexsort((abs(p.imag), p.real))]  # zpk2sos: the conjugate pair, as _cplxreal
+    p1 = ((p[p.imag > 0] + p[p.imag < 0].conj()) / 2)[0]
+    a = np.ones((1,), dtype=complex)
+    for root in (p1, p1.conj()):
+        a = np.convolve(a, np.stack((np.ones_like(p1), -root)), mode="full")
+    b = np.ones((1,))
+    for root in (np.float64(-1.0), np.float64(-1.0)):
+        b = np.convolve(b, np.stack((np.ones_like(root), -root)), mode="full")
+    sos = np.zeros((1, 6))
+    sos[0, :3] = np.multiply(np.ones(1), b)
+    sos[0, 3:] = np.real(a)
+    sos[0][:3] *= np.asarray(k).real
+    return sos
+
+
+def sosfiltfilt2(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``signal.sosfiltfilt(sos, x)`` of one second-order section ``sos`` (1, 6) with
+    ``a0 == 1`` and a 1-D ``x`` longer than 9 samples (odd padding by 9), bit for bit
+    scipy's."""
+    x = np.asarray(x, float)
+    b, a = sos[0, :3], sos[0, 3:]
+    if not _ready(_biquad_filtfilt_kernel):  # the twin: scipy itself
+        from scipy import signal
+
+        return signal.sosfiltfilt(sos, x)
+    zi = _lfilter_zi(b, a)
+    return _biquad_filtfilt_kernel(kernel_array(x, dtype=float), *(float(v) for v in b),
+                                   float(a[1]), float(a[2]), float(zi[0]), float(zi[1]))
+
+
 def _check(cutoff_hz: float, fs_hz: float) -> None:
     if not (np.isfinite(fs_hz) and fs_hz > 0):
         raise ImunavError(f"filter: the sample rate must be positive, got {fs_hz}")
@@ -213,11 +357,12 @@ def lowpass(
         if zero_phase and n > 6:
             # filtfilt(b, a, x, padtype="odd", padlen=3) in one compiled pass
             return _filtfilt1(x, None, a)[0]
-        zi = signal.lfilter_zi(b_coef, a_coef) * x[0]
-        return signal.lfilter(b_coef, a_coef, x, zi=zi)[0]
+        return lfilter1(x, float(b_coef[0]), float(a_coef[1]), steady=True)
     if kind == "butter":
         if order < 1:
             raise ImunavError(f"filter: Butterworth order must be >= 1, got {order}")
+        from scipy import signal
+
         sos = signal.butter(order, cutoff_hz, btype="low", fs=fs_hz, output="sos")
         if zero_phase and n > 3 * (2 * sos.shape[0] + 1):
             return signal.sosfiltfilt(sos, x, padtype="odd")
@@ -302,9 +447,11 @@ def _filtfilt1(x1: np.ndarray, x2: np.ndarray | None, a: float
     """The zero-phase first-order low-pass (``a`` = 1 - exp(-2 pi fc / fs)) of ``x1`` and
     ``x2`` (or None), exactly as ``signal.filtfilt`` runs it (``len > 6``)."""
     b_coef, a_coef = np.array([a]), np.array([1.0, a - 1.0])
-    zi = float(signal.lfilter_zi(b_coef, a_coef)[0])
+    zi = float(_lfilter_zi(np.array([a, 0.0]), a_coef)[0])
     x1 = kernel_array(x1, dtype=float)
     if not compiled(_filtfilt1_kernel):  # the twin: scipy's own steps, the same bits
+        from scipy import signal
+
         def ff(x):
             return signal.filtfilt(b_coef, a_coef, x, padtype="odd", padlen=_PAD)
         return ff(x1), (None if x2 is None else ff(kernel_array(x2, dtype=float)))

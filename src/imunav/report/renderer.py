@@ -20,7 +20,7 @@ from functools import partial
 
 from .._parallel import Helper, start_helper
 
-__all__ = ["prepare_figures", "start_renderer"]
+__all__ = ["prepare_figures", "start_renderer", "draw_report"]
 
 
 def prepare_figures(dpi: int = 100) -> None:
@@ -41,6 +41,14 @@ def prepare_figures(dpi: int = 100) -> None:
     ax[1].grid(True, which="both", alpha=0.3)
     ax[1].legend(fontsize="small", title="fit", title_fontsize="x-small")
     F.render_png(fig, dpi=dpi)
+
+
+def draw_report(analysis, metrics: dict):
+    """:func:`imunav.report.document.build_report` of the values (what a command hands to
+    its renderer: this module's name is all the command needs to import for it)."""
+    from .document import build_report
+
+    return build_report(analysis, metrics)
 
 
 def start_renderer(dpi: int = 100) -> Helper:

@@ -21,9 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
-from scipy.signal import lfilter
 
+from ..filters import lfilter1
 from ..fusion.earth import (
     EARTH_RATE_RADPS,
     earth_rate_ned,
@@ -64,7 +63,7 @@ def gauss_markov(
     w = rng.standard_normal((n, dims))
     w[0] *= sigma  # stationary start
     w[1:] *= sigma * np.sqrt(1.0 - phi * phi)
-    return lfilter([1.0], [1.0, -phi], w, axis=0)
+    return lfilter1(w, 1.0, -phi)  # scipy.signal.lfilter([1], [1, -phi], w, axis=0)
 
 
 def random_walk(rng: np.random.Generator, dt: np.ndarray, density: float, dims: int = 3) -> np.ndarray:
@@ -125,6 +124,8 @@ def _disturbance_n(
     m = int(np.ceil(total / step)) + 9
     grid = distance_m[0] - 4 * step + step * np.arange(m)
     raw = rng.standard_normal((m, 3))
+    from scipy.ndimage import gaussian_filter1d
+
     smooth = gaussian_filter1d(raw, sigma=4.0 / np.sqrt(2.0), axis=0, mode="wrap")
     smooth /= max(float(np.std(smooth)), 1e-12)
     field = np.stack([np.interp(distance_m, grid, smooth[:, k]) for k in range(3)], axis=1)
@@ -254,7 +255,7 @@ def imu_samples(
         g_b = np.einsum("nji,j->ni", truth.mat_nb, np.array([0.0, 0.0, truth.gravity_mps2]))
         a_b = truth.acc_b + g_b  # kinematic acceleration in the body frame
         alpha = dt_nom / (max(params.ypr_accel_time_s, 0.0) + dt_nom)
-        lp = lfilter([alpha], [1.0, alpha - 1.0], a_b[:, :2] / truth.gravity_mps2, axis=0)
+        lp = lfilter1(a_b[:, :2] / truth.gravity_mps2, alpha, alpha - 1.0)
         err[:, 1] += params.ypr_accel_coupling * lp[:, 0]
         err[:, 2] -= params.ypr_accel_coupling * lp[:, 1]
     _, pitch, roll = mat_to_euler_zyx(truth.mat_nb)

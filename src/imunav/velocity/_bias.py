@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
 
+from .._signals import cumulative_trapezoid
 from ..stationary import stationary_periods
 from ._settings import VelocitySettings
 

@@ -6,9 +6,8 @@ import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
 
-from .._signals import _fill_nan, _median_dt
+from .._signals import _fill_nan, _median_dt, cumulative_trapezoid
 from ..errors import InsufficientDataError
 from ..gpsvel import estimate_gps_latency
 from ..model import GpsData, ImuData

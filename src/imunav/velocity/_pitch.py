@@ -7,9 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
 
-from .._signals import _fill_nan, _lowpass, _median_dt
+from .._signals import _fill_nan, _lowpass, _median_dt, cumulative_trapezoid
 from ..errors import InsufficientDataError
 from ..model import GpsData, ImuData
 from ..prepare import PitchReference, gps_pitch_reference
