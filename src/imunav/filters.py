@@ -263,12 +263,12 @@ def lfilter1(x: np.ndarray, b0: float, a1: float, *, steady: bool = False) -> np
     recursion ``y[n] = b0 x[n] - a1 y[n-1]`` (from rest; ``steady=True``: from the steady
     state of the first value, ``zi = lfilter_zi * x[0]``), bit for bit scipy's."""
     x = np.asarray(x, float)
-    x2 = x.reshape(x.shape[0], -1)
-    b_coef, a_coef = np.array([b0, 0.0]), np.array([1.0, a1])
-    z0 = (float(_lfilter_zi(b_coef, a_coef)[0]) * x2[0] if steady and x.shape[0]
-          else np.zeros(x2.shape[1]))
     if x.shape[0] == 0:
         return x.copy()
+    x2 = x.reshape(x.shape[0], -1)
+    b_coef, a_coef = np.array([b0, 0.0]), np.array([1.0, a1])
+    z0 = (float(_lfilter_zi(b_coef, a_coef)[0]) * x2[0] if steady
+          else np.zeros(x2.shape[1]))
     if not _ready(_lfilter1_kernel):  # the twin: scipy itself
         from scipy import signal
 
@@ -289,9 +289,9 @@ def butter2_sos(wn: float) -> np.ndarray:
     wo = float(2 * 2.0 * np.tan(np.pi * np.asarray(wn, dtype=np.float64) / 2.0))  # fs = 2
     p = wo * p  # lp2lp_zpk
     k = 1.0 * wo**2
-    fs2 = 2.0 * 2.0  # bilinear_zpk
-    p = (fs2 + p) / (fs2 - p)
+    fs2 = 2.0 * 2.0  # bilinear_zpk: the gain from the analog poles, then the poles mapped
     k = k * np.real(np.prod(fs2 - np.zeros(0)) / np.prod(fs2 - p))
+    p = (fs2 + p) / (fs2 - p)
     p = p[np.lexsort((abs(p.imag), p.real))]  # zpk2sos: the conjugate pair, as _cplxreal
     p1 = ((p[p.imag > 0] + p[p.imag < 0].conj()) / 2)[0]
     a = np.ones((1,), dtype=complex)
