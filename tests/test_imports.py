@@ -9,12 +9,16 @@ module (Tarjan's algorithm, iterative), reported with its edges.
 from __future__ import annotations
 
 import ast
+import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 import imunav
+from imunav._parallel import can_fork
 
 SRC = Path(imunav.__file__).resolve().parent
 
@@ -207,3 +211,20 @@ def test_start_up_imports_only_what_the_command_uses():
     assert _imported_by("import imunav.report.renderer") == set()
     # the probe itself sees a heavy import (the test can fail)
     assert "matplotlib" in _imported_by("import imunav.report.figures")
+
+
+@pytest.mark.skipif(not can_fork(), reason="needs fork and two CPUs (the renderer process)")
+def test_the_demo_process_leaves_matplotlib_to_its_renderer(tmp_path):
+    """``imunav demo`` draws its figures in the renderer process: the command's own process
+    never imports matplotlib (a second of its critical path), not even for the figures'
+    file names, and still writes every figure."""
+    probe = ("import json, sys\nfrom imunav.cli import main\n"
+             f"rc = main(['demo', '-o', {str(tmp_path / 'out')!r}, '--quiet', '--duration', '120'])\n"
+             "print(json.dumps([rc, [m for m in ('matplotlib', 'scipy.signal', 'scipy.stats')"
+             " if m in sys.modules]]))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, env={k: v for k, v in os.environ.items()
+                                          if k != "IMUNAV_FORK"})
+    rc, heavy = json.loads(out.stdout.strip().splitlines()[-1])
+    assert rc == 0 and heavy == [], out.stderr[-2000:]
+    assert len(list((tmp_path / "out" / "figures").glob("*.png"))) >= 10

@@ -1054,7 +1054,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
     # Outputs of an earlier run into the same folder that this run will not write (a
     # figure whose stage is now missing, gps.csv of a run that had GPS) must not linger
     # next to the new ones: remove exactly those names, nothing else.
-    from .report.document import FIGURE_KEYS
+    from .report.html import FIGURE_KEYS  # not .document: matplotlib stays in the renderer
 
     for name in (*_OUTPUT_NAMES, *(f"figures/{k}.png" for k in FIGURE_KEYS)):
         stale = out / name

@@ -23,17 +23,11 @@ from .._version import __version__
 from ..units import GAUSS_PER_TESLA
 from . import figures as F
 from .findings import findings
-from .html import FigureBlock, ReportDoc, Section, Table
+from .html import FIGURE_KEYS, FigureBlock, ReportDoc, Section, Table
 from .metrics import HEADING_LABELS, fmt
 
 __all__ = ["build_report", "render_figures", "FIGURE_KEYS"]
 
-FIGURE_KEYS = (
-    "fig0_mag_xy", "fig1_mag_yaw", "fig2_gyro_yaw", "fig3_cf_panels", "fig4_velocity_imu",
-    "fig5_velocity_gps", "fig6_trajectory", "fig7_dynamics", "fig8_heading_error",
-    "fig9_error_growth", "fig10_truth_errors", "fig11_fusion",
-)
-"""File stems of the figures (``fig10_truth_errors`` only for simulated runs)."""
 
 _DEG = 180.0 / math.pi
 

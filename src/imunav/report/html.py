@@ -16,7 +16,16 @@ import html
 import re
 from dataclasses import dataclass, field
 
-__all__ = ["FigureBlock", "Table", "Section", "ReportDoc", "build_html"]
+__all__ = ["FIGURE_KEYS", "FigureBlock", "Table", "Section", "ReportDoc", "build_html"]
+
+FIGURE_KEYS = (
+    "fig0_mag_xy", "fig1_mag_yaw", "fig2_gyro_yaw", "fig3_cf_panels", "fig4_velocity_imu",
+    "fig5_velocity_gps", "fig6_trajectory", "fig7_dynamics", "fig8_heading_error",
+    "fig9_error_growth", "fig10_truth_errors", "fig11_fusion",
+)
+"""File stems of the report's figures (``fig10_truth_errors`` only for simulated runs;
+:mod:`imunav.report.document` draws them). Here, with the builder, so that a command
+learns the names without importing matplotlib."""
 
 
 @dataclass(frozen=True)
