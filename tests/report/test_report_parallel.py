@@ -31,6 +31,10 @@ def test_parallel_figures_are_byte_for_byte_the_serial_ones():
     assert list(parallel) == list(serial)
     for key in serial:
         assert parallel[key] == serial[key], key
+    _, two = build_report(a, m, workers=2)
+    assert list(two) == list(serial)
+    for key in serial:
+        assert two[key] == serial[key], key
     assert ([(f.key, f.caption) for s in doc1.sections for f in s.figures]
             == [(f.key, f.caption) for s in doc2.sections for f in s.figures])
     # drawn by the renderer process (prepared before, the values pickled to it): the same
@@ -174,3 +178,28 @@ def test_a_forked_child_reads_its_fonts_through_its_own_file_offsets():
         assert os.lseek(fd, 0, os.SEEK_CUR) == 100  # untouched by the child's reads
     finally:
         os.close(fd)
+
+
+@needs_fork
+def test_figures_are_dealt_by_drawing_time_and_come_back_in_order():
+    """The heavy figures are shared among the processes (not dealt round-robin, which
+    would give one process all four heavy ones here); the blocks come back in job order."""
+    from imunav.report import figures as F
+    from imunav.report.document import render_figures
+
+    def draw():
+        fig, ax = F.new_figure(1, 1, width_in=2.0, height_in=1.5)
+        ax.plot([0, 1], [0, 1])
+        return fig, str(os.getpid())
+
+    keys = ["fig11_fusion", "fig0_mag_xy", "fig7_dynamics", "fig1_mag_yaw",
+            "fig6_trajectory", "fig2_gyro_yaw", "fig10_truth_errors", "fig4_velocity_imu"]
+    jobs = [(k, k, draw, None) for k in keys]
+    jobs.append(("fig5_velocity_gps", "missing", draw, "no GPS"))
+    blocks = render_figures(jobs, workers=2)
+    assert [b.key for b in blocks] == [j[0] for j in jobs]
+    pid = {b.key: b.caption for b in blocks}
+    assert pid["fig11_fusion"] != pid["fig7_dynamics"]
+    assert len({pid[k] for k in ("fig11_fusion", "fig7_dynamics", "fig6_trajectory",
+                                 "fig10_truth_errors")}) == 2
+    assert blocks[-1].png is None and blocks[-1].missing_reason == "no GPS"

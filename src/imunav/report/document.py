@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .._parallel import fork_map
+from .._parallel import can_fork, cpus_available, fork_map
 from .._version import __version__
 from ..units import GAUSS_PER_TESLA
 from . import figures as F
@@ -64,8 +64,33 @@ def render_figures(jobs: list[tuple[str, str, Callable[[], tuple[Any, str]], str
     """The figure blocks of ``jobs`` ((key, title, draw, missing reason) each), drawn in
     processes forked from this one, one per available CPU (:func:`imunav._parallel.fork_map`:
     each figure is drawn by the same code on the same values as in one process, so the
-    PNGs are byte for byte the same; ``workers=1``: all here)."""
-    return fork_map(_fig, jobs, workers=workers)
+    PNGs are byte for byte the same; ``workers=1``: all here). The figures are dealt so
+    that each process gets about the same drawing time (:data:`_DRAW_COST`: the heaviest
+    first, each to the least loaded process), not round-robin: round-robin gave one of
+    the demo's two processes 1.6 s of CPU and the other 1.24 s."""
+    n = max(1, min(workers or cpus_available(), len(jobs)))
+    if n == 1 or not can_fork():
+        return [_fig(j) for j in jobs]
+    shares: list[list[int]] = [[] for _ in range(n)]
+    load = [0.0] * n
+    cost = [0.0 if j[3] else _DRAW_COST.get(j[0], 1.0) for j in jobs]
+    for i in sorted(range(len(jobs)), key=lambda i: -cost[i]):
+        k = load.index(min(load))
+        shares[k].append(i)
+        load[k] += cost[i]
+    drawn = fork_map(lambda share: [_fig(jobs[i]) for i in share], shares, workers=n)
+    out: list[FigureBlock | None] = [None] * len(jobs)
+    for share, blocks in zip(shares, drawn, strict=True):
+        for i, b in zip(share, blocks, strict=True):
+            out[i] = b
+    return out  # type: ignore[return-value]
+
+
+_DRAW_COST = {"fig3_cf_panels": 2.2, "fig6_trajectory": 2.3, "fig7_dynamics": 2.4,
+              "fig10_truth_errors": 2.3, "fig11_fusion": 3.4}
+"""Drawing time of a figure relative to a one-panel time series (1.0, the default), as
+measured on the demo (CPU s: a series 0.12-0.16, the fusion's three panels 0.50); only
+to share the figures fairly among processes."""
 
 
 # --------------------------------------------------------------------------- figures
