@@ -813,3 +813,29 @@ def test_time_to_level_matches_brentq():
                          rtol=1e-15)
             assert _time_to(fun, level) == pytest.approx(ref, rel=1e-12)
     assert math.isnan(_time_to(fun, 1e30))
+
+
+def test_cli_leaves_the_gps_longitude_sign_alone_unless_asked(tmp_path, monkeypatch):
+    """``imunav allan`` reads the IMU only: the GPS longitude sign is not checked against
+    the IMU's evidence (a tenth of a second of a 2-h recording) unless ``--lon-sign`` says
+    so; asked, the check runs."""
+    from imunav.io import _lonsign
+    from imunav.sim import simulate, write_run
+
+    run = simulate("stationary", seed=4, rate_hz=40.0, duration_s=120.0)
+    assert run.recording.gps is not None and len(run.recording.gps) > 10
+    write_run(run, tmp_path / "sim", formats=("mcap",))  # one bag: IMU and GPS
+    files = [str(next((tmp_path / "sim").glob("*_mcap")))]
+    calls = []
+    real = _lonsign.imu_evidence
+
+    def spy(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(_lonsign, "imu_evidence", spy)
+    assert main(["allan", *files, "-o", str(tmp_path / "a"), "--no-plots", "--quiet"]) == 0
+    assert calls == []
+    assert main(["allan", *files, "-o", str(tmp_path / "b"), "--no-plots", "--quiet",
+                 "--lon-sign", "west"]) == 0
+    assert calls

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from ..report.renderer import start_renderer
@@ -131,6 +132,10 @@ def run(args: argparse.Namespace) -> int:
     # each is read on its own and their IMU streams are joined in time order; a time gap
     # between them becomes a break that no difference straddles.
     options = import_options(args)
+    if args.lon_sign == "auto":
+        # the Allan deviation reads the IMU only: the GPS longitude sign is not checked
+        # against the IMU's turns and field (0.1 s of CPU on 2 h at 40 Hz), unless asked
+        options = replace(options, lon_sign="keep")
     # the plots' renderer imports matplotlib on another core while the data are read
     with start_renderer(dpi=_DPI) if not args.no_plots else contextlib.nullcontext() as rend:
         return _run(args, options, taus, sensors, source, rend)
