@@ -137,7 +137,9 @@ def run(args: argparse.Namespace) -> int:
         # against the IMU's turns and field (0.1 s of CPU on 2 h at 40 Hz), unless asked
         options = replace(options, lon_sign="keep")
     # the plots' renderer imports matplotlib on another core while the data are read
-    with start_renderer(dpi=_DPI) if not args.no_plots else contextlib.nullcontext() as rend:
+    layouts = [(1, 1, 7.0, 5.0, False, True)] * 4  # _draw_plots' figures, made ahead
+    with (start_renderer(dpi=_DPI, layouts=layouts) if not args.no_plots
+          else contextlib.nullcontext()) as rend:
         return _run(args, options, taus, sensors, source, rend)
 
 

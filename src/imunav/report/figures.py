@@ -26,6 +26,7 @@ __all__ = [
     "decimate",
     "break_wraps",
     "new_figure",
+    "make_figures_ahead",
     "render_png",
     "plot_series",
     "plot_angle_series",
@@ -82,14 +83,37 @@ def break_wraps(angle_deg: np.ndarray, jump_deg: float = 180.0) -> np.ndarray:
     return a
 
 
+_MADE: dict[tuple, list] = {}
+"""Empty ``(Figure, axes)`` pairs made ahead by :func:`make_figures_ahead`, by layout."""
+
+
+def make_figures_ahead(layouts: Sequence[tuple]) -> None:
+    """Make the empty figures of ``layouts`` now (each ``(nrows, ncols, width_in,
+    height_in, sharex, squeeze)``: :func:`new_figure`'s arguments), for :func:`new_figure`
+    to hand out later: a process that waits for its data (the report's renderer) builds
+    the axes meanwhile (an eighth of a report's drawing time). The same calls make the
+    same empty figure whenever they run: the figures drawn on them are the same."""
+    for lay in layouts:
+        _MADE.setdefault(tuple(lay), []).append(_make_figure(*lay))
+
+
 def new_figure(nrows: int = 1, ncols: int = 1, *, width_in: float = 9.0,
                height_in: float = 3.4, sharex: bool = False, squeeze: bool = True):
-    """A headless ``(Figure, axes)`` pair; axes as ``Figure.subplots`` returns them.
+    """A headless ``(Figure, axes)`` pair; axes as ``Figure.subplots`` returns them (one
+    made ahead for this layout if there is one, :func:`make_figures_ahead`).
 
     Margins are fixed in inches (room for a title, tick labels and axis labels) instead
     of matplotlib's constrained layout, which measures every text and took half of the
     rendering time of a report.
     """
+    ahead = _MADE.get((nrows, ncols, width_in, height_in, sharex, squeeze))
+    if ahead:
+        return ahead.pop()
+    return _make_figure(nrows, ncols, width_in, height_in, sharex, squeeze)
+
+
+def _make_figure(nrows: int, ncols: int, width_in: float, height_in: float, sharex: bool,
+                 squeeze: bool):
     fig = Figure(figsize=(width_in, height_in), dpi=100)
     row_h = height_in / nrows
     fig.subplots_adjust(left=0.8 / width_in, right=1.0 - 0.2 / width_in,

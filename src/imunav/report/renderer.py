@@ -16,17 +16,19 @@ This module imports nothing heavy: the command imports it before its own work.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import partial
 
 from .._parallel import Helper, start_helper
 
-__all__ = ["prepare_figures", "start_renderer", "draw_report"]
+__all__ = ["REPORT_LAYOUTS", "prepare_figures", "start_renderer", "draw_report"]
 
 
-def prepare_figures(dpi: int = 100) -> None:
+def prepare_figures(dpi: int = 100, layouts: Sequence[tuple] = ()) -> None:
     """Import matplotlib and the report's figure code, and draw one throwaway figure at
     ``dpi`` with what the figures use (lines, markers, a legend, a title, log axes with
-    their mathtext tick labels) so that its fonts, glyphs and parser are ready."""
+    their mathtext tick labels) so that its fonts, glyphs and parser are ready; then make
+    the empty figures of ``layouts`` ahead (:func:`imunav.report.figures.make_figures_ahead`)."""
     import numpy as np
 
     from . import document  # noqa: F401 - matplotlib, the figure helpers, the captions
@@ -41,6 +43,17 @@ def prepare_figures(dpi: int = 100) -> None:
     ax[1].grid(True, which="both", alpha=0.3)
     ax[1].legend(fontsize="small", title="fit", title_fontsize="x-small")
     F.render_png(fig, dpi=dpi)
+    F.make_figures_ahead(layouts)
+
+
+REPORT_LAYOUTS = (
+    (1, 1, 6.5, 5.5, False, True), *[(1, 1, 9.0, 3.4, False, True)] * 6,
+    (2, 2, 11, 6.5, True, True), (1, 2, 13, 4.2, False, True), (1, 3, 14, 5, False, True),
+    (2, 1, 9, 6, True, True), (1, 3, 13, 4.2, False, True),
+)
+"""The layouts (:func:`imunav.report.figures.new_figure` arguments) the report's figures
+ask for, made ahead by the renderer while the analysis runs (a layout missing here is
+made when asked)."""
 
 
 def draw_report(analysis, metrics: dict):
@@ -51,8 +64,8 @@ def draw_report(analysis, metrics: dict):
     return build_report(analysis, metrics)
 
 
-def start_renderer(dpi: int = 100) -> Helper:
-    """A :class:`~imunav._parallel.Helper` preparing the figures at ``dpi`` on another
-    core from now on (use it as ``with start_renderer() as r: ... r.submit(draw, values)
-    ... r.result()``)."""
-    return start_helper(partial(prepare_figures, dpi))
+def start_renderer(dpi: int = 100, layouts: Sequence[tuple] = REPORT_LAYOUTS) -> Helper:
+    """A :class:`~imunav._parallel.Helper` preparing the figures at ``dpi`` (and the empty
+    figures of ``layouts``: default the report's) on another core from now on (use it as
+    ``with start_renderer() as r: ... r.submit(draw, values) ... r.result()``)."""
+    return start_helper(partial(prepare_figures, dpi, tuple(layouts)))
