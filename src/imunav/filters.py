@@ -18,7 +18,6 @@ First-order low-pass (causal): ``y[n] = y[n-1] + a (x[n] - y[n-1])`` with
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
 import numpy as np
