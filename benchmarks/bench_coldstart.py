@@ -7,7 +7,9 @@ Run: ``.venv/bin/python benchmarks/bench_coldstart.py [--quick] [--repeat K]``.
   with ``NUMBA_CACHE_DIR`` an empty folder: every kernel the run calls is compiled (the
   compile-ahead helper on a second core, :mod:`imunav._jit`); ``--serial`` rows add the
   same with ``IMUNAV_FORK=0`` (one process, as before the helper).
-* warm: the same command again on the now filled cache (best of ``--repeat``).
+* warm: the same command again on the now filled cache (best wall and least CPU of
+  ``--repeat``; with imunav's bytecode cached too where the shell forbids writing it,
+  :func:`warm_rows`).
 * report: ``write_outputs`` (CSV, metrics, figures, the self-contained report) of the
   demo's analysis and of a one-hour 40 Hz drive's, figures drawn in one process and in
   one per CPU (:func:`imunav.report.document.render_figures`).
@@ -38,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import Row, Seconds, format_table, timed  # noqa: E402
 
-__all__ = ["bench_demo_cold_warm", "bench_report", "main"]
+__all__ = ["bench_demo_cold_warm", "bench_report", "warm_rows", "main"]
 
 
 _WRAPPER = (
@@ -99,20 +101,68 @@ def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
                             f"{forked:.1f}; fresh process; {note}", cpu_seconds=cold.cpu))
             if label:
                 continue
-            warm = []
-            for i in range(max(repeat, 1)):
-                note = _load()
-                warm.append((*_run_child(["demo", "-o", str(Path(out) / f"w{i}"), "--quiet",
-                                          *extra], env), note))
-            best, own, forked, note = min(warm, key=lambda w: float(w[0].cpu))
-            rows.append(Row("demo end to end, warm numba cache", "imunav demo -o DIR", 1, best,
-                            1, note=f"cpu {best.cpu:.1f} s: run {own:.1f} + forked "
-                            f"{forked:.1f}; least cpu of {len(warm)}; {note}",
-                            cpu_seconds=best.cpu))
+            # one untimed run finishes what the first run's helper left for the next one
+            _run_child(["demo", "-o", str(Path(out) / "w"), "--quiet", *extra], env)
+            rows += warm_rows(["demo", "-o", str(Path(out) / "w"), "--quiet", *extra], env,
+                              "demo end to end", "imunav demo -o DIR", repeat)
         finally:
             shutil.rmtree(cache, ignore_errors=True)
             shutil.rmtree(out, ignore_errors=True)
     return rows
+
+
+def warm_rows(args: list[str], env: dict[str, str], task: str, impl: str,
+              repeat: int = 3) -> list[Row]:
+    """Rows of ``imunav ARGS`` run ``repeat`` times on a warm numba cache (the caller ran it
+    once before): the best wall and the least CPU of the runs, with the run's own CPU (its
+    critical path) and its forked processes' apart. Where this shell keeps Python from
+    writing bytecode (``PYTHONDONTWRITEBYTECODE``, as on our shared machine), a second row
+    runs as an installed copy does after its first run, with imunav's ``.pyc`` files
+    (written to a private ``PYTHONPYCACHEPREFIX`` by one untimed run first): compiling
+    imunav's own sources again at every start is no cost users pay."""
+    envs = [("warm numba cache", env)]
+    prefix = None
+    if env.get("PYTHONDONTWRITEBYTECODE"):
+        prefix = tempfile.mkdtemp(prefix="imunav-bench-pyc-")
+        pyc = {k: v for k, v in env.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        pyc["PYTHONPYCACHEPREFIX"] = prefix
+        _run_child(args, pyc)  # writes the bytecode
+        envs.append(("warm numba cache and bytecode", pyc))
+    rows: list[Row] = []
+    try:
+        for label, e in envs:
+            runs = []
+            for _ in range(max(repeat, 1)):
+                note = _load()
+                runs.append((*_run_child(args, e), note))
+            wall = min(float(r[0]) for r in runs)
+            best, own, forked, note = min(runs, key=lambda r: float(r[0].cpu))
+            rows.append(Row(f"{task}, {label}", impl, 1, Seconds(wall, best.cpu), 1,
+                            note=f"best wall of {len(runs)} {wall:.2f} s; least cpu "
+                            f"{best.cpu:.2f} s: run {own:.2f} + forked {forked:.2f}; walls "
+                            + ", ".join(f"{float(r[0]):.2f}" for r in runs) + f"; {note}",
+                            cpu_seconds=best.cpu))
+    finally:
+        if prefix:
+            shutil.rmtree(prefix, ignore_errors=True)
+    return rows
+
+
+def bench_demo_warm(repeat: int = 3) -> list[Row]:
+    """The warm rows of :func:`bench_demo_cold_warm` alone: a private numba cache filled by
+    two untimed demos (the first run's compile-ahead helper may leave kernels with a numpy
+    twin for the next run to finish), then :func:`warm_rows`."""
+    cache = tempfile.mkdtemp(prefix="imunav-bench-numba-")
+    out = tempfile.mkdtemp(prefix="imunav-bench-demo-")
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+    try:
+        for _ in range(2):
+            _run_child(["demo", "-o", str(Path(out) / "fill"), "--quiet"], env)
+        return warm_rows(["demo", "-o", str(Path(out) / "w"), "--quiet"], env,
+                         "demo end to end", "imunav demo -o DIR", repeat)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+        shutil.rmtree(out, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -170,8 +220,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="no one-process cold row, no one-hour report, one repeat")
     ap.add_argument("--repeat", type=int, default=3, help="warm runs (best reported)")
+    ap.add_argument("--warm-only", action="store_true",
+                    help="only the warm demo rows (its cache filled by one untimed run)")
     args = ap.parse_args(argv)
     repeat = 1 if args.quick else args.repeat
+    if args.warm_only:
+        rows = bench_demo_warm(repeat)
+        print(f"{os.cpu_count()} CPUs, {_load()} at the end")
+        print(format_table(rows))
+        return 0
     rows = bench_demo_cold_warm(repeat, serial=not args.quick)
     rows += bench_report(repeat, hour=not args.quick)
     print(f"{os.cpu_count()} CPUs, {_load()} at the end")

@@ -28,6 +28,7 @@ for: rosbags raw iteration (no decoding), rosbags per-message deserialisation, a
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
@@ -359,6 +360,28 @@ def commands_table(folder: Path, drive_s: float = 3600.0, still_s: float = 7200.
     return rows
 
 
+def allan_rows(folder: Path, still_s: float = 7200.0, fmt: str = "mcap",
+               repeat: int = 3) -> list:
+    """``imunav allan`` of ``still_s`` at rest at 40 Hz from a rosbags-written bag (the
+    bag of :func:`commands_table`), end to end as a user starts it, on a warm numba cache
+    (one untimed run first): best wall and least CPU of ``repeat`` runs, the run's own CPU
+    and its forked plot processes' apart (:func:`bench_coldstart.warm_rows`, which adds the
+    row with imunav's bytecode cached where the shell forbids writing it)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import _drivebags as D
+    from bench_coldstart import _run_child, warm_rows
+
+    from imunav.sim import get_scenario, simulate
+
+    run = simulate(get_scenario("stationary", duration_s=still_s), seed=3, rate_hz=40.0)
+    bag = D.write_bag(folder, fmt, run.recording, name="still")
+    args = ["allan", str(bag), "-o", str(folder / "allan")]
+    env = dict(os.environ)
+    _run_child(args, env)  # warm: numba cache, file cache
+    return warm_rows(args, env, f"allan end to end, {still_s / 3600:.3g} h at rest, 40 Hz, {fmt}",
+                     "imunav allan STILL -o OUT", repeat)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fixed", action="store_true", help="the fixed-size message table instead")
@@ -367,10 +390,19 @@ def main() -> None:
     ap.add_argument("--no-commands", action="store_true", help="skip allan / analyze")
     ap.add_argument("--quick", action="store_true", help="100,000 messages instead of 1,000,000")
     ap.add_argument("-n", type=int, default=None, help="number of messages")
+    ap.add_argument("--allan-only", action="store_true",
+                    help="only the rows of imunav allan on 2 h at rest (best of 3)")
     args = ap.parse_args()
-    if not args.fixed:
-        import os
+    if args.allan_only:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from _common import format_table
 
+        with tempfile.TemporaryDirectory() as tmp:
+            rows = allan_rows(Path(tmp), 2 * args.seconds)
+        print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end")
+        print(format_table(rows))
+        return
+    if not args.fixed:
         print(f"imunav import benchmark: a {args.seconds:g} s 40 Hz drive written by rosbags "
               f"(custom messages with strings, GPS interleaved, -a topics); {os.cpu_count()} "
               f"CPUs, load average {os.getloadavg()[0]:.1f}")
