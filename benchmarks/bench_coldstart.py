@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import Row, Seconds, format_table, timed  # noqa: E402
 
-__all__ = ["bench_demo_cold_warm", "bench_report", "warm_rows", "main"]
+__all__ = ["bench_demo_cold_warm", "bench_demo_warm", "bench_report", "fill_numba_cache", "warm_rows", "main"]
 
 
 _WRAPPER = (
@@ -101,7 +101,7 @@ def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
                             f"{forked:.1f}; fresh process; {note}", cpu_seconds=cold.cpu))
             if label:
                 continue
-            # one untimed run finishes what the first run's helper left for the next one
+            fill_numba_cache("demo", env)  # what the first run's helper left undone
             _run_child(["demo", "-o", str(Path(out) / "w"), "--quiet", *extra], env)
             rows += warm_rows(["demo", "-o", str(Path(out) / "w"), "--quiet", *extra], env,
                               "demo end to end", "imunav demo -o DIR", repeat)
@@ -148,16 +148,37 @@ def warm_rows(args: list[str], env: dict[str, str], task: str, impl: str,
     return rows
 
 
+_FILL = (
+    "import importlib, sys\n"
+    "from imunav import _ahead, _jit\n"
+    "mods = _ahead.COMMAND_PLANS[sys.argv[1]]\n"
+    "for m in mods:\n"
+    "    importlib.import_module(m)\n"
+    "for k in _jit.missing_from_cache(_jit.kernels(list(mods))):\n"
+    "    k.compile(k.argtypes)\n"
+    "_ahead.write_stamp(mods)\n"
+)
+
+
+def fill_numba_cache(command: str, env: dict[str, str]) -> None:
+    """Compile every kernel of ``imunav COMMAND``'s plan into ``env``'s numba cache (and
+    stamp it): a warm row must not time runs whose compile-ahead helper is still filling
+    the cache (it is stopped when the analysis ends, so on a loaded machine a few runs
+    after the first still had 16 of the demo's 34 kernels missing and paid 2-5 s of
+    helper CPU each)."""
+    subprocess.run([sys.executable, "-c", _FILL, command], env=env, check=True,
+                   capture_output=True)
+
+
 def bench_demo_warm(repeat: int = 3) -> list[Row]:
-    """The warm rows of :func:`bench_demo_cold_warm` alone: a private numba cache filled by
-    two untimed demos (the first run's compile-ahead helper may leave kernels with a numpy
-    twin for the next run to finish), then :func:`warm_rows`."""
+    """The warm rows of :func:`bench_demo_cold_warm` alone: a private numba cache filled
+    (:func:`fill_numba_cache`, then one untimed demo), then :func:`warm_rows`."""
     cache = tempfile.mkdtemp(prefix="imunav-bench-numba-")
     out = tempfile.mkdtemp(prefix="imunav-bench-demo-")
     env = {**os.environ, "NUMBA_CACHE_DIR": cache}
     try:
-        for _ in range(2):
-            _run_child(["demo", "-o", str(Path(out) / "fill"), "--quiet"], env)
+        fill_numba_cache("demo", env)
+        _run_child(["demo", "-o", str(Path(out) / "fill"), "--quiet"], env)
         return warm_rows(["demo", "-o", str(Path(out) / "w"), "--quiet"], env,
                          "demo end to end", "imunav demo -o DIR", repeat)
     finally:

@@ -369,7 +369,7 @@ def allan_rows(folder: Path, still_s: float = 7200.0, fmt: str = "mcap",
     row with imunav's bytecode cached where the shell forbids writing it)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import _drivebags as D
-    from bench_coldstart import _run_child, warm_rows
+    from bench_coldstart import _run_child, fill_numba_cache, warm_rows
 
     from imunav.sim import get_scenario, simulate
 
@@ -377,6 +377,7 @@ def allan_rows(folder: Path, still_s: float = 7200.0, fmt: str = "mcap",
     bag = D.write_bag(folder, fmt, run.recording, name="still")
     args = ["allan", str(bag), "-o", str(folder / "allan")]
     env = dict(os.environ)
+    fill_numba_cache("allan", env)
     _run_child(args, env)  # warm: numba cache, file cache
     return warm_rows(args, env, f"allan end to end, {still_s / 3600:.3g} h at rest, 40 Hz, {fmt}",
                      "imunav allan STILL -o OUT", repeat)
