@@ -7,7 +7,9 @@ Run: ``.venv/bin/python benchmarks/bench_coldstart.py [--quick] [--repeat K]``.
   with ``NUMBA_CACHE_DIR`` an empty folder: every kernel the run calls is compiled (the
   compile-ahead helper on a second core, :mod:`imunav._jit`); ``--serial`` rows add the
   same with ``IMUNAV_FORK=0`` (one process, as before the helper).
-* warm: the same command again on the now filled cache (best of ``--repeat``).
+* warm: the same command again on the now filled cache (best wall and least CPU of
+  ``--repeat``; with imunav's bytecode cached too where the shell forbids writing it,
+  :func:`warm_rows`).
 * fresh install: a fresh clone of this repository's HEAD in a temporary folder, its own
   venv, ``pip install -e .`` timed (the build backend compiles every kernel into numba's
   in-tree cache, ``_build_backend/imunav_build.py``), then its first ``imunav demo`` with
@@ -44,7 +46,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import Row, Seconds, format_table, timed  # noqa: E402
 
-__all__ = ["bench_demo_cold_warm", "bench_fresh_install", "bench_report", "main"]
+__all__ = ["bench_demo_cold_warm", "bench_demo_warm", "bench_fresh_install", "bench_report",
+           "fill_numba_cache", "warm_rows", "main"]
 
 
 _WRAPPER = (
@@ -106,16 +109,10 @@ def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
                             f"{forked:.1f}; fresh process; {note}", cpu_seconds=cold.cpu))
             if label:
                 continue
-            warm = []
-            for i in range(max(repeat, 1)):
-                note = _load()
-                warm.append((*_run_child(["demo", "-o", str(Path(out) / f"w{i}"), "--quiet",
-                                          *extra], env), note))
-            best, own, forked, note = min(warm, key=lambda w: float(w[0].cpu))
-            rows.append(Row("demo end to end, warm numba cache", "imunav demo -o DIR", 1, best,
-                            1, note=f"cpu {best.cpu:.1f} s: run {own:.1f} + forked "
-                            f"{forked:.1f}; least cpu of {len(warm)}; {note}",
-                            cpu_seconds=best.cpu))
+            fill_numba_cache("demo", env)  # what the first run's helper left undone
+            _run_child(["demo", "-o", str(Path(out) / "w"), "--quiet", *extra], env)
+            rows += warm_rows(["demo", "-o", str(Path(out) / "w"), "--quiet", *extra], env,
+                              "demo end to end", "imunav demo -o DIR", repeat)
         finally:
             shutil.rmtree(cache, ignore_errors=True)
             shutil.rmtree(out, ignore_errors=True)
@@ -194,6 +191,81 @@ def bench_fresh_install(*, without_kernels: bool = True) -> list[Row]:
     return rows
 
 
+def warm_rows(args: list[str], env: dict[str, str], task: str, impl: str,
+              repeat: int = 3) -> list[Row]:
+    """Rows of ``imunav ARGS`` run ``repeat`` times on a warm numba cache (the caller ran it
+    once before): the best wall and the least CPU of the runs, with the run's own CPU (its
+    critical path) and its forked processes' apart. Where this shell keeps Python from
+    writing bytecode (``PYTHONDONTWRITEBYTECODE``, as on our shared machine), a second row
+    runs as an installed copy does after its first run, with imunav's ``.pyc`` files
+    (written to a private ``PYTHONPYCACHEPREFIX`` by one untimed run first): compiling
+    imunav's own sources again at every start is no cost users pay."""
+    envs = [("warm numba cache", env)]
+    prefix = None
+    if env.get("PYTHONDONTWRITEBYTECODE"):
+        prefix = tempfile.mkdtemp(prefix="imunav-bench-pyc-")
+        pyc = {k: v for k, v in env.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        pyc["PYTHONPYCACHEPREFIX"] = prefix
+        _run_child(args, pyc)  # writes the bytecode
+        envs.append(("warm numba cache and bytecode", pyc))
+    rows: list[Row] = []
+    try:
+        for label, e in envs:
+            runs = []
+            for _ in range(max(repeat, 1)):
+                note = _load()
+                runs.append((*_run_child(args, e), note))
+            wall = min(float(r[0]) for r in runs)
+            best, own, forked, note = min(runs, key=lambda r: float(r[0].cpu))
+            rows.append(Row(f"{task}, {label}", impl, 1, Seconds(wall, best.cpu), 1,
+                            note=f"best wall of {len(runs)} {wall:.2f} s; least cpu "
+                            f"{best.cpu:.2f} s: run {own:.2f} + forked {forked:.2f}; walls "
+                            + ", ".join(f"{float(r[0]):.2f}" for r in runs) + f"; {note}",
+                            cpu_seconds=best.cpu))
+    finally:
+        if prefix:
+            shutil.rmtree(prefix, ignore_errors=True)
+    return rows
+
+
+_FILL = (
+    "import importlib, sys\n"
+    "from imunav import _ahead, _jit\n"
+    "mods = _ahead.COMMAND_PLANS[sys.argv[1]]\n"
+    "for m in mods:\n"
+    "    importlib.import_module(m)\n"
+    "for k in _jit.missing_from_cache(_jit.kernels(list(mods))):\n"
+    "    k.compile(k.argtypes)\n"
+    "_ahead.write_stamp(mods)\n"
+)
+
+
+def fill_numba_cache(command: str, env: dict[str, str]) -> None:
+    """Compile every kernel of ``imunav COMMAND``'s plan into ``env``'s numba cache (and
+    stamp it): a warm row must not time runs whose compile-ahead helper is still filling
+    the cache (it is stopped when the analysis ends, so on a loaded machine a few runs
+    after the first still had 16 of the demo's 34 kernels missing and paid 2-5 s of
+    helper CPU each)."""
+    subprocess.run([sys.executable, "-c", _FILL, command], env=env, check=True,
+                   capture_output=True)
+
+
+def bench_demo_warm(repeat: int = 3) -> list[Row]:
+    """The warm rows of :func:`bench_demo_cold_warm` alone: a private numba cache filled
+    (:func:`fill_numba_cache`, then one untimed demo), then :func:`warm_rows`."""
+    cache = tempfile.mkdtemp(prefix="imunav-bench-numba-")
+    out = tempfile.mkdtemp(prefix="imunav-bench-demo-")
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+    try:
+        fill_numba_cache("demo", env)
+        _run_child(["demo", "-o", str(Path(out) / "fill"), "--quiet"], env)
+        return warm_rows(["demo", "-o", str(Path(out) / "w"), "--quiet"], env,
+                         "demo end to end", "imunav demo -o DIR", repeat)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+        shutil.rmtree(out, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def _env(**kv: str) -> Iterator[None]:
     old = {k: os.environ.get(k) for k in kv}
@@ -252,10 +324,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-install", action="store_true",
                     help="no fresh-install rows (two clones, two pip installs)")
     ap.add_argument("--install-only", action="store_true", help="only the fresh-install rows")
+    ap.add_argument("--warm-only", action="store_true",
+                    help="only the warm demo rows (its cache filled by one untimed run)")
     args = ap.parse_args(argv)
     repeat = 1 if args.quick else args.repeat
     if args.install_only:
         print(format_table(bench_fresh_install(without_kernels=not args.quick)))
+        return 0
+    if args.warm_only:
+        rows = bench_demo_warm(repeat)
+        print(f"{os.cpu_count()} CPUs, {_load()} at the end")
+        print(format_table(rows))
         return 0
     rows = bench_demo_cold_warm(repeat, serial=not args.quick)
     if not args.no_install:

@@ -1080,15 +1080,6 @@ def _yaw_deg(a: Any) -> np.ndarray:
     return angle_deg_for_csv(np.degrees(np.asarray(a, float)), 3)
 
 
-def _build_report(analysis: Analysis, metrics: dict) -> Any:
-    """:func:`imunav.report.document.build_report`, imported where it runs: handed to the
-    renderer by name, so that this process never imports the figures' code and matplotlib
-    (0.45 s of CPU) when a renderer draws them."""
-    from .report.document import build_report
-
-    return build_report(analysis, metrics)
-
-
 def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = True,
                   report: bool = True, progress: Progress | None = None,
                   renderer: Helper | None = None) -> OutputFiles:
@@ -1127,8 +1118,10 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
             stale.unlink()
     metrics = collect_metrics(a)
     if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
+        from .report.renderer import draw_report
+
         note("drawing the figures")
-        drawn = (renderer or Helper()).submit(_build_report, a, metrics)
+        drawn = (renderer or Helper()).submit(draw_report, a, metrics)
     note("writing calibration.json and the CSV time series")
     cal_path = None
     if a.calibration is not None:

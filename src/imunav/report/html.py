@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 __all__ = ["FigureBlock", "Table", "Section", "ReportDoc", "build_html"]
 
 
+
 @dataclass(frozen=True)
 class FigureBlock:
     """One figure of the report with the sentence that reads it."""

@@ -7,9 +7,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
 
-from .._signals import _fill_nan, _median_dt
+from .._signals import _fill_nan, _median_dt, cumulative_trapezoid
 from ..errors import ImunavError, InsufficientDataError
 from ..gpsvel import estimate_gps_latency
 from ..model import GpsData, ImuData
