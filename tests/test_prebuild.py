@@ -82,7 +82,8 @@ def test_build_editable_fills_the_in_tree_cache(tmp_path, monkeypatch, capsys):
     kernels in numba's cache next to the copy's sources."""
     proj = _copy_tree(tmp_path)
     before = _cache_state(proj, SMALL)
-    assert len(before["kernels"]) == 4 and before["missing"] == before["kernels"]
+    n = len(before["kernels"])  # the kernels those modules declare (6 today)
+    assert n >= 4 and before["missing"] == before["kernels"]
     b = _backend()
     calls = []
     monkeypatch.setattr(b._setuptools, "build_editable",
@@ -92,7 +93,7 @@ def test_build_editable_fills_the_in_tree_cache(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "elsewhere"))
     assert b.build_editable(str(tmp_path / "wheels")) == "imunav-0-py3-none-any.whl"
     assert calls == [(str(tmp_path / "wheels"), None, None)]
-    assert "imunav: 4 kernels compiled into numba's cache" in capsys.readouterr().out
+    assert f"imunav: {n} kernels compiled into numba's cache" in capsys.readouterr().out
     assert _cache_state(proj, SMALL)["missing"] == []
     assert list((proj / "src" / "imunav" / "__pycache__").glob("filters.*.nbi"))
     assert not (tmp_path / "elsewhere").exists()  # NUMBA_CACHE_DIR of pip's caller unset
