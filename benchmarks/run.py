@@ -626,6 +626,9 @@ def _bench_analyze_one(analyze, circles, drive, rate: float, repeat: int) -> lis
     fork_env = os.environ.get("IMUNAV_FORK")
     os.environ["IMUNAV_FORK"] = "0"
     try:
+        # warm in this process first: the runs above ran the fusion forked, so this
+        # process has not loaded its kernels (numba's loading would be traced)
+        analyze(circles, drive)
         tracemalloc.start()
         kept = [None]
         t_mem = timed(lambda: kept.__setitem__(0, analyze(circles, drive)))

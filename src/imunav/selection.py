@@ -214,7 +214,7 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     shares: stops, GPS speed, pitch reference, w^2, computed once).
     """
     from .errors import ImunavError
-    from .velocity import DynamicsSettings, dynamics_channels, forward_velocities
+    from .velocity import DynamicsSettings, dynamics_channels, forward_velocity
 
     if gps is None or len(gps) < 6:
         return VelocityChoice("interp", "none", (), "no GPS to score the candidates: "
@@ -222,44 +222,23 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     base = replace(settings, gps_fit_scale=False)
     folds = heldout_training(gps, drive)  # the two training GPS sets, once
     channels = dynamics_channels(imu, DynamicsSettings().lowpass_hz)  # and the IMU's
-    pairs = velocity_candidates(imu)
-    todo = [replace(base, method=m, pitch_source=p) for m, p in pairs]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # the chosen one warns later
-        # every candidate on the same GPS shares one preparation (forward_velocities)
-        try:
-            fulls: list[Any] = forward_velocities(imu, gps, todo, drive=drive)
-        except (ImunavError, ValueError, np.linalg.LinAlgError) as err:  # the shared part
-            fulls = [err] * len(todo)
-        # 'lab' and 'interp' never fit the GPS speed: no fold fits (heldout_rms_mps)
-        refit = [i for i, (f, (m, p)) in enumerate(zip(fulls, pairs, strict=True))
-                 if not isinstance(f, Exception) and (f.method, f.pitch_source) == (m, p)
-                 and f.method not in ("lab", "interp")]
-        on_folds = []
-        for g, d in folds:
-            try:
-                on_folds.append(forward_velocities(imu, g, [todo[i] for i in refit], drive=d))
-            except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
-                on_folds.append([err] * len(refit))
-    fold_fits = {i: (on_folds[0][j], on_folds[1][j]) for j, i in enumerate(refit)}
     cands: list[VelocityCandidate] = []
-    for i, ((method, pitch), s, full) in enumerate(zip(pairs, todo, fulls, strict=True)):
-        err = full if isinstance(full, Exception) else next(
-            (f for f in fold_fits.get(i, ()) if isinstance(f, Exception)), None)
-        if err is not None:
-            cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
-                                           "failed", f"cannot run here: {err}"))
-            continue
-        if (full.method, full.pitch_source) != (method, pitch):
-            cands.append(VelocityCandidate(
-                method, pitch, float("nan"), float("nan"), "failed",
-                f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
-            continue
+    # one candidate at a time, each fit with its own preparation, freed before the next:
+    # sharing one preparation among the candidates (imunav.velocity.velocity_fitter) saves
+    # ~0.05 s CPU on a one-hour drive but keeps it alive beside the folds' fits, and the
+    # stage then peaked at 5.2x the IMU input (100,000 samples, 40 Hz) against 4.5x
+    for method, pitch in velocity_candidates(imu):
+        s = replace(base, method=method, pitch_source=pitch)
         try:
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # as for the fits above
-                held = heldout_rms_mps(imu, gps, s, full, drive=drive, folds=folds,
-                                       fold_fits=fold_fits.get(i))
+                warnings.simplefilter("ignore", RuntimeWarning)  # the chosen one warns later
+                full = forward_velocity(imu, gps, s, drive=drive)
+                if (full.method, full.pitch_source) != (method, pitch):
+                    cands.append(VelocityCandidate(
+                        method, pitch, float("nan"), float("nan"), "failed",
+                        f"cannot run here (fell back to {full.method}/{full.pitch_source})"))
+                    continue
+                held = heldout_rms_mps(imu, gps, s, full, drive=drive, folds=folds)
         except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
             cands.append(VelocityCandidate(method, pitch, float("nan"), float("nan"),
                                            "failed", f"cannot run here: {err}"))

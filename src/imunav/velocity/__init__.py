@@ -51,6 +51,7 @@ from ._dynamics import (
 from ._forward import (
     forward_velocities,
     forward_velocity,
+    velocity_fitter,
 )
 from ._lever_arm import (
     forward_velocity_with_lever_arm,
@@ -78,6 +79,7 @@ __all__ = [
     "DynamicsResult",
     "forward_velocity",
     "forward_velocities",
+    "velocity_fitter",
     "forward_acceleration",
     "pitch_from_imu",
     "score_vs_gps",

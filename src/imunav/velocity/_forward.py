@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -27,7 +27,7 @@ from ._pitch import _PitchModel
 from ._score import score_vs_gps
 from ._settings import VelocityResult, VelocitySettings
 
-__all__ = ["forward_velocity", "forward_velocities"]
+__all__ = ["forward_velocity", "forward_velocities", "velocity_fitter"]
 
 
 def forward_velocity(
@@ -59,6 +59,32 @@ _VARIANT_FIELDS = ("method", "pitch_source", "gps_fit_scale", "pitch_tau_s")
 """The settings :func:`forward_velocities` may vary between its entries."""
 
 
+def velocity_fitter(
+    imu: ImuData,
+    gps: GpsData | None,
+    first: VelocitySettings,
+    *,
+    drive: PreparedDrive | None = None,
+) -> Callable[[VelocitySettings], VelocityResult]:
+    """A function that fits the forward velocity of settings that differ from ``first``
+    only in ``method``, ``pitch_source``, ``gps_fit_scale`` and ``pitch_tau_s``
+    (:func:`forward_velocity`'s numbers): what does not depend on those (the GPS latency
+    and speed at the fixes and the IMU stamps, the stops, the raw integral, the checks of
+    the record) is computed here, once (its errors raise here), and each call raises only
+    its own. One result at a time, so that a caller scoring candidates keeps only the one
+    it scores (:func:`imunav.selection.choose_velocity`)."""
+    keep = {f: getattr(first, f) for f in _VARIANT_FIELDS}
+    common = _prepare_common(imu, gps, first, drive)
+
+    def fit(s: VelocitySettings) -> VelocityResult:
+        if replace(s, **keep) != first:
+            raise ValueError("forward_velocities: the settings may differ only in "
+                             + ", ".join(_VARIANT_FIELDS))
+        return _finish(common, s).solve(s.lever_arm_m)
+
+    return fit
+
+
 def forward_velocities(
     imu: ImuData,
     gps: GpsData | None,
@@ -67,13 +93,11 @@ def forward_velocities(
     drive: PreparedDrive | None = None,
 ) -> list[VelocityResult | Exception]:
     """:func:`forward_velocity` of each of ``settings`` (the same numbers), which may differ
-    only in ``method``, ``pitch_source``, ``gps_fit_scale`` and ``pitch_tau_s``: what does
-    not depend on those (the GPS latency and speed at the fixes and the IMU stamps, the
-    stops, the raw integral, the checks of the record) is computed once for all. An entry
-    that cannot run is the error it raised (:class:`imunav.errors.ImunavError`,
-    ``ValueError``, ``numpy.linalg.LinAlgError``) instead of a result; a problem of the
-    shared part raises. The velocity choice (:func:`imunav.selection.choose_velocity`)
-    fits its candidates this way."""
+    only in ``method``, ``pitch_source``, ``gps_fit_scale`` and ``pitch_tau_s``, sharing
+    one preparation (:func:`velocity_fitter`). An entry that cannot run is the error it
+    raised (:class:`imunav.errors.ImunavError`, ``ValueError``,
+    ``numpy.linalg.LinAlgError``) instead of a result; a problem of the shared part
+    raises."""
     if not settings:
         return []
     first = settings[0]
@@ -82,11 +106,11 @@ def forward_velocities(
         if replace(s, **keep) != first:
             raise ValueError("forward_velocities: the settings may differ only in "
                              + ", ".join(_VARIANT_FIELDS))
-    common = _prepare_common(imu, gps, first, drive)
+    fit = velocity_fitter(imu, gps, first, drive=drive)
     out: list[VelocityResult | Exception] = []
     for s in settings:
         try:
-            out.append(_finish(common, s).solve(s.lever_arm_m))
+            out.append(fit(s))
         except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
             out.append(err)
     return out
