@@ -227,6 +227,12 @@ def run_helper(modules: Sequence[str], folder: str) -> None:
             importlib.import_module(m)
     specs = kernels(modules)
     _helper(_helper_order(missing_from_cache(specs)), folder)
+    # a kernel the helper skipped because the run held its lock may still be compiling
+    # there: wait for the run to release it (it writes the cache first), or the stamp
+    # would be left for the next run's helper to write
+    for k in missing_from_cache(specs):
+        with _flock(_lock_path(folder, k), block=True):
+            pass
     if not missing_from_cache(specs):
         _ahead.write_stamp(modules)
 
