@@ -146,18 +146,17 @@ def heldout_training(gps: GpsData, drive: Any = None
 
 
 def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
-                    drive: Any = None, folds: Any = None, fold_fits: Any = None) -> float:
+                    drive: Any = None, folds: Any = None) -> float:
     """RMS of the forward velocity of ``settings`` on GPS fixes held out of its fit, m/s:
     two folds of alternate fixes (:func:`heldout_folds`), each predicted by the fit on the
     others. ``full`` is the fit with every fix (its lag-corrected GPS speed is the
     reference). ``drive``: the :class:`imunav.prepare.PreparedDrive` of ``imu`` and
-    ``gps``; ``folds``: :func:`heldout_training` of it (computed here when None);
-    ``fold_fits``: the two fits of ``settings`` on those folds when already made."""
+    ``gps``; ``folds``: :func:`heldout_training` of it (computed here when None)."""
     from .velocity import forward_velocity
 
     lag = float(settings.gps_lag_s or 0.0)
     fold = heldout_folds(gps)
-    if folds is None and fold_fits is None:
+    if folds is None:
         folds = heldout_training(gps, drive)
     # the reference: the full fit's GPS speed at its (lag-corrected) fix times
     t_ref = np.asarray(full.gps_stamp_s, float)
@@ -167,12 +166,8 @@ def heldout_rms_mps(imu: ImuData, gps: GpsData, settings: Any, full: Any, *,
     for k in (0, 1):
         # 'lab' and 'interp' never fit the GPS speed (GPS only vetoes stops): their fit
         # with every fix is their prediction of any of them (saves two fits each)
-        if full.method in ("lab", "interp"):
-            res = full
-        elif fold_fits is not None:
-            res = fold_fits[k]
-        else:
-            res = forward_velocity(imu, folds[k][0], settings, drive=folds[k][1])
+        res = full if full.method in ("lab", "interp") else forward_velocity(
+            imu, folds[k][0], settings, drive=folds[k][1])
         held = np.isin(t_ref, t_fix[fold == k])
         ok = held & np.isfinite(v_ref) & (t_ref >= res.stamp_s[0]) & (t_ref <= res.stamp_s[-1])
         if ok.any():
@@ -224,7 +219,7 @@ def choose_velocity(imu: ImuData, gps: GpsData | None, settings: Any, *,
     channels = dynamics_channels(imu, DynamicsSettings().lowpass_hz)  # and the IMU's
     cands: list[VelocityCandidate] = []
     # one candidate at a time, each fit with its own preparation, freed before the next:
-    # sharing one preparation among the candidates (imunav.velocity.velocity_fitter) saves
+    # sharing one preparation among the candidates (imunav.velocity.forward_velocities) saves
     # ~0.05 s CPU on a one-hour drive but keeps it alive beside the folds' fits, and the
     # stage then peaked at 5.2x the IMU input (100,000 samples, 40 Hz) against 4.5x
     for method, pitch in velocity_candidates(imu):

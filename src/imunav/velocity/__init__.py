@@ -51,7 +51,6 @@ from ._dynamics import (
 from ._forward import (
     forward_velocities,
     forward_velocity,
-    velocity_fitter,
 )
 from ._lever_arm import (
     forward_velocity_with_lever_arm,
@@ -79,7 +78,6 @@ __all__ = [
     "DynamicsResult",
     "forward_velocity",
     "forward_velocities",
-    "velocity_fitter",
     "forward_acceleration",
     "pitch_from_imu",
     "score_vs_gps",

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -27,7 +27,7 @@ from ._pitch import _PitchModel
 from ._score import score_vs_gps
 from ._settings import VelocityResult, VelocitySettings
 
-__all__ = ["forward_velocity", "forward_velocities", "velocity_fitter"]
+__all__ = ["forward_velocity", "forward_velocities"]
 
 
 def forward_velocity(
@@ -59,32 +59,6 @@ _VARIANT_FIELDS = ("method", "pitch_source", "gps_fit_scale", "pitch_tau_s")
 """The settings :func:`forward_velocities` may vary between its entries."""
 
 
-def velocity_fitter(
-    imu: ImuData,
-    gps: GpsData | None,
-    first: VelocitySettings,
-    *,
-    drive: PreparedDrive | None = None,
-) -> Callable[[VelocitySettings], VelocityResult]:
-    """A function that fits the forward velocity of settings that differ from ``first``
-    only in ``method``, ``pitch_source``, ``gps_fit_scale`` and ``pitch_tau_s``
-    (:func:`forward_velocity`'s numbers): what does not depend on those (the GPS latency
-    and speed at the fixes and the IMU stamps, the stops, the raw integral, the checks of
-    the record) is computed here, once (its errors raise here), and each call raises only
-    its own. One result at a time, so that a caller scoring candidates keeps only the one
-    it scores (:func:`imunav.selection.choose_velocity`)."""
-    keep = {f: getattr(first, f) for f in _VARIANT_FIELDS}
-    common = _prepare_common(imu, gps, first, drive)
-
-    def fit(s: VelocitySettings) -> VelocityResult:
-        if replace(s, **keep) != first:
-            raise ValueError("forward_velocities: the settings may differ only in "
-                             + ", ".join(_VARIANT_FIELDS))
-        return _finish(common, s).solve(s.lever_arm_m)
-
-    return fit
-
-
 def forward_velocities(
     imu: ImuData,
     gps: GpsData | None,
@@ -94,10 +68,11 @@ def forward_velocities(
 ) -> list[VelocityResult | Exception]:
     """:func:`forward_velocity` of each of ``settings`` (the same numbers), which may differ
     only in ``method``, ``pitch_source``, ``gps_fit_scale`` and ``pitch_tau_s``, sharing
-    one preparation (:func:`velocity_fitter`). An entry that cannot run is the error it
+    one preparation. An entry that cannot run is the error it
     raised (:class:`imunav.errors.ImunavError`, ``ValueError``,
     ``numpy.linalg.LinAlgError``) instead of a result; a problem of the shared part
-    raises."""
+    raises. All the results are alive together (about 0.4x the IMU input each): to score
+    many candidates, fit them one at a time (:func:`imunav.selection.choose_velocity`)."""
     if not settings:
         return []
     first = settings[0]
@@ -106,11 +81,11 @@ def forward_velocities(
         if replace(s, **keep) != first:
             raise ValueError("forward_velocities: the settings may differ only in "
                              + ", ".join(_VARIANT_FIELDS))
-    fit = velocity_fitter(imu, gps, first, drive=drive)
+    common = _prepare_common(imu, gps, first, drive)
     out: list[VelocityResult | Exception] = []
     for s in settings:
         try:
-            out.append(fit(s))
+            out.append(_finish(common, s).solve(s.lever_arm_m))
         except (ImunavError, ValueError, np.linalg.LinAlgError) as err:
             out.append(err)
     return out
@@ -123,41 +98,30 @@ class _Prepared:
     :func:`forward_velocity_with_lever_arm` computes it once and only :meth:`solve` runs
     again for each new x_c."""
 
+    c: _Common
+    """What does not depend on the method and the pitch source (shared among candidates)."""
     s: VelocitySettings
-    t: np.ndarray
-    dt: float
-    ax: np.ndarray
-    """(N,) acc_x, NaN filled, m/s^2."""
-    w2: np.ndarray | None
-    """(N,) squared yaw rate (gyro z low-passed at 2 Hz), (rad/s)^2, or None."""
-    still: np.ndarray
-    starts: np.ndarray
-    stops: np.ndarray
-    tg: np.ndarray
-    sg: np.ndarray
     method: str
     pitch: _PitchModel
-    v_raw: np.ndarray
-    lag: float
-    lag_std: float
     notes: tuple[str, ...]
 
     def solve(self, lever_arm_m: float) -> VelocityResult:
-        s, t, still, tg, sg = self.s, self.t, self.still, self.tg, self.sg
+        c, s = self.c, self.s
+        t, still, tg, sg = c.t, c.still, c.tg, c.sg
         n = t.shape[0]
         notes = list(self.notes)
-        ax = self.ax
-        if lever_arm_m and self.w2 is not None:
-            ax = ax + self.w2 * lever_arm_m
-        pitch = self.pitch.pitch(t, ax, self.dt)
+        ax = c.ax
+        if lever_arm_m and c.w2 is not None:
+            ax = ax + c.w2 * lever_arm_m
+        pitch = self.pitch.pitch(t, ax, c.dt)
         # = forward_acceleration(imu, pitch, lever_arm_m=lever_arm_m)
-        a = self.ax - STANDARD_GRAVITY * np.sin(pitch)
-        if lever_arm_m and self.w2 is not None:
-            a = a + self.w2 * lever_arm_m
+        a = c.ax - STANDARD_GRAVITY * np.sin(pitch)
+        if lever_arm_m and c.w2 is not None:
+            a = a + c.w2 * lever_arm_m
         method = self.method
         scale = 1.0
         if method == "gps_ls":
-            bias, scale, v = _bias_gps_ls(t, a, still, tg, sg, s, self.dt)
+            bias, scale, v = _bias_gps_ls(t, a, still, tg, sg, s, c.dt)
             if s.zero_at_stops:
                 v[still] = 0.0
             # outside the GPS coverage nothing pins the fitted bias (on the Ruggles drive
@@ -173,9 +137,9 @@ class _Prepared:
                         "restarted at the stops (not fitted to GPS)")
         else:
             if method == "lab":
-                bias = _bias_lab(t, a, still, self.starts, self.stops)
+                bias = _bias_lab(t, a, still, c.starts, c.stops)
             elif method == "interp":
-                bias = _bias_interp(t, a, still, self.starts, self.stops)
+                bias = _bias_interp(t, a, still, c.starts, c.stops)
                 if s.close_segments:
                     bias = _close_segments(t, a - bias, still, bias)
             else:
@@ -188,7 +152,7 @@ class _Prepared:
             warnings.warn(msg, RuntimeWarning, stacklevel=3)
         return VelocityResult(
             stamp_s=t,
-            v_raw_mps=self.v_raw,
+            v_raw_mps=c.v_raw,
             v_mps=v,
             acc_forward_mps2=a,
             pitch_rad=pitch,
@@ -197,13 +161,13 @@ class _Prepared:
             method=method,
             pitch_source=self.pitch.source,
             scale=scale,
-            n_stops=int(self.starts.size),
+            n_stops=int(c.starts.size),
             gps_stamp_s=tg,
             gps_speed_mps=sg,
             score=score_vs_gps(t, v, tg, sg),
-            score_raw=score_vs_gps(t, self.v_raw, tg, sg),
-            gps_lag_s=self.lag,
-            gps_lag_std_s=self.lag_std,
+            score_raw=score_vs_gps(t, c.v_raw, tg, sg),
+            gps_lag_s=c.lag,
+            gps_lag_std_s=c.lag_std,
             warnings=tuple(notes),
         )
 
@@ -401,8 +365,4 @@ def _finish(c: _Common, s: VelocitySettings) -> _Prepared:
                 notes.append(f"GPS speed covers only {100 * cover:.0f} % of the drive: no "
                              "GPS-aided pitch (pitch source 'none')")
     pitch = _PitchModel.build(imu, psource, gps, still, s.pitch_tau_s, t, dt, ref)
-    return _Prepared(
-        s=s, t=t, dt=dt, ax=c.ax, w2=c.w2, still=still, starts=starts, stops=c.stops, tg=tg,
-        sg=c.sg, method=method, pitch=pitch, v_raw=c.v_raw, lag=c.lag, lag_std=c.lag_std,
-        notes=tuple(notes),
-    )
+    return _Prepared(c=c, s=s, method=method, pitch=pitch, notes=tuple(notes))
