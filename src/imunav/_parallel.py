@@ -150,6 +150,13 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], *, workers: int | None = 
     return out
 
 
+def _answer(fd: int, fn: Callable, args: tuple) -> None:
+    """In a forked child: ``(fn(*args),)`` pickled into the pipe ``fd`` (closed after)."""
+    answer = pickle.dumps((fn(*args),), protocol=pickle.HIGHEST_PROTOCOL)
+    with os.fdopen(fd, "wb") as f:
+        f.write(answer)
+
+
 def _read_all(fd: int) -> bytes:
     with os.fdopen(fd, "rb") as f:
         return f.read()
@@ -260,10 +267,7 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
                 prepare()
             request = _read_all(req_r)
             if request:
-                fn, args = pickle.loads(request)
-                answer = pickle.dumps((fn(*args),), protocol=pickle.HIGHEST_PROTOCOL)
-                with os.fdopen(ans_w, "wb") as f:
-                    f.write(answer)
+                _answer(ans_w, *pickle.loads(request))
         except BaseException:  # noqa: BLE001 - never return into the parent's code
             code = 1
         os._exit(code)
@@ -294,9 +298,7 @@ def fork_call(fn: Callable[..., R], *args) -> Helper:
         code = 0
         try:
             os.close(ans_r)
-            answer = pickle.dumps((fn(*args),), protocol=pickle.HIGHEST_PROTOCOL)
-            with os.fdopen(ans_w, "wb") as f:
-                f.write(answer)
+            _answer(ans_w, fn, args)
         except BaseException:  # noqa: BLE001 - never return into the parent's code
             code = 1
         os._exit(code)
