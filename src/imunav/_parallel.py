@@ -16,15 +16,17 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
+import select
 import signal
+import struct
 import sys
 import threading
 import warnings
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
-__all__ = ["cpus_available", "can_fork", "fork", "fork_map", "Helper", "start_helper",
-           "fork_call"]
+__all__ = ["cpus_available", "can_fork", "fork", "fork_map", "Helper", "Call",
+           "start_helper", "fork_call"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -150,69 +152,157 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], *, workers: int | None = 
     return out
 
 
+_FRAME = struct.Struct("<Q")
+"""The length prefix of one pickled message on a helper's pipes."""
+
+
+def _write_frame(fd: int, data: bytes) -> None:
+    """``data`` with its length prefix, written whole to ``fd`` (blocking)."""
+    view = memoryview(_FRAME.pack(len(data)) + data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _read_exactly(fd: int, n: int) -> bytes | None:
+    """``n`` bytes from ``fd``, or None at the end of the stream before them."""
+    parts, got = [], 0
+    while got < n:
+        chunk = os.read(fd, min(n - got, 1 << 20))
+        if not chunk:
+            return None
+        parts.append(chunk)
+        got += len(chunk)
+    return b"".join(parts)
+
+
+def _read_frame(fd: int) -> bytes | None:
+    """One length-prefixed message from ``fd``, or None at the end of the stream."""
+    head = _read_exactly(fd, _FRAME.size)
+    if head is None:
+        return None
+    return _read_exactly(fd, _FRAME.unpack(head)[0])
+
+
 def _answer(fd: int, fn: Callable, args: tuple) -> None:
-    """In a forked child: ``(fn(*args),)`` pickled into the pipe ``fd`` (closed after)."""
-    answer = pickle.dumps((fn(*args),), protocol=pickle.HIGHEST_PROTOCOL)
-    with os.fdopen(fd, "wb") as f:
-        f.write(answer)
+    """In a forked child: ``(fn(*args),)`` pickled into the pipe ``fd`` as one message, or
+    an empty message when the call raised (the parent then makes the call itself)."""
+    try:
+        answer = pickle.dumps((fn(*args),), protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # noqa: BLE001 - redone in the parent, where its error is seen
+        answer = b""
+    _write_frame(fd, answer)
 
 
-def _read_all(fd: int) -> bytes:
-    with os.fdopen(fd, "rb") as f:
-        return f.read()
+class Call:
+    """One call handed to a :class:`Helper` (:meth:`Helper.submit`): :meth:`result` waits
+    for its answer, or makes the call here when the helper could not."""
+
+    def __init__(self, helper: Helper, fn: Callable, args: tuple):
+        self._helper, self._fn, self._args = helper, fn, args
+        self._done, self._value = False, None
+
+    def result(self):
+        """The call's answer (computed here if the helper died, raised or answered
+        nothing readable)."""
+        if not self._done:
+            self._helper._wait_for(self)
+        if not self._done:
+            self._value, self._done = self._fn(*self._args), True
+        return self._value
 
 
 class Helper:
-    """One call run by a process forked earlier (:func:`start_helper`), or here.
+    """Calls run by a process forked earlier (:func:`start_helper`, :func:`fork_call`), or
+    here.
 
     :meth:`submit` hands ``fn(*args)`` to the helper (``fn`` and ``args`` pickled: ``fn``
-    a module-level function, by name) and returns at once; :meth:`result` waits for the
+    a module-level function, by name) and returns its :class:`Call` at once; the helper
+    runs the calls in the order they were submitted, and ``call.result()`` waits for the
     pickled answer. Without a helper process (no ``fork``, one CPU, ``IMUNAV_FORK=0``, a
-    threaded host), or if the helper dies or answers nothing readable, the call runs here,
-    with the same code on the same values. A helper that was never given a call is
-    stopped by :meth:`close` (the ``with`` block's end)."""
+    threaded host), or if the helper dies, raises or answers nothing readable, a call runs
+    here, with the same code on the same values. The helper is stopped by :meth:`close`
+    (the ``with`` block's end): a call still running there is dropped.
+
+    While a request is written, the answers of earlier calls are read as they come, so
+    that neither process waits for the other with a full pipe."""
 
     def __init__(self, pid: int | None = None, request_fd: int | None = None,
                  answer_fd: int | None = None):
         self._pid, self._request_fd, self._answer_fd = pid, request_fd, answer_fd
-        self._call: tuple[Callable, tuple] | None = None
+        self._calls: list[Call] = []
+        """Calls handed to the process and not answered yet, in their order."""
+        self._inbox = bytearray()
+        self._last: Call | None = None
 
     @property
     def forked(self) -> bool:
-        """Whether a helper process is waiting for (or running) the call."""
+        """Whether a helper process is waiting for (or running) calls."""
         return self._pid is not None
 
-    def submit(self, fn: Callable[..., R], *args) -> Helper:
-        """Hand ``fn(*args)`` over (once); returns ``self`` (then :meth:`result`)."""
-        if self._call is not None:
-            raise RuntimeError("a Helper runs one call")
-        self._call = (fn, args)
-        if self._pid is not None:
+    def submit(self, fn: Callable[..., R], *args) -> Call:
+        """Hand ``fn(*args)`` over; returns its :class:`Call` (then ``.result()``)."""
+        call = self._last = Call(self, fn, args)
+        if self._pid is not None and self._request_fd is not None:
             try:
                 data = pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL)
-                with os.fdopen(self._request_fd, "wb") as f:
-                    f.write(data)
+                self._send(_FRAME.pack(len(data)) + data)
             except Exception:  # noqa: BLE001 - unpicklable or a dead helper: run it here
                 self._stop()
-            self._request_fd = None
-        return self
+            else:
+                self._calls.append(call)
+        return call
 
     def result(self):
-        """The answer of the submitted call (run here if the helper could not)."""
-        if self._call is None:
+        """The answer of the last call submitted (or of :func:`fork_call`'s call)."""
+        if self._last is None:
             raise RuntimeError("nothing was submitted")
-        fn, args = self._call
-        if self._pid is None:
-            return fn(*args)
-        data = _read_all(self._answer_fd)
-        self._answer_fd = None
-        _, status = os.waitpid(self._pid, 0)
-        self._pid = None
-        try:
-            answer = pickle.loads(data) if status == 0 and data else None
-        except Exception:  # noqa: BLE001 - a truncated answer: redo the call here
-            answer = None
-        return fn(*args) if answer is None else answer[0]
+        return self._last.result()
+
+    def _send(self, data: bytes) -> None:
+        """``data`` written to the helper's request pipe, the answers that arrive meanwhile
+        read into the inbox (a helper writing a long answer waits for them to be read)."""
+        os.set_blocking(self._request_fd, False)  # a write never waits for the helper
+        view = memoryview(data)
+        while view:
+            readable, writable, _ = select.select([self._answer_fd], [self._request_fd], [])
+            if readable and not self._receive():
+                raise BrokenPipeError("the helper process ended")
+            if writable:
+                with contextlib.suppress(BlockingIOError):
+                    view = view[os.write(self._request_fd, view):]
+        self._deliver()
+
+    def _receive(self) -> bool:
+        """What the answer pipe holds now, appended to the inbox; False at its end."""
+        chunk = os.read(self._answer_fd, 1 << 20)
+        self._inbox += chunk
+        return bool(chunk)
+
+    def _deliver(self) -> None:
+        """Each whole answer in the inbox given to its call (in order)."""
+        while self._calls and len(self._inbox) >= _FRAME.size:
+            n = _FRAME.unpack_from(self._inbox)[0]
+            if len(self._inbox) < _FRAME.size + n:
+                return
+            data = bytes(self._inbox[_FRAME.size:_FRAME.size + n])
+            del self._inbox[:_FRAME.size + n]
+            call = self._calls.pop(0)
+            try:
+                answer = pickle.loads(data) if data else None
+            except Exception:  # noqa: BLE001 - unreadable: the call is made here
+                answer = None
+            if answer is not None:
+                call._value, call._done = answer[0], True
+
+    def _wait_for(self, call: Call) -> None:
+        """Read answers until ``call``'s has come (or the helper has ended)."""
+        while call in self._calls and self._pid is not None:
+            if not self._receive():
+                self._stop()
+                return
+            self._deliver()
+        if self._request_fd is None and not self._calls and self._pid is not None:
+            self._stop()  # fork_call's process, its one answer read: it has left
 
     def _stop(self) -> None:
         if self._pid is None:
@@ -222,6 +312,7 @@ class Helper:
                 with contextlib.suppress(OSError):
                     os.close(fd)
         self._request_fd = self._answer_fd = None
+        self._calls.clear()
         with contextlib.suppress(OSError):
             os.kill(self._pid, signal.SIGTERM)
         with contextlib.suppress(OSError):
@@ -229,10 +320,10 @@ class Helper:
         self._pid = None
 
     def close(self) -> None:
-        """Stop a helper that is still waiting or running (its call is dropped)."""
+        """Stop the helper process (a call still running there is dropped)."""
         self._stop()
 
-    def __del__(self) -> None:  # nobody will read its answer (an error in between): stopped
+    def __del__(self) -> None:  # nobody will read its answers (an error in between): stopped
         with contextlib.suppress(Exception):
             self._stop()
 
@@ -246,8 +337,9 @@ class Helper:
 def start_helper(prepare: Callable[[], object]) -> Helper:
     """A :class:`Helper` whose process is forked now and runs ``prepare()`` (imports, warm
     caches; its errors are ignored: the call then pays for what it left undone) while
-    this process goes on, then waits for the one call :meth:`Helper.submit` hands it.
-    Forked only where :func:`can_fork` allows; otherwise the call will run here."""
+    this process goes on, then runs the calls :meth:`Helper.submit` hands it, one after
+    the other, until the :class:`Helper` is closed. Forked only where :func:`can_fork`
+    allows; otherwise the calls run here."""
     if not can_fork():
         return Helper()
     req_r, req_w = os.pipe()
@@ -265,8 +357,7 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
             os.close(ans_r)
             with contextlib.suppress(Exception):
                 prepare()
-            request = _read_all(req_r)
-            if request:
+            while (request := _read_frame(req_r)) is not None:  # until the parent closes
                 _answer(ans_w, *pickle.loads(request))
         except BaseException:  # noqa: BLE001 - never return into the parent's code
             code = 1
@@ -284,7 +375,7 @@ def fork_call(fn: Callable[..., R], *args) -> Helper:
     or the child dies or answers nothing readable, the call runs here at :meth:`result`
     with the same code on the same values."""
     h = Helper()
-    h._call = (fn, args)
+    call = h._last = Call(h, fn, args)
     if not can_fork():
         return h
     ans_r, ans_w = os.pipe()
@@ -304,4 +395,5 @@ def fork_call(fn: Callable[..., R], *args) -> Helper:
         os._exit(code)
     os.close(ans_w)
     h._pid, h._answer_fd = pid, ans_r
+    h._calls.append(call)
     return h
