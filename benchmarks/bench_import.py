@@ -264,7 +264,7 @@ def kids():
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
 marks = [("python imports", time.perf_counter(), time.process_time(), kids())]
-from imunav.analyze import analyze, load_runs, write_outputs
+from imunav.analyze import analyze, load_runs, start_outputs, write_outputs
 from imunav.cli import main  # noqa: F401  (what the command imports too)
 def mark(label, i=0, n=0):
     marks.append((label, time.perf_counter(), time.process_time(), kids()))
@@ -274,11 +274,19 @@ mark("import (imunav.io.load)")
 circles, driving = load_runs([sys.argv[1]], [sys.argv[2]])
 from imunav.analyze import STAGES
 labels = dict((v, "stage " + k) for k, v in STAGES)
+during = []
 def prog(label, i, n):
-    mark(labels.get(label, label))
-a = analyze(circles, driving, progress=prog)
+    mark(("during the fusion: " if during else "") + labels.get(label, label))
+started = []
+def meanwhile(part):  # as the command: while the fusion runs, the CSVs and other figures
+    during.append(1)
+    started.append(start_outputs(part, sys.argv[3], progress=prog, renderer=renderer))
+    during.clear()
+a = analyze(circles, driving, progress=prog, meanwhile=meanwhile)
 mark("outputs: imports (report, figures)")
-write_outputs(a, sys.argv[3], progress=prog, renderer=renderer)
+write_outputs(a, sys.argv[3], progress=prog, renderer=renderer,
+              started=started[0] if started else None)
+renderer.close()  # as the command's `with` block: the renderer process waited for
 mark("END")
 out = []
 for (l, w, c, k), (_, w1, c1, k1) in zip(marks, marks[1:]):
@@ -293,7 +301,8 @@ def analyze_parts(circles: Path, drive: Path, out: Path) -> list[tuple[str, floa
     """(part, wall s, CPU s) of ``imunav analyze``'s work in a fresh process (warm numba
     cache), the way the command runs it (the renderer forked before the import, the quick
     exit): Python start-up and exit, imports, ``imunav.io.load``, each analysis stage, the
-    outputs' own imports, the CSVs and metrics, the wait for the renderer's figures (its
+    outputs' own imports, the CSVs and the figures handed to the renderer while the fusion
+    runs (``analyze(meanwhile=...)``), metrics.json, the wait for the renderer's figures (its
     CPU and that of the process it forks included), report.html. CPU: this process's
     user + system time plus that of the processes it forked and waited for."""
     import json
@@ -313,7 +322,8 @@ def analyze_parts(circles: Path, drive: Path, out: Path) -> list[tuple[str, floa
               "drawing the figures": "outputs: figures handed to the renderer",
               "waiting for the figures": "outputs: waiting for the renderer",
               "writing report.html and figures/": "outputs: report.html, PNG files"}
-    parts = [(labels.get(p, p), w, c) for p, w, c in parts]
+    parts = [(labels.get(p, p) if not p.startswith("during the fusion: ") else
+              "during the fusion: " + labels.get(p[19:], p[19:]), w, c) for p, w, c in parts]
     inner_w, inner_c = sum(p[1] for p in parts), sum(p[2] for p in parts)
     return [("python start-up and exit", wall - inner_w, cpu - inner_c), *parts,
             ("TOTAL", wall, cpu)]

@@ -14,6 +14,7 @@ with the same results.
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import pickle
 import select
@@ -55,15 +56,29 @@ def can_fork() -> bool:
 def fork() -> int:
     """``os.fork()`` with stdout/stderr flushed first (a child must not write the parent's
     buffered output again). Python >= 3.12 warns on forking a process that has threads
-    (BLAS's pool): the children here only draw or compile and leave with ``os._exit``."""
+    (BLAS's pool): the children here only draw or compile and leave with ``os._exit``.
+
+    The child starts with every object it inherits frozen (``gc.freeze``, as Python's
+    documentation advises before a fork): its garbage collections skip them. The
+    parent's are never garbage in the child, yet a full collection walked all of them
+    (and wrote to their pages): the renderer's processes spent 0.3-0.4 s each in the
+    collector drawing a one-hour drive's figures. The parent's own collector is as
+    before (``gc.unfreeze`` right after the fork)."""
     sys.stdout.flush()
     sys.stderr.flush()
     fonts = _font_offsets()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        pid = os.fork()
+    gc.freeze()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
+    except BaseException:
+        gc.unfreeze()
+        raise
     if pid == 0:
         _own_font_files(fonts)
+    else:
+        gc.unfreeze()
     return pid
 
 
@@ -357,6 +372,7 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
             os.close(ans_r)
             with contextlib.suppress(Exception):
                 prepare()
+            gc.freeze()  # what it prepared lives as long as it does: out of the collector's way
             while (request := _read_frame(req_r)) is not None:  # until the parent closes
                 _answer(ans_w, *pickle.loads(request))
         except BaseException:  # noqa: BLE001 - never return into the parent's code

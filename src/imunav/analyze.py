@@ -52,7 +52,7 @@ from threadpoolctl import threadpool_limits
 
 from . import _ahead
 from ._jit import compile_ahead
-from ._parallel import Helper
+from ._parallel import Call, Helper
 from .ahrs import madgwick, mahony
 from .calibration import (
     EARTH_FIELD_MAX_T,
@@ -100,6 +100,7 @@ __all__ = [
     "Progress",
     "AhrsHeading",
     "OutputFiles",
+    "StartedOutputs",
     "STAGES",
     "StageSkipped",
     "moving_mean_speed_mps",
@@ -111,6 +112,7 @@ __all__ = [
     "analyze",
     "heading_error_vs_course",
     "heading_errors_vs_course",
+    "start_outputs",
     "write_outputs",
     "run_demo",
     "truth_from_sim",
@@ -880,8 +882,17 @@ def field_mismatch(circles: Recording, driving: Recording, calibration: MagCalib
 
 def analyze(circles: Recording, driving: Recording,
             settings: AnalyzeSettings | None = None, *, truth: Truth | None = None,
-            progress: Progress | None = None) -> Analysis:
+            progress: Progress | None = None,
+            meanwhile: Callable[[Analysis], object] | None = None) -> Analysis:
     """Run every stage on the two runs (see the module docstring).
+
+    ``meanwhile``: where the fusion runs in a forked process (:func:`_start_fusion`), it
+    is called once, while the fusion still runs, with the analysis of every other stage
+    (``fusion`` None, no fusion status yet): the caller's chance to do on this core what
+    does not need the fusion (``imunav analyze`` writes the CSVs and hands the figures
+    that do not show it to its renderer: :func:`start_outputs`). The analysis returned is
+    that one with the fusion's results and status added (:func:`dataclasses.replace`:
+    the same stage results). Not called when the fusion runs here.
 
     Raises :class:`ImunavError` subclasses for runs that cannot be analysed at all (no IMU,
     no magnetometer, implausible units, no full circle in the circles run, a calibration
@@ -894,7 +905,7 @@ def analyze(circles: Recording, driving: Recording,
     """
     with threadpool_limits(limits=1, user_api="blas"), compile_ahead(KERNEL_MODULES):
         return _analyze(circles, driving, settings or AnalyzeSettings(), truth=truth,
-                        progress=progress)
+                        progress=progress, meanwhile=meanwhile)
 
 
 KERNEL_MODULES = _ahead.ANALYSIS
@@ -904,8 +915,10 @@ a first run (empty numba cache) compiles them on a second core from the last one
 
 
 def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
-             *, truth: Truth | None, progress: Progress | None) -> Analysis:
-    """The stages in order: each is one call, its result passed on by name."""
+             *, truth: Truth | None, progress: Progress | None,
+             meanwhile: Callable[[Analysis], object] | None = None) -> Analysis:
+    """The stages in order: each is one call, its result passed on by name (a forked
+    fusion's last: what comes before it does not read it)."""
     t_start = time.perf_counter()
     stages = _Stages(progress)
     warns: list[str] = list(circles.warnings) + list(driving.warnings)
@@ -981,11 +994,6 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         deadreckon, track = _stage_deadreckon(drive, heading, velocity, dynamics,
                                               replace(s, deadreckon_heading=dr_key))
 
-    if fusion_job is not None:
-        with stages.run("fusion"):
-            fusion, fusion_out, fusion_sum = _fusion_result(fusion_job, driving, s, drive, cal,
-                                                            decl_rad)
-
     budget: NavigationBudget | None = None
     budget_measured: NavigationBudget | None = None
     with stages.run("noise"):
@@ -1006,7 +1014,7 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         velocity_choice_plausible=vchoice.plausible if vchoice is not None else True,
         mean_speed_mps=_mean_speed(drive), dynamics=dynamics, deadreckon=deadreckon)
     has_gps = drive is not None and drive.has_gps
-    return Analysis(
+    a = Analysis(
         circles=circles, driving=driving, settings=s, stages=stages.in_order(),
         calibration=cal, declination_rad=float(decl_rad), declination_source=decl_src,
         gps_vel=drive.gps_vel if drive is not None else None,
@@ -1024,6 +1032,15 @@ def _analyze(circles: Recording, driving: Recording, s: AnalyzeSettings,
         fusion=fusion, fusion_outages=fusion_out, fusion_summary=fusion_sum,
         seconds=time.perf_counter() - t_start,
     )
+    if fusion_job is None:
+        return a
+    if meanwhile is not None:  # the fusion still runs on the other core
+        meanwhile(a)
+    with stages.run("fusion"):
+        fusion, fusion_out, fusion_sum = _fusion_result(fusion_job, driving, s, drive, cal,
+                                                        decl_rad)
+    return replace(a, stages=stages.in_order(), fusion=fusion, fusion_outages=fusion_out,
+                   fusion_summary=fusion_sum, seconds=time.perf_counter() - t_start)
 
 
 # --------------------------------------------------------------------------- outputs
@@ -1080,54 +1097,52 @@ def _yaw_deg(a: Any) -> np.ndarray:
     return angle_deg_for_csv(np.degrees(np.asarray(a, float)), 3)
 
 
-def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = True,
-                  report: bool = True, progress: Progress | None = None,
-                  renderer: Helper | None = None) -> OutputFiles:
-    """Write ``report.html``, ``metrics.json``, ``calibration.json``, the CSVs and
-    ``figures/*.png`` into ``out_dir`` (created). ``figures=False`` skips the PNG files
-    (the report still embeds them); ``report=False`` skips the report and the figures
-    (metrics, calibration and CSVs only: the fast path for batch runs). ``renderer``
-    (:func:`imunav.report.renderer.start_renderer`, started before the analysis) draws
-    the report while the CSVs are written; without one it is drawn here."""
-    from .report.html import build_html
-    from .report.metrics import collect_metrics, to_json_text
-    from .report.series import heading_columns
+@dataclass(frozen=True, eq=False)
+class StartedOutputs:
+    """The outputs :func:`start_outputs` wrote and handed out before the fusion was known;
+    :func:`write_outputs` (``started=``) writes the rest."""
 
-    t_start = time.perf_counter()
-    out = Path(out_dir)
+    analysis: Analysis
+    """The analysis they were started from (without the fusion)."""
+    out_dir: Path
+    report: bool
+    """Whether the report (and its figures) is being made."""
+    calibration_json: Path | None
+    csv: tuple[Path, ...]
+    figures: Call | None
+    """The renderer's :func:`imunav.report.renderer.draw_figures` call (every figure but
+    the fusion's), None without the report."""
+    seconds: float
+    """Wall time of starting them, s."""
+
+
+def _clear_outputs(out: Path) -> None:
+    """The folder made, and the outputs of an earlier run into it removed: a figure whose
+    stage is now missing, gps.csv of a run that had GPS, must not linger next to the new
+    ones (exactly those names, nothing else)."""
+    from .report.keys import FIGURE_KEYS
+
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ImunavError(f"{out}: cannot create the output folder ({err.strerror})") from err
-    a = analysis
-    t0 = a.t0
-    csvs: list[Path] = []
-
-    def note(label: str) -> None:
-        if progress is not None:
-            progress(label, 0, 0)
-
-    # Outputs of an earlier run into the same folder that this run will not write (a
-    # figure whose stage is now missing, gps.csv of a run that had GPS) must not linger
-    # next to the new ones: remove exactly those names, nothing else.
-    from .report.keys import FIGURE_KEYS
-
     for name in (*_OUTPUT_NAMES, *(f"figures/{k}.png" for k in FIGURE_KEYS)):
         stale = out / name
         if stale.is_file():
             stale.unlink()
-    metrics = collect_metrics(a)
-    if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
-        from .report.renderer import draw_report
 
-        note("drawing the figures")
-        drawn = (renderer or Helper()).submit(draw_report, a, metrics)
-    note("writing calibration.json and the CSV time series")
+
+def _write_tables(a: Analysis, out: Path) -> tuple[Path | None, list[Path]]:
+    """calibration.json and the CSV time series (none of them reads the fusion)."""
+    t0 = a.t0
+    csvs: list[Path] = []
     cal_path = None
     if a.calibration is not None:
         cal_path = out / "calibration.json"
         a.calibration.save(cal_path)
     # heading.csv: magnetic heading, wrapped to (-180, 180]
+    from .report.series import heading_columns, trajectory_columns
+
     cols = heading_columns(a)
     if cols is not None:
         stamp, series = cols
@@ -1153,23 +1168,93 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
                                [g.stamp_s - t0, g.stamp_s, g.utm_e_m, g.utm_n_m, speed,
                                 _yaw_deg(course_rad)],
                                ["%.4f", "%.6f", "%.3f", "%.3f", "%.4f", "%.3f"]))
-    from .report.series import trajectory_columns
-
     tr = trajectory_columns(a)
     if tr is not None:
         st, e, n = tr
         csvs.append(_write_csv(out / "trajectory.csv", ["t", "stamp", "e_m", "n_m"],
                                [st - t0, st, e, n], ["%.4f", "%.6f", "%.3f", "%.3f"]))
+    return cal_path, csvs
+
+
+def _note(progress: Progress | None, label: str) -> None:
+    if progress is not None:
+        progress(label, 0, 0)
+
+
+def start_outputs(analysis: Analysis, out_dir: str | Path, *, report: bool = True,
+                  progress: Progress | None = None,
+                  renderer: Helper | None = None) -> StartedOutputs:
+    """What :func:`write_outputs` writes that does not read the fusion, done while the
+    fusion still runs (``analysis``: the one :func:`analyze` hands to ``meanwhile``): the
+    folder cleared of an earlier run's outputs, ``calibration.json`` and the CSVs written,
+    and every figure but the fusion's handed to ``renderer`` (drawn there meanwhile, or
+    here when :func:`write_outputs` needs them, without one)."""
+    from .report.metrics import collect_metrics
+
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    _clear_outputs(out)
+    call = None
+    if report:
+        from .report.renderer import draw_figures
+
+        _note(progress, "drawing the figures")
+        call = (renderer or Helper()).submit(draw_figures, analysis, collect_metrics(analysis))
+    _note(progress, "writing calibration.json and the CSV time series")
+    cal_path, csvs = _write_tables(analysis, out)
+    return StartedOutputs(analysis=analysis, out_dir=out, report=report,
+                          calibration_json=cal_path, csv=tuple(csvs), figures=call,
+                          seconds=time.perf_counter() - t_start)
+
+
+def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = True,
+                  report: bool = True, progress: Progress | None = None,
+                  renderer: Helper | None = None,
+                  started: StartedOutputs | None = None) -> OutputFiles:
+    """Write ``report.html``, ``metrics.json``, ``calibration.json``, the CSVs and
+    ``figures/*.png`` into ``out_dir`` (created). ``figures=False`` skips the PNG files
+    (the report still embeds them); ``report=False`` skips the report and the figures
+    (metrics, calibration and CSVs only: the fast path for batch runs). ``renderer``
+    (:func:`imunav.report.renderer.start_renderer`, started before the analysis) draws
+    the report while the CSVs are written; without one it is drawn here. ``started``:
+    what :func:`start_outputs` did already for this analysis before its fusion (the same
+    folder; its ``report`` then decides): only the rest is done."""
+    from .report.html import build_html
+    from .report.metrics import collect_metrics, to_json_text
+    from .report.renderer import draw_report
+
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    a = analysis
+    early = None
+    if started is not None:
+        b = started.analysis
+        if (started.out_dir != out or b.driving is not a.driving or b.heading is not a.heading
+                or b.velocity is not a.velocity or b.deadreckon is not a.deadreckon):
+            raise ValueError("write_outputs: `started` was made for another analysis or folder")
+        report, early = started.report, started.figures
+        cal_path, csvs = started.calibration_json, list(started.csv)
+    else:
+        _clear_outputs(out)
+    metrics = collect_metrics(a)
+    if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
+        _note(progress, "drawing the figures")
+        drawn = early.result() if early is not None else None
+        call = (renderer or Helper()).submit(draw_report, a, metrics, drawn)
+    if started is None:
+        _note(progress, "writing calibration.json and the CSV time series")
+        cal_path, csvs = _write_tables(a, out)
     (out / "metrics.json").write_text(to_json_text(metrics), encoding="utf-8")
     report_path = out / "report.html"
     fig_paths: list[Path] = []
+    seconds = time.perf_counter() - t_start + (started.seconds if started is not None else 0.0)
     if not report:
         return OutputFiles(out_dir=out, report_html=None, metrics_json=out / "metrics.json",
                            calibration_json=cal_path, csv=tuple(csvs), figures=(),
-                           seconds=time.perf_counter() - t_start)
-    note("waiting for the figures")
-    doc, pngs = drawn.result()
-    note("writing report.html and figures/")
+                           seconds=seconds)
+    _note(progress, "waiting for the figures")
+    doc, pngs = call.result()
+    _note(progress, "writing report.html and figures/")
     if figures:
         fdir = out / "figures"
         fdir.mkdir(exist_ok=True)
@@ -1180,7 +1265,8 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
     report_path.write_text(build_html(doc), encoding="utf-8")
     return OutputFiles(out_dir=out, report_html=report_path, metrics_json=out / "metrics.json",
                        calibration_json=cal_path, csv=tuple(csvs), figures=tuple(fig_paths),
-                       seconds=time.perf_counter() - t_start)
+                       seconds=time.perf_counter() - t_start
+                       + (started.seconds if started is not None else 0.0))
 
 
 # --------------------------------------------------------------------------- demo
@@ -1225,10 +1311,17 @@ def run_demo(out_dir: str | Path, *, seed: int = 0, rate_hz: float = 40.0,
     driving = sim.simulate("driving", **{**kw, "seed": seed + 1})
     truth = truth_from_sim(circles, driving)
     t_sim = time.perf_counter() - t_sim
-    a = analyze(circles.recording, driving.recording, settings, truth=truth, progress=progress)
+    started: list[StartedOutputs] = []  # while the fusion runs on the other core
+
+    def meanwhile(part: Analysis) -> None:
+        started.append(start_outputs(part, out_dir, report=report, progress=progress,
+                                     renderer=renderer))
+
+    a = analyze(circles.recording, driving.recording, settings, truth=truth, progress=progress,
+                meanwhile=meanwhile)
     a = replace(a, import_seconds=t_sim)  # the demo's "import" is the simulation
     files = write_outputs(a, out_dir, figures=figures, report=report, progress=progress,
-                          renderer=renderer)
+                          renderer=renderer, started=started[0] if started else None)
     return a, files
 
 

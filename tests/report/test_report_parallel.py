@@ -47,6 +47,49 @@ def test_parallel_figures_are_byte_for_byte_the_serial_ones():
     assert doc3.sections == doc1.sections  # (the footer says how long each took)
 
 
+@needs_fork
+def test_figures_drawn_before_the_fusion_are_those_of_the_whole_report(tmp_path):
+    """``analyze(meanwhile=...)`` hands over the analysis without its fusion (the fusion
+    still running in its process); the figures drawn from it then, and the report made
+    with them, are byte for byte the report of the finished analysis drawn at once."""
+    from dataclasses import replace
+
+    from imunav.analyze import start_outputs, write_outputs
+    from imunav.report.document import FUSION_FIGURES, draw_figures
+
+    c = simulate("circles", seed=4, duration_s=80.0)
+    d = simulate("driving", seed=5, duration_s=240.0)
+    parts = []
+    a = analyze(c.recording, d.recording, truth=d.truth, meanwhile=parts.append)
+    assert len(parts) == 1
+    part = parts[0]
+    assert part.fusion is None and a.fusion is not None
+    assert "fusion" not in [s.key for s in part.stages]
+    assert a.stage("fusion").state == "ok"
+    assert a.heading is part.heading and a.deadreckon is part.deadreckon
+    m = collect_metrics(a)
+    doc1, serial = build_report(a, m, workers=1)
+    early = draw_figures(part, collect_metrics(part), workers=1)
+    assert set(early) == set(serial) - set(FUSION_FIGURES)
+    doc2, pngs = build_report(a, m, workers=1, drawn=early)
+    assert list(pngs) == list(serial)
+    for key in serial:
+        assert pngs[key] == serial[key], key
+    assert doc2.sections == doc1.sections
+    # the command's way (the CSVs meanwhile, the figures by the renderer): the same files
+    with start_renderer() as r:
+        started = start_outputs(part, tmp_path / "two", renderer=r)
+        files = write_outputs(a, tmp_path / "two", renderer=r, started=started)
+    ref = write_outputs(a, tmp_path / "one")
+    for p in (*ref.csv, ref.calibration_json, *ref.figures):
+        assert (tmp_path / "two" / p.relative_to(ref.out_dir)).read_bytes() == p.read_bytes(), p
+    assert len(files.figures) == len(ref.figures)
+    assert ((tmp_path / "two" / "metrics.json").read_text()
+            == (tmp_path / "one" / "metrics.json").read_text())
+    with pytest.raises(ValueError, match="another analysis"):
+        write_outputs(replace(a, heading=None), tmp_path / "two", started=started)
+
+
 def _square(x: int) -> int:
     return x * x
 

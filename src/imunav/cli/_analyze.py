@@ -148,7 +148,7 @@ def execute(args: argparse.Namespace, prog=None):
     """Import, analyse and write exactly as ``imunav analyze`` does with these parsed
     arguments; returns (:class:`~imunav.analyze.Analysis`, :class:`~imunav.analyze.OutputFiles`).
     ``imunav batch`` runs each manifest entry through this, so a batch run is this command."""
-    from ..analyze import analyze, load_runs, write_outputs
+    from ..analyze import analyze, load_runs, start_outputs, write_outputs
 
     settings = settings_from_args(args)
     opts = import_options(args)
@@ -164,9 +164,17 @@ def execute(args: argparse.Namespace, prog=None):
         circles, driving = load_runs(args.circles, args.driving, opts, circles_options=copts,
                                      driving_options=dopts)
         t_imp = time.perf_counter() - t_imp
-        a = replace(analyze(circles, driving, settings, progress=prog), import_seconds=t_imp)
+        started = []  # while the fusion runs on the other core: the CSVs, the other figures
+
+        def meanwhile(part):
+            started.append(start_outputs(part, args.out, report=not args.no_report,
+                                         progress=prog, renderer=renderer))
+
+        a = replace(analyze(circles, driving, settings, progress=prog, meanwhile=meanwhile),
+                    import_seconds=t_imp)
         files = write_outputs(a, args.out, figures=not args.no_figures,
-                              report=not args.no_report, progress=prog, renderer=renderer)
+                              report=not args.no_report, progress=prog, renderer=renderer,
+                              started=started[0] if started else None)
     return a, files
 
 

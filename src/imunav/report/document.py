@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -27,7 +27,7 @@ from .html import FigureBlock, ReportDoc, Section, Table
 from .keys import FIGURE_KEYS
 from .metrics import HEADING_LABELS, fmt
 
-__all__ = ["build_report", "render_figures", "FIGURE_KEYS"]
+__all__ = ["build_report", "draw_figures", "render_figures", "FIGURE_KEYS", "FUSION_FIGURES"]
 
 
 _DEG = 180.0 / math.pi
@@ -624,13 +624,16 @@ def _stages_table(a: Any) -> Table:
     return Table(("stage", "state", "time (s)", "notes"), rows)
 
 
-def build_report(a: Any, m: dict, *, workers: int | None = None
-                 ) -> tuple[ReportDoc, dict[str, bytes]]:
-    """(the report document, {figure key: PNG bytes}); the figures are drawn by
-    :func:`render_figures` (``workers`` processes, default one per CPU)."""
+FUSION_FIGURES = ("fig11_fusion",)
+"""The figures that show the fusion's result; the others read nothing of it."""
+
+_Job = tuple[str, str, Callable[[], tuple[Any, str]], str | None]
+
+
+def _figure_jobs(a: Any, m: dict) -> list[_Job]:
+    """(key, title, draw, missing reason) of every figure of the report, in its order."""
     from .series import trajectory_columns
 
-    t_start = time.perf_counter()
     tr = trajectory_columns(a)
     has_gps = a.gps_vel is not None
     no_gps = "the driving run has no GPS stream" if not has_gps else None
@@ -678,7 +681,32 @@ def build_report(a: Any, m: dict, *, workers: int | None = None
     jobs.append(("fig11_fusion", "GPS/INS fusion: track, outage error growth, estimates",
                  lambda: _fig11(a, m), None if fusion_ok else (
                      _missing(a, "fusion") or "the fusion did not run")))
-    blocks = {b.key: b for b in render_figures(jobs, workers=workers)}
+    return jobs
+
+
+def draw_figures(a: Any, m: dict, *, workers: int | None = None) -> dict[str, FigureBlock]:
+    """{key: block} of every figure but the fusion's (:data:`FUSION_FIGURES`), drawn as
+    :func:`build_report` draws them. They read nothing of the fusion, so a command hands
+    them to its renderer while the fusion still runs on the other core (``a`` the
+    analysis without it, ``m`` its metrics), then ``build_report(..., drawn=these)``."""
+    jobs = [j for j in _figure_jobs(a, m) if j[0] not in FUSION_FIGURES]
+    return {b.key: b for b in render_figures(jobs, workers=workers)}
+
+
+def build_report(a: Any, m: dict, *, workers: int | None = None,
+                 drawn: Mapping[str, FigureBlock] | None = None
+                 ) -> tuple[ReportDoc, dict[str, bytes]]:
+    """(the report document, {figure key: PNG bytes}); the figures are drawn by
+    :func:`render_figures` (``workers`` processes, default one per CPU), except those
+    already in ``drawn`` (:func:`draw_figures` of the same analysis before its fusion)."""
+    t_start = time.perf_counter()
+    has_gps = a.gps_vel is not None
+    ts = _truth_section(m)
+    jobs = _figure_jobs(a, m)
+    done = dict(drawn or {})
+    new = render_figures([j for j in jobs if j[0] not in done], workers=workers)
+    done.update((b.key, b) for b in new)
+    blocks = {j[0]: done[j[0]] for j in jobs}
     pngs = {k: b.png for k, b in blocks.items() if b.png is not None}
     fig0, fig1, fig2, fig3, fig8, fig4, fig5, fig7, fig6, fig9 = (
         blocks[j[0]] for j in jobs[:10])

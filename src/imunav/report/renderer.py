@@ -21,7 +21,8 @@ from functools import partial
 
 from .._parallel import Helper, start_helper
 
-__all__ = ["REPORT_LAYOUTS", "prepare_figures", "start_renderer", "draw_report"]
+__all__ = ["REPORT_LAYOUTS", "prepare_figures", "start_renderer", "draw_figures",
+           "draw_report"]
 
 
 def prepare_figures(dpi: int = 100, layouts: Sequence[tuple] = ()) -> None:
@@ -56,12 +57,21 @@ ask for, made ahead by the renderer while the analysis runs (a layout missing he
 made when asked)."""
 
 
-def draw_report(analysis, metrics: dict):
-    """:func:`imunav.report.document.build_report` of the values (what a command hands to
-    its renderer: this module's name is all the command needs to import for it)."""
+def draw_figures(analysis, metrics: dict):
+    """:func:`imunav.report.document.draw_figures` of the values: every figure but the
+    fusion's, what a command hands to its renderer while its fusion still runs."""
+    from .document import draw_figures as draw
+
+    return draw(analysis, metrics)
+
+
+def draw_report(analysis, metrics: dict, drawn=None):
+    """:func:`imunav.report.document.build_report` of the values, the figures of ``drawn``
+    (:func:`draw_figures`' answer) not drawn again (what a command hands to its renderer:
+    this module's name is all the command needs to import for it)."""
     from .document import build_report
 
-    return build_report(analysis, metrics)
+    return build_report(analysis, metrics, drawn=drawn)
 
 
 def start_renderer(dpi: int = 100, layouts: Sequence[tuple] = REPORT_LAYOUTS) -> Helper:
