@@ -143,3 +143,21 @@ def test_analyze_leaves_matplotlib_to_the_renderer(tmp_path):
     assert r.stdout.splitlines()[-1] == "0 False False"
     assert (out / "report.html").stat().st_size > 10_000
     assert len(list((out / "figures").glob("fig*.png"))) >= 8
+
+
+def test_a_short_command_holds_off_full_collections_and_restores_them(monkeypatch):
+    """While a command of seconds runs the oldest generation is not collected (its
+    threshold out of reach); after it, the collector is as it was."""
+    import gc
+
+    seen = []
+
+    def run(args):
+        seen.append(gc.get_threshold())
+        return 0
+
+    before = gc.get_threshold()
+    cli = _fake_cli(monkeypatch, run)
+    assert cli.main(["fake"]) == 0 and len(seen) == 1
+    assert seen[0][:2] == before[:2] and seen[0][2] >= 1 << 30
+    assert gc.get_threshold() == before

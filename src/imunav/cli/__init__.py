@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import importlib
 import importlib.util
 import io
 import os
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from .._version import __version__
@@ -109,6 +110,27 @@ def _compile_helper(modules: Sequence[str], folder: str) -> None:  # pragma: no 
     run_helper(modules, folder)
 
 
+_LONG_RUNNING = ("batch", "record", "emulate")
+"""Commands whose process may run for hours (the others do one job of seconds)."""
+
+
+@contextlib.contextmanager
+def _no_full_collections() -> Iterator[None]:
+    """The garbage collector's full (oldest-generation) collections held off while a
+    command of seconds runs; the young generations are collected as always. A full
+    collection walks every object the process holds (numba's, scipy's and rosbags'
+    registries: some hundred thousand) to find the few cycles such a command leaves:
+    0.1-0.15 s of ``imunav analyze``'s own CPU on a one-hour drive, in two collections
+    while numba and rosbags build their registries. Restored at the end (tests run
+    many commands in one process)."""
+    old = gc.get_threshold()
+    gc.set_threshold(old[0], old[1], 1 << 30)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
+
+
 def _run(args: argparse.Namespace) -> int:
     """The command, with the common options carried out: ``--quiet`` (and ``--json -``,
     whose standard output is the JSON) silence its standard output; the result it handed
@@ -121,7 +143,9 @@ def _run(args: argparse.Namespace) -> int:
     # a first run (empty numba cache): the command's kernels start compiling on a second
     # core now, before this process imports numba and the stages (imunav._ahead)
     with early(COMMAND_PLANS.get(args.command, ()), _compile_helper), \
-            contextlib.redirect_stdout(io.StringIO()) if silent else contextlib.nullcontext():
+            contextlib.redirect_stdout(io.StringIO()) if silent else contextlib.nullcontext(), \
+            _no_full_collections() if args.command not in _LONG_RUNNING else \
+            contextlib.nullcontext():
         rc = int(args.func(args) or 0)
     if rc == 0:
         write_result(args, out)
