@@ -129,7 +129,7 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], *, workers: int | None = 
         return [fn(x) for x in items]
     kids: list[tuple[int, int, int]] = []  # (pid, read end, share index)
     for i in range(1, n):
-        r, w = os.pipe()
+        r, w = _pipe()
         try:
             pid = fork()
         except OSError:  # no process left: the parent does this share
@@ -167,45 +167,114 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], *, workers: int | None = 
     return out
 
 
-_FRAME = struct.Struct("<Q")
-"""The length prefix of one pickled message on a helper's pipes."""
+def _pipe() -> tuple[int, int]:
+    """``os.pipe()`` with room for 1 MiB where Linux allows it (``F_SETPIPE_SZ``, up to
+    ``/proc/sys/fs/pipe-max-size``): the values sent to a helper (the analysis of a
+    one-hour drive pickles to 54 MB) otherwise go through the default 64 KiB, a switch
+    between the two processes each time, 0.2-0.35 s of waiting on a busy machine."""
+    r, w = os.pipe()
+    with contextlib.suppress(AttributeError, OSError):
+        import fcntl
+
+        fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, 1 << 20)
+    return r, w
 
 
-def _write_frame(fd: int, data: bytes) -> None:
-    """``data`` with its length prefix, written whole to ``fd`` (blocking)."""
-    view = memoryview(_FRAME.pack(len(data)) + data)
-    while view:
-        view = view[os.write(fd, view):]
+_WORD = struct.Struct("<Q")
 
 
-def _read_exactly(fd: int, n: int) -> bytes | None:
-    """``n`` bytes from ``fd``, or None at the end of the stream before them."""
-    parts, got = [], 0
-    while got < n:
-        chunk = os.read(fd, min(n - got, 1 << 20))
-        if not chunk:
-            return None
-        parts.append(chunk)
-        got += len(chunk)
-    return b"".join(parts)
+def _message(obj: object) -> list[memoryview]:
+    """The pieces of one message carrying ``obj`` on a helper's pipes: a header (the
+    number of parts, then each part's length, 8-byte words), the pickle stream, and the
+    out-of-band buffers of pickle protocol 5 (numpy arrays' data, sent as they lie in
+    memory: no copy of the 54 MB of a one-hour drive's analysis into a pickle string)."""
+    bufs: list[pickle.PickleBuffer] = []
+    data = pickle.dumps(obj, protocol=5, buffer_callback=bufs.append)
+    try:
+        parts = [memoryview(data), *(b.raw() for b in bufs)]
+    except BufferError:  # a buffer that is not contiguous: everything in the stream
+        parts = [memoryview(pickle.dumps(obj, protocol=5))]
+    head = struct.pack(f"<{len(parts) + 1}Q", len(parts), *(p.nbytes for p in parts))
+    return [memoryview(head), *parts]
 
 
-def _read_frame(fd: int) -> bytes | None:
-    """One length-prefixed message from ``fd``, or None at the end of the stream."""
-    head = _read_exactly(fd, _FRAME.size)
-    if head is None:
+_EMPTY = [memoryview(_WORD.pack(0))]
+"""The message of a call that raised: no parts (the parent makes the call itself)."""
+
+
+def _write_parts(fd: int, parts: Sequence[memoryview]) -> None:
+    """``parts`` written whole to ``fd`` (blocking)."""
+    for view in parts:
+        view = view.cast("B")
+        while view:
+            view = view[os.write(fd, view):]
+
+
+def _read_into(fd: int, buf: memoryview) -> bool:
+    """``buf`` filled from ``fd``; False at the end of the stream before it is full."""
+    got = 0
+    while got < buf.nbytes:
+        n = os.readv(fd, [buf[got:]])
+        if n == 0:
+            return False
+        got += n
+    return True
+
+
+_NO_ANSWER = object()
+"""What :func:`_read_message` gives for an empty message."""
+
+
+def _read_message(fd: int):
+    """One message's object from ``fd`` (:data:`_NO_ANSWER` for an empty one), or None at
+    the end of the stream. The out-of-band buffers are read straight into the memory the
+    unpickled arrays then use."""
+    word = bytearray(_WORD.size)
+    if not _read_into(fd, memoryview(word)):
         return None
-    return _read_exactly(fd, _FRAME.unpack(head)[0])
+    k = _WORD.unpack(word)[0]
+    if k == 0:
+        return _NO_ANSWER
+    sizes = bytearray(k * _WORD.size)
+    if not _read_into(fd, memoryview(sizes)):
+        return None
+    bufs = [bytearray(n) for n in struct.unpack(f"<{k}Q", sizes)]
+    for b in bufs:
+        if not _read_into(fd, memoryview(b)):
+            return None
+    return pickle.loads(bufs[0], buffers=bufs[1:])
+
+
+def _parse_message(inbox: bytearray) -> tuple[int, object] | None:
+    """(its length, its object or :data:`_NO_ANSWER`) of the first whole message in
+    ``inbox``, or None while it is incomplete."""
+    if len(inbox) < _WORD.size:
+        return None
+    k = _WORD.unpack_from(inbox)[0]
+    end = _WORD.size * (k + 1)
+    if len(inbox) < end:
+        return None
+    sizes = struct.unpack_from(f"<{k}Q", inbox, _WORD.size)
+    if len(inbox) < end + sum(sizes):
+        return None
+    if k == 0:
+        return end, _NO_ANSWER
+    view, parts = memoryview(inbox), []
+    for n in sizes:
+        parts.append(bytearray(view[end:end + n]))
+        end += n
+    del view
+    return end, pickle.loads(parts[0], buffers=parts[1:])
 
 
 def _answer(fd: int, fn: Callable, args: tuple) -> None:
-    """In a forked child: ``(fn(*args),)`` pickled into the pipe ``fd`` as one message, or
+    """In a forked child: ``(fn(*args),)`` written into the pipe ``fd`` as one message, or
     an empty message when the call raised (the parent then makes the call itself)."""
     try:
-        answer = pickle.dumps((fn(*args),), protocol=pickle.HIGHEST_PROTOCOL)
+        answer = _message((fn(*args),))
     except Exception:  # noqa: BLE001 - redone in the parent, where its error is seen
-        answer = b""
-    _write_frame(fd, answer)
+        answer = _EMPTY
+    _write_parts(fd, answer)
 
 
 class Call:
@@ -259,8 +328,7 @@ class Helper:
         call = self._last = Call(self, fn, args)
         if self._pid is not None and self._request_fd is not None:
             try:
-                data = pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL)
-                self._send(_FRAME.pack(len(data)) + data)
+                self._send(_message((fn, args)))
             except Exception:  # noqa: BLE001 - unpicklable or a dead helper: run it here
                 self._stop()
             else:
@@ -273,18 +341,21 @@ class Helper:
             raise RuntimeError("nothing was submitted")
         return self._last.result()
 
-    def _send(self, data: bytes) -> None:
-        """``data`` written to the helper's request pipe, the answers that arrive meanwhile
-        read into the inbox (a helper writing a long answer waits for them to be read)."""
+    def _send(self, parts: Sequence[memoryview]) -> None:
+        """A message written to the helper's request pipe, the answers that arrive
+        meanwhile read into the inbox (a helper writing a long answer waits for them to
+        be read)."""
         os.set_blocking(self._request_fd, False)  # a write never waits for the helper
-        view = memoryview(data)
-        while view:
-            readable, writable, _ = select.select([self._answer_fd], [self._request_fd], [])
-            if readable and not self._receive():
-                raise BrokenPipeError("the helper process ended")
-            if writable:
-                with contextlib.suppress(BlockingIOError):
-                    view = view[os.write(self._request_fd, view):]
+        for view in parts:
+            view = view.cast("B")
+            while view:
+                readable, writable, _ = select.select([self._answer_fd], [self._request_fd],
+                                                      [])
+                if readable and not self._receive():
+                    raise BrokenPipeError("the helper process ended")
+                if writable:
+                    with contextlib.suppress(BlockingIOError):
+                        view = view[os.write(self._request_fd, view):]
         self._deliver()
 
     def _receive(self) -> bool:
@@ -295,18 +366,18 @@ class Helper:
 
     def _deliver(self) -> None:
         """Each whole answer in the inbox given to its call (in order)."""
-        while self._calls and len(self._inbox) >= _FRAME.size:
-            n = _FRAME.unpack_from(self._inbox)[0]
-            if len(self._inbox) < _FRAME.size + n:
-                return
-            data = bytes(self._inbox[_FRAME.size:_FRAME.size + n])
-            del self._inbox[:_FRAME.size + n]
-            call = self._calls.pop(0)
+        while self._calls:
             try:
-                answer = pickle.loads(data) if data else None
-            except Exception:  # noqa: BLE001 - unreadable: the call is made here
-                answer = None
-            if answer is not None:
+                got = _parse_message(self._inbox)
+            except Exception:  # noqa: BLE001 - unreadable: this call and the rest made here
+                self._stop()
+                return
+            if got is None:
+                return
+            n, answer = got
+            del self._inbox[:n]
+            call = self._calls.pop(0)
+            if answer is not _NO_ANSWER:
                 call._value, call._done = answer[0], True
 
     def _wait_for(self, call: Call) -> None:
@@ -357,8 +428,8 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
     allows; otherwise the calls run here."""
     if not can_fork():
         return Helper()
-    req_r, req_w = os.pipe()
-    ans_r, ans_w = os.pipe()
+    req_r, req_w = _pipe()
+    ans_r, ans_w = _pipe()
     try:
         pid = fork()
     except OSError:
@@ -373,8 +444,8 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
             with contextlib.suppress(Exception):
                 prepare()
             gc.freeze()  # what it prepared lives as long as it does: out of the collector's way
-            while (request := _read_frame(req_r)) is not None:  # until the parent closes
-                _answer(ans_w, *pickle.loads(request))
+            while (request := _read_message(req_r)) is not None:  # until the parent closes
+                _answer(ans_w, *request)
         except BaseException:  # noqa: BLE001 - never return into the parent's code
             code = 1
         os._exit(code)
@@ -394,7 +465,7 @@ def fork_call(fn: Callable[..., R], *args) -> Helper:
     call = h._last = Call(h, fn, args)
     if not can_fork():
         return h
-    ans_r, ans_w = os.pipe()
+    ans_r, ans_w = _pipe()
     try:
         pid = fork()
     except OSError:
