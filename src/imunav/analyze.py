@@ -1219,7 +1219,7 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
     the report while the CSVs are written; without one it is drawn here. ``started``:
     what :func:`start_outputs` did already for this analysis before its fusion (the same
     folder; its ``report`` then decides): only the rest is done."""
-    from .report.html import build_html
+    from .report.html import build_html, with_figures
     from .report.metrics import collect_metrics, to_json_text
     from .report.renderer import draw_report
 
@@ -1238,9 +1238,14 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
         _clear_outputs(out)
     metrics = collect_metrics(a)
     if report:  # the figures are drawn (by the renderer, meanwhile) from the metrics
+        from .report.keys import FIGURE_KEYS, FUSION_FIGURES
+
         _note(progress, "drawing the figures")
-        drawn = early.result() if early is not None else None
-        call = (renderer or Helper()).submit(draw_report, a, metrics, drawn)
+        # the figures start_outputs handed over are left out: the renderer draws the rest
+        # once it has drawn those, without waiting for them to come here and go back
+        later = () if early is None else tuple(k for k in FIGURE_KEYS
+                                               if k not in FUSION_FIGURES)
+        call = (renderer or Helper()).submit(draw_report, a, metrics, None, later)
     if started is None:
         _note(progress, "writing calibration.json and the CSV time series")
         cal_path, csvs = _write_tables(a, out)
@@ -1253,7 +1258,14 @@ def write_outputs(analysis: Analysis, out_dir: str | Path, *, figures: bool = Tr
                            calibration_json=cal_path, csv=tuple(csvs), figures=(),
                            seconds=seconds)
     _note(progress, "waiting for the figures")
-    doc, pngs = call.result()
+    if early is not None:
+        blocks = early.result()
+        doc, rest = call.result()
+        doc = with_figures(doc, blocks)
+        pngs = {f.key: f.png for sec in doc.sections for f in sec.figures if f.png is not None}
+        pngs.update(rest)
+    else:
+        doc, pngs = call.result()
     _note(progress, "writing report.html and figures/")
     if figures:
         fdir = out / "figures"

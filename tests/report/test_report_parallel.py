@@ -55,7 +55,7 @@ def test_figures_drawn_before_the_fusion_are_those_of_the_whole_report(tmp_path)
     from dataclasses import replace
 
     from imunav.analyze import start_outputs, write_outputs
-    from imunav.report.document import FUSION_FIGURES, draw_figures
+    from imunav.report.document import FUSION_FIGURES, LATER, draw_figures
 
     c = simulate("circles", seed=4, duration_s=80.0)
     d = simulate("driving", seed=5, duration_s=240.0)
@@ -83,11 +83,22 @@ def test_figures_drawn_before_the_fusion_are_those_of_the_whole_report(tmp_path)
     ref = write_outputs(a, tmp_path / "one")
     for p in (*ref.csv, ref.calibration_json, *ref.figures):
         assert (tmp_path / "two" / p.relative_to(ref.out_dir)).read_bytes() == p.read_bytes(), p
-    assert len(files.figures) == len(ref.figures)
+    assert sorted(p.name for p in files.figures) == sorted(p.name for p in ref.figures)
+    html = files.report_html.read_text()
+    assert LATER not in html
+    assert _without_times(html) == _without_times(ref.report_html.read_text())
     assert ((tmp_path / "two" / "metrics.json").read_text()
             == (tmp_path / "one" / "metrics.json").read_text())
     with pytest.raises(ValueError, match="another analysis"):
         write_outputs(replace(a, heading=None), tmp_path / "two", started=started)
+
+
+def _without_times(html: str) -> str:
+    """The report without its timings (the stages table's seconds, the footer)."""
+    import re
+
+    html = re.sub(r'<td class="num">[0-9.]+</td>', "", html)
+    return re.sub(r"[0-9.]+ s\b", "", html)
 
 
 def _square(x: int) -> int:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -24,7 +24,7 @@ from ..units import GAUSS_PER_TESLA
 from . import figures as F
 from .findings import findings
 from .html import FigureBlock, ReportDoc, Section, Table
-from .keys import FIGURE_KEYS
+from .keys import FIGURE_KEYS, FUSION_FIGURES
 from .metrics import HEADING_LABELS, fmt
 
 __all__ = ["build_report", "draw_figures", "render_figures", "FIGURE_KEYS", "FUSION_FIGURES"]
@@ -624,9 +624,6 @@ def _stages_table(a: Any) -> Table:
     return Table(("stage", "state", "time (s)", "notes"), rows)
 
 
-FUSION_FIGURES = ("fig11_fusion",)
-"""The figures that show the fusion's result; the others read nothing of it."""
-
 _Job = tuple[str, str, Callable[[], tuple[Any, str]], str | None]
 
 
@@ -693,17 +690,28 @@ def draw_figures(a: Any, m: dict, *, workers: int | None = None) -> dict[str, Fi
     return {b.key: b for b in render_figures(jobs, workers=workers)}
 
 
+LATER = "drawn in another process meanwhile"
+"""The ``missing_reason`` of a figure :func:`build_report` left to another call (``later``):
+:func:`imunav.report.html.with_figures` puts it in."""
+
+
 def build_report(a: Any, m: dict, *, workers: int | None = None,
-                 drawn: Mapping[str, FigureBlock] | None = None
-                 ) -> tuple[ReportDoc, dict[str, bytes]]:
+                 drawn: Mapping[str, FigureBlock] | None = None,
+                 later: Collection[str] = ()) -> tuple[ReportDoc, dict[str, bytes]]:
     """(the report document, {figure key: PNG bytes}); the figures are drawn by
     :func:`render_figures` (``workers`` processes, default one per CPU), except those
-    already in ``drawn`` (:func:`draw_figures` of the same analysis before its fusion)."""
+    already in ``drawn`` (:func:`draw_figures` of the same analysis before its fusion)
+    and those of ``later`` (being drawn by :func:`draw_figures` at the same time: left as
+    blocks without a PNG, missing reason :data:`LATER`, for
+    :func:`imunav.report.html.with_figures`)."""
     t_start = time.perf_counter()
     has_gps = a.gps_vel is not None
     ts = _truth_section(m)
     jobs = _figure_jobs(a, m)
     done = dict(drawn or {})
+    for key, title, _, _ in jobs:
+        if key in later and key not in done:
+            done[key] = FigureBlock(key, title, "", None, LATER)
     new = render_figures([j for j in jobs if j[0] not in done], workers=workers)
     done.update((b.key, b) for b in new)
     blocks = {j[0]: done[j[0]] for j in jobs}

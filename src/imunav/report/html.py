@@ -14,9 +14,10 @@ from __future__ import annotations
 import base64
 import html
 import re
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
-__all__ = ["FigureBlock", "Table", "Section", "ReportDoc", "build_html"]
+__all__ = ["FigureBlock", "Table", "Section", "ReportDoc", "build_html", "with_figures"]
 
 
 
@@ -141,6 +142,14 @@ def _table(t: Table) -> str:
         parts.append("<tr>" + "".join(cells) + "</tr>")
     parts.append("</tbody></table>")
     return "\n".join(parts)
+
+
+def with_figures(doc: ReportDoc, blocks: Mapping[str, FigureBlock]) -> ReportDoc:
+    """``doc`` with each figure block whose key is in ``blocks`` replaced by that block
+    (figures drawn by another process while the document was made)."""
+    return replace(doc, sections=tuple(
+        replace(sec, figures=tuple(blocks.get(f.key, f) for f in sec.figures))
+        for sec in doc.sections))
 
 
 def _figure(f: FigureBlock) -> str:

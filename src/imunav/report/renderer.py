@@ -65,13 +65,14 @@ def draw_figures(analysis, metrics: dict):
     return draw(analysis, metrics)
 
 
-def draw_report(analysis, metrics: dict, drawn=None):
+def draw_report(analysis, metrics: dict, drawn=None, later=()):
     """:func:`imunav.report.document.build_report` of the values, the figures of ``drawn``
-    (:func:`draw_figures`' answer) not drawn again (what a command hands to its renderer:
-    this module's name is all the command needs to import for it)."""
+    (:func:`draw_figures`' answer) not drawn again and those of ``later`` left out (what a
+    command hands to its renderer: this module's name is all the command needs to import
+    for it)."""
     from .document import build_report
 
-    return build_report(analysis, metrics, drawn=drawn)
+    return build_report(analysis, metrics, drawn=drawn, later=later)
 
 
 def start_renderer(dpi: int = 100, layouts: Sequence[tuple] = REPORT_LAYOUTS) -> Helper:
