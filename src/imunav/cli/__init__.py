@@ -143,9 +143,7 @@ def _run(args: argparse.Namespace) -> int:
     # a first run (empty numba cache): the command's kernels start compiling on a second
     # core now, before this process imports numba and the stages (imunav._ahead)
     with early(COMMAND_PLANS.get(args.command, ()), _compile_helper), \
-            contextlib.redirect_stdout(io.StringIO()) if silent else contextlib.nullcontext(), \
-            _no_full_collections() if args.command not in _LONG_RUNNING else \
-            contextlib.nullcontext():
+            contextlib.redirect_stdout(io.StringIO()) if silent else contextlib.nullcontext():
         rc = int(args.func(args) or 0)
     if rc == 0:
         write_result(args, out)
@@ -167,7 +165,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         check_options(args)
         _check_outputs(args)
-        return _run(args)
+        with (_no_full_collections() if args.command not in _LONG_RUNNING
+              else contextlib.nullcontext()):
+            return _run(args)
     except ImunavError as err:
         print(f"imunav {args.command}: error: {err}", file=sys.stderr)
         return 2
