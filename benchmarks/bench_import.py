@@ -286,6 +286,7 @@ a = analyze(circles, driving, progress=prog, meanwhile=meanwhile)
 mark("outputs: imports (report, figures)")
 write_outputs(a, sys.argv[3], progress=prog, renderer=renderer,
               started=started[0] if started else None)
+mark("renderer closed (the CPU of it and of its drawing fork)")
 renderer.close()  # as the command's `with` block: the renderer process waited for
 mark("END")
 out = []
