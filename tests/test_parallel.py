@@ -77,3 +77,14 @@ def test_fork_call_answers_from_its_child():
     pid, total, _ = job.result()
     assert pid != os.getpid() and total == 10.0
     assert not job.forked  # its process has been waited for
+
+
+@needs_fork
+def test_a_dropped_helper_is_stopped_at_once_and_its_call_made_here():
+    h = start_helper(_mark_helper)
+    pid = h._pid
+    call = h.submit(_pid_and_sum, np.arange(3.0))
+    del h  # nobody holds the helper: stopped now, not when a full collection finds it
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # already waited for
+    assert call.result()[0] == os.getpid()

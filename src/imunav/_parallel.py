@@ -23,6 +23,7 @@ import struct
 import sys
 import threading
 import warnings
+import weakref
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
@@ -279,17 +280,19 @@ def _answer(fd: int, fn: Callable, args: tuple) -> None:
 
 class Call:
     """One call handed to a :class:`Helper` (:meth:`Helper.submit`): :meth:`result` waits
-    for its answer, or makes the call here when the helper could not."""
+    for its answer, or makes the call here when the helper could not (or was dropped: a
+    call does not keep its helper alive, so a helper nobody holds is stopped at once)."""
 
     def __init__(self, helper: Helper, fn: Callable, args: tuple):
-        self._helper, self._fn, self._args = helper, fn, args
+        self._helper, self._fn, self._args = weakref.ref(helper), fn, args
         self._done, self._value = False, None
 
     def result(self):
         """The call's answer (computed here if the helper died, raised or answered
         nothing readable)."""
-        if not self._done:
-            self._helper._wait_for(self)
+        helper = self._helper()
+        if not self._done and helper is not None:
+            helper._wait_for(self)
         if not self._done:
             self._value, self._done = self._fn(*self._args), True
         return self._value
