@@ -30,13 +30,13 @@ __all__ = ["rts", "smoothed_trajectory"]
 
 
 @helper
-def _cholesky_solve(a, b, l_mat):  # pragma: no cover - compiled
-    """Solve ``a x = b`` in place of ``b`` (n, n) for symmetric positive definite ``a``;
-    ``l_mat`` (n, n) scratch for the factor. Returns False if ``a`` is not positive
-    definite."""
+def _cholesky_solve(a, load, b, l_mat):  # pragma: no cover - compiled
+    """Solve ``(a + load I) x = b`` in place of ``b`` (n, m) for symmetric positive
+    definite ``a + load I``; ``l_mat`` (n, n) scratch for the factor. Returns False if it
+    is not positive definite (``b`` is then left partly solved)."""
     n = a.shape[0]
     for j in range(n):
-        s = a[j, j]
+        s = a[j, j] + load
         for k in range(j):
             s -= l_mat[j, k] * l_mat[j, k]
         if s <= 0.0:
@@ -68,47 +68,10 @@ def _cholesky_solve(a, b, l_mat):  # pragma: no cover - compiled
     return True
 
 
-@helper
-def _lu_solve(a, b, lu):  # pragma: no cover - compiled
-    """Solve ``a x = b`` in place of ``b`` (n, m) by Gaussian elimination with partial
-    pivoting (``lu`` (n, n) scratch): the fallback when ``a`` is not numerically positive
-    definite. Loops rather than ``np.linalg.solve``, whose LAPACK binding costs seconds
-    to compile; a singular pivot leaves its row's solution at zero."""
-    n = a.shape[0]
-    m = b.shape[1]
-    for i in range(n):
-        for j in range(n):
-            lu[i, j] = a[i, j]
-    for c in range(n):
-        p = c
-        best = abs(lu[c, c])
-        for i in range(c + 1, n):
-            if abs(lu[i, c]) > best:
-                best = abs(lu[i, c])
-                p = i
-        if p != c:
-            for j in range(n):
-                lu[c, j], lu[p, j] = lu[p, j], lu[c, j]
-            for j in range(m):
-                b[c, j], b[p, j] = b[p, j], b[c, j]
-        d = lu[c, c]
-        if d == 0.0:
-            continue
-        for i in range(c + 1, n):
-            f = lu[i, c] / d
-            if f != 0.0:
-                for j in range(c, n):
-                    lu[i, j] -= f * lu[c, j]
-                for j in range(m):
-                    b[i, j] -= f * b[c, j]
-    for i in range(n - 1, -1, -1):
-        for k in range(i + 1, n):
-            c = lu[i, k]
-            for j in range(m):
-                b[i, j] -= c * b[k, j]
-        d = lu[i, i]
-        for j in range(m):
-            b[i, j] = b[i, j] / d if d != 0.0 else 0.0
+_LOADS = 4
+"""Attempts of the gain's solve: the predicted covariance as it is, then with a diagonal
+load of 1e-12, 1e-9 and 1e-6 of its mean variance (one Cholesky routine for all: a
+general LU fallback cost about 0.5 s of compile for a case the drives never reach)."""
 
 
 @kernel(F8_3D, F8_2D, F8_2D, F8_1D, I8, I8, I8, I8, I8, F8_2D, F8_2D, **OPTIONS)
@@ -138,15 +101,20 @@ def rts(ep_p, ep_m, ep_u, prm, n, i_mount, i_lever, e0, e1, ds_out,
         # Phi Pf (sparse Phi) into phi_pf, then Pp = (Phi Pf) Phi^T + Qd: the filter's own
         # covariance propagation, the same arithmetic as the forward pass
         propagate(pf, phi, qd, phi_pf, pp)
-        # A^T = Pp^-1 (Phi Pf)
+        # A^T = Pp^-1 (Phi Pf); a Pp that is not numerically positive definite is
+        # solved with a small diagonal load (:data:`_LOADS`), else A = 0 (no smoothing of
+        # this epoch) if even that fails
+        tr = 0.0
         for i in range(n):
-            for j in range(n):
-                at[i, j] = phi_pf[i, j]
-        if not _cholesky_solve(pp, at, l_mat):
+            tr += pp[i, i]
+        for attempt in range(_LOADS + 1):
+            none = attempt == _LOADS
             for i in range(n):
                 for j in range(n):
-                    at[i, j] = phi_pf[i, j]
-            _lu_solve(pp, at, l_mat)
+                    at[i, j] = 0.0 if none else phi_pf[i, j]
+            load = 0.0 if attempt == 0 else 10.0 ** (3 * attempt - 15) * tr / n
+            if none or _cholesky_solve(pp, load, at, l_mat):
+                break
         # ds = A (ds + u)
         for j in range(n):
             nxt[j] = ds[j] + ep_u[e + 1, j]
