@@ -27,14 +27,17 @@ an empty ``NUMBA_CACHE_DIR``; ``benchmarks/bench_fusion.py --compile``):
 
 from __future__ import annotations
 
+import functools
+
 from numba import njit, types
 
 __all__ = ["FASTMATH", "OPTIONS", "F8_3D", "KERNEL_MODULES", "helper"]
 
 FASTMATH = frozenset({"nsz", "arcp", "contract", "afn", "reassoc"})
 """LLVM fast-math flags of every fusion kernel (no ``nnan``/``ninf``: NaN checks stay)."""
-OPTIONS = {"fastmath": set(FASTMATH), "error_model": "numpy"}
-"""numba options of every fusion kernel and helper."""
+OPTIONS = {"fastmath": set(FASTMATH), "error_model": "numpy", "no_cfunc_wrapper": True}
+"""numba options of every fusion kernel and helper (no C-callable wrapper: nothing takes
+their address; a kernel keeps its Python wrapper, a helper has none, see :func:`helper`)."""
 
 
 KERNEL_MODULES = ("imunav.stationary", "imunav.gpsvel", "imunav.fusion")
@@ -45,6 +48,31 @@ F8_3D = types.Array(types.float64, 3, "C")
 """A C-contiguous float64 array of 3 dimensions (the per-epoch covariances)."""
 
 
-def helper(fn):
-    """A function the fusion's kernels call: ``numba.njit(**OPTIONS)``, not cached."""
-    return njit(**OPTIONS)(fn)
+class _Helper:
+    """A compiled helper (:func:`helper`): the kernels call :attr:`compiled`, compiled
+    without numba's Python wrapper (the boxing and unboxing of every argument, about
+    10 % of the fusion's compile, and the helpers are never called from Python in a
+    run); a call from Python (the tests' oracles) goes to a second dispatcher of the
+    same function with the wrapper, compiled on its first call."""
+
+    def __init__(self, fn):
+        functools.update_wrapper(self, fn)
+        self.py_func = fn
+        self.compiled = njit(no_cpython_wrapper=True, **OPTIONS)(fn)
+        self._python = None
+
+    @property
+    def _numba_type_(self):
+        # what numba's typeof sees when a kernel refers to the helper: the compiled one
+        return self.compiled._numba_type_
+
+    def __call__(self, *args):
+        if self._python is None:
+            self._python = njit(**OPTIONS)(self.py_func)
+        return self._python(*args)
+
+
+def helper(fn) -> _Helper:
+    """A function the fusion's kernels call: ``numba.njit(**OPTIONS)`` without the Python
+    wrapper (:class:`_Helper`), not cached."""
+    return _Helper(fn)
