@@ -1,7 +1,12 @@
 """Speed of the GPS/INS fusion (imunav.fusion) and of the outage test, next to a
 filterpy-based EKF on the same data.
 
-Run: ``.venv/bin/python benchmarks/bench_fusion.py [--n 1000000] [--quick]``. The data is a
+Run: ``.venv/bin/python benchmarks/bench_fusion.py [--n 1000000] [--quick] [--compile]``.
+``--compile`` adds what a first run pays to compile the fusion's kernels: a fresh process
+with an empty ``NUMBA_CACHE_DIR`` compiles each of them (declared signature, in the order
+:func:`compile_rows` gives), CPU seconds per kernel (a kernel's row includes the helpers it
+is the first to call), after numba's own start-up (its first compile, of a trivial
+function: its own row), the best of ``repeat`` processes. The data is a
 simulated drive (imunav.sim, the Boston loop repeated) at 40 Hz, the VN-100's rate in the
 lab, and the same number of samples at 200 Hz (a shorter drive: fewer filter epochs).
 Measured: the forward filter (mechanisation at the IMU rate, 19-state covariance at the
@@ -15,7 +20,11 @@ asserts a speed.
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,10 +32,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import Row, format_table, timed  # noqa: E402
+from _common import Row, Seconds, format_table, timed  # noqa: E402
 
 __all__ = ["make_drive", "bench_parts", "bench_filter", "bench_outages", "bench_filterpy",
-           "fusion_rows", "main"]
+           "fusion_rows", "compile_seconds", "compile_rows", "main"]
 
 
 def make_drive(n: int, rate_hz: float = 40.0, seed: int = 7):
@@ -206,14 +215,78 @@ def fusion_rows(n: int, quick: bool = False, repeat: int = 3) -> list[Row]:
     return rows
 
 
+COMPILE_ORDER = ("filter_run", "_strapdown_kernel", "rts", "smoothed_trajectory",
+                 "mount_matrix")
+"""The fusion's kernels in the order the ``--compile`` child compiles them: the forward
+filter first, as :func:`imunav.fusion.fuse` reaches it (it calls ``mount_matrix`` and the
+helpers the others share, so their rows are what is left)."""
+
+_COMPILE_CHILD = (
+    "import json, sys, time\n"
+    "import numpy as np\n"
+    "from numba import njit\n"
+    "t, w = time.process_time(), time.perf_counter()\n"
+    "njit(lambda a: a[0] + 1.0)(np.ones(2))\n"
+    "out = {'numba start-up': (time.process_time() - t, time.perf_counter() - w)}\n"
+    "import imunav.fusion\n"
+    "from imunav._jit import kernels\n"
+    "specs = {k.dispatcher.py_func.__name__: k for k in kernels(['imunav.fusion'])}\n"
+    "for name in sys.argv[1:]:\n"
+    "    k = specs[name]\n"
+    "    t, w = time.process_time(), time.perf_counter()\n"
+    "    k.compile(k.argtypes)\n"
+    "    out[name] = (time.process_time() - t, time.perf_counter() - w)\n"
+    "print(json.dumps(out))\n"
+)
+
+
+def compile_seconds(order: tuple[str, ...] = COMPILE_ORDER) -> dict[str, Seconds]:
+    """Seconds (wall, and CPU as ``.cpu``) of numba's start-up and of each fusion kernel's
+    compile, in a fresh process with an empty ``NUMBA_CACHE_DIR`` (no compile-ahead
+    helper)."""
+    with tempfile.TemporaryDirectory(prefix="imunav-bench-numba-") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "IMUNAV_FORK": "0"}
+        res = subprocess.run([sys.executable, "-c", _COMPILE_CHILD, *order], env=env,
+                             check=True, capture_output=True, text=True)
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    return {k: Seconds(wall, cpu) for k, (cpu, wall) in out.items()}
+
+
+def compile_rows(repeat: int = 3) -> list[Row]:
+    """The ``--compile`` rows: per kernel the least CPU of ``repeat`` fresh processes,
+    and their total (numba's start-up apart)."""
+    runs = [compile_seconds() for _ in range(max(repeat, 1))]
+    task = "fusion: compile, empty NUMBA_CACHE_DIR"
+    rows = []
+    for name in runs[0]:
+        best = min((r[name] for r in runs), key=lambda s: s.cpu)
+        rows.append(Row(task, name, 1, float(best), 1, cpu_seconds=best.cpu,
+                        note=f"least CPU of {len(runs)} fresh processes: "
+                        + ", ".join(f"{r[name].cpu:.2f}" for r in runs)))
+    totals = [Seconds(sum(float(v) for k, v in r.items() if k != "numba start-up"),
+                      sum(v.cpu for k, v in r.items() if k != "numba start-up"))
+              for r in runs]
+    best = min(totals, key=lambda s: s.cpu)
+    rows.append(Row(task, "all five kernels (start-up apart)", 1, float(best), 1,
+                    cpu_seconds=best.cpu, note="least total CPU of the processes: "
+                    + ", ".join(f"{t.cpu:.2f}" for t in totals)))
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=None, help="IMU samples (default 1,000,000)")
     ap.add_argument("--quick", action="store_true", help="100,000 samples")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--compile", action="store_true",
+                    help="also the kernels' compile CPU from an empty numba cache")
+    ap.add_argument("--compile-only", action="store_true", help="only those rows")
     args = ap.parse_args(argv)
     n = args.n or (100_000 if args.quick else 1_000_000)
-    print(format_table(fusion_rows(n, args.quick, args.repeat)))
+    rows = [] if args.compile_only else fusion_rows(n, args.quick, args.repeat)
+    if args.compile or args.compile_only:
+        rows += compile_rows(args.repeat)
+    print(format_table(rows))
     return 0
 
 
