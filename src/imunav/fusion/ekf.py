@@ -158,6 +158,21 @@ def _copy_2d(src, dst):  # pragma: no cover - compiled
             dst[i, j] = src[i, j]
 
 
+_PHI_BLOCKS = np.array([
+    # row, column (relative to the first scale-factor state from _N_CORE_BLOCKS on),
+    # first piece, sign
+    (E_VEL, E_ATT, 10, -1), (E_VEL, E_BA, 1, -1), (E_ATT, E_BG, 1, -1),
+    (E_VEL, E_BG, 25, 1), (E_POS, E_BG, 34, 1), (E_POS, E_ATT, 43, -1),
+    (E_POS, E_BA, 52, -1),
+    # a scale-factor error acts as the bias error diag(w_b) d_sg (diag(f_b) d_sa)
+    (E_ATT, 0, N_PIECES, -1), (E_VEL, 0, N_PIECES + 18, 1), (E_POS, 0, N_PIECES + 27, 1),
+    (E_VEL, 3, N_PIECES + 9, -1), (E_POS, 3, N_PIECES + 36, -1),
+], np.int64)
+"""The 3x3 blocks of ``Phi`` that are a piece of ``int F dt`` (:data:`N_PIECES`) or its
+negative; the last five only with the scale-factor states."""
+_N_CORE_BLOCKS = 7
+
+
 @helper
 def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no cover
     """Fill ``phi`` (n, n) and ``qd`` (n, n) for one epoch interval from its ``pieces``.
@@ -173,14 +188,6 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
         phi[i, i] = 1.0
     for i in range(3):
         phi[E_POS + i, E_VEL + i] = tt
-        for j in range(3):
-            phi[E_VEL + i, E_ATT + j] = -pieces[10 + 3 * i + j]
-            phi[E_VEL + i, E_BA + j] = -pieces[1 + 3 * i + j]
-            phi[E_ATT + i, E_BG + j] = -pieces[1 + 3 * i + j]
-            phi[E_VEL + i, E_BG + j] = pieces[25 + 3 * i + j]
-            phi[E_POS + i, E_BG + j] = pieces[34 + 3 * i + j]
-            phi[E_POS + i, E_ATT + j] = -pieces[43 + 3 * i + j]
-            phi[E_POS + i, E_BA + j] = -pieces[52 + 3 * i + j]
     # - [w x] T blocks: [a x][i, j] = -a_k for (i, j, k) a cyclic order, +a_k otherwise
     for i in range(3):
         for j in range(3):
@@ -189,17 +196,19 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
                 sgn = tt if (j - i) % 3 == 1 else -tt
                 phi[E_VEL + i, E_VEL + j] += sgn * pieces[22 + k]
                 phi[E_ATT + i, E_ATT + j] += sgn * pieces[19 + k]
+    # the 3x3 blocks that are (minus) a piece: one loop over a table (_PHI_BLOCKS) rather
+    # than a statement each, as numba compiles every statement on its own
     i_scale = int(prm[_I_SCALE])
-    if i_scale >= 0:
-        # a scale-factor error acts as the bias error diag(w_b) d_sg (diag(f_b) d_sa)
-        b = N_PIECES
+    nb = _PHI_BLOCKS.shape[0] if i_scale >= 0 else _N_CORE_BLOCKS
+    for b in range(nb):
+        r0 = _PHI_BLOCKS[b, 0]
+        c0 = _PHI_BLOCKS[b, 1] + (i_scale if b >= _N_CORE_BLOCKS else 0)
+        p0 = _PHI_BLOCKS[b, 2]
+        neg = _PHI_BLOCKS[b, 3] < 0
         for i in range(3):
             for j in range(3):
-                phi[E_ATT + i, i_scale + j] = -pieces[b + 3 * i + j]
-                phi[E_VEL + i, i_scale + j] = pieces[b + 18 + 3 * i + j]
-                phi[E_POS + i, i_scale + j] = pieces[b + 27 + 3 * i + j]
-                phi[E_VEL + i, i_scale + 3 + j] = -pieces[b + 9 + 3 * i + j]
-                phi[E_POS + i, i_scale + 3 + j] = -pieces[b + 36 + 3 * i + j]
+                v = pieces[p0 + 3 * i + j]
+                phi[r0 + i, c0 + j] = -v if neg else v
     tau = prm[_GB_TAU]
     for i in range(2):
         phi[E_GB + i, E_GB + i] = math.exp(-tt / tau)
