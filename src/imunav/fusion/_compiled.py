@@ -11,15 +11,35 @@ be written, never read, for about a third of its compile time.
 What a first run's compile costs, and why the code is written the way it is (measured with
 an empty ``NUMBA_CACHE_DIR``; ``benchmarks/bench_fusion.py --compile``):
 
-* numba types and lowers every operation in Python, so the cost follows the amount of
-  code: small helpers cost 0.1-0.4 s each, and inlining them at numba's IR level
-  (``inline="always"``) made ``filter_run`` cost more (30 s instead of 14 s: every call
-  site is typed again);
+* where it goes (session 6: the five kernels in one fresh process, 13-15.5 CPU s on the
+  shared 2-core machine, load 2-4; numba 0.68): numba's lowering to LLVM IR (Python)
+  5.5 s, LLVM 5.6 s (machine code 1.9, module passes 1.6, function passes 1.3), type
+  inference proper 1.6 s, numba's other passes (SSA, rewrites, bytecode) 2.5 s. The
+  10 s of ``nopython_type_inference`` that ``filter_run``'s ``pipeline_times`` shows are
+  mostly its helpers' whole compiles, which run nested in its typing;
+* so the cost follows the amount of lowered code (13k numba IR instructions, 87k lines of
+  LLVM IR for the five kernels; ``filter_run``'s own function 20k): each helper's library
+  is optimised and turned into machine code on its own, then again inside every kernel
+  that links it. Per construct, numba's lowering alone: a ``range`` loop 5-6 ms, a call of
+  a helper 6 ms, a slice 4 ms, a constant index ``a[0]`` 2 ms (numba tries a
+  ``static_getitem`` lowering first and fails), a float multiply 0.5 ms;
+* every ``njit`` function also gets a Python wrapper (unboxing each argument) and a C
+  wrapper: 11 % of the lowered LLVM here (98.7k -> 87.5k lines without them), so the
+  helpers have neither and the kernels no C wrapper (:class:`_Helper`);
+* small helpers cost 0.1-0.4 s each, and inlining them at numba's IR level
+  (``inline="always"``) made ``filter_run`` cost more (30 s instead of 14 s in session 5:
+  every call site is typed again; session 6, only the helpers with one call site:
+  still slower, 21-22 s against 15-18 s);
 * a slice assignment (``a[:, :] = b``, ``a[i] = b``) compiles numba's shape-mismatch error
   path with its message formatting: about 5 CPU s per call site. The kernels copy with
   loops or swap references instead;
 * ``np.linalg.solve`` and ``@`` on small matrices bind LAPACK/BLAS (seconds of compile);
-  the kernels use loops;
+  the kernels use loops, and the smoother one Cholesky routine (a second, LU solver as
+  its fallback cost 0.5 s for a case the drives never reach: a diagonal load instead);
+* statements that differ only in their indices are one loop over a small table
+  (``ekf._PHI_BLOCKS``), as numba compiles each statement on its own;
+* ``_dbg_optnone`` on the per-epoch helpers (no LLVM optimisation, no inlining) saves
+  compile time but makes ``filter_run`` uncacheable ("dynamic globals"): not used;
 * ``error_model="numpy"``: a division does not compile a ``ZeroDivisionError`` branch
   (the kernels guard their divisions; a zero gives inf/NaN, which the plausibility checks
   of the results report).
