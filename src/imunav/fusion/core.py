@@ -69,7 +69,7 @@ from .states import (
     StateLayout,
     state_layout,
 )
-from .strapdown import EarthModel, earth_model, rotated_euler
+from .strapdown import EarthModel, earth_model, q_correct_rows, rotated_euler
 
 __all__ = ["FusionSettings", "FusionResult", "FilterProblem", "ForwardRun", "MagAiding", "fuse",
            "filter_parameters"]
@@ -916,13 +916,9 @@ def _corrected_states(ep_x: np.ndarray, ds: np.ndarray, layout: StateLayout) -> 
     out[:, X_BG:X_BG + 3] += ds[:, E_BG:E_BG + 3]
     out[:, X_BA:X_BA + 3] += ds[:, E_BA:E_BA + 3]
     out[:, X_GB:X_GB + 2] += ds[:, E_GB:E_GB + 2]
-    from scipy.spatial.transform import Rotation
-
     # true C_nb = (I + [phi x]) C_nb_hat: rotate by phi on the navigation side
-    q = out[:, X_QUAT:X_QUAT + 4]
-    r = Rotation.from_rotvec(ds[:, E_ATT:E_ATT + 3]) * Rotation.from_quat(q[:, [1, 2, 3, 0]])
-    xyzw = r.as_quat()
-    out[:, X_QUAT:X_QUAT + 4] = np.where(xyzw[:, 3:4] < 0, -1.0, 1.0) * xyzw[:, [3, 0, 1, 2]]
+    out[:, X_QUAT:X_QUAT + 4] = q_correct_rows(out[:, X_QUAT:X_QUAT + 4],
+                                               ds[:, E_ATT:E_ATT + 3])
     if layout.mount >= 0:
         out[:, X_MOUNT:X_MOUNT + 2] += ds[:, layout.mount:layout.mount + 2]
     if layout.lever >= 0:

@@ -46,6 +46,7 @@ __all__ = [
     "strapdown",
     "quat_to_mat",
     "mat_to_quat",
+    "q_correct_rows",
     "euler_to_mat",
     "mat_to_euler",
     "rotated_euler",
@@ -440,12 +441,47 @@ def rotate_to_body(q_nb: np.ndarray, vec_n: np.ndarray) -> np.ndarray:
 
 
 def mat_to_quat(m: np.ndarray) -> np.ndarray:
-    """Scalar-first quaternion (4,) of one rotation matrix (scalar part >= 0)."""
-    from scipy.spatial.transform import Rotation
+    """Scalar-first quaternion (4,) of one rotation matrix (scalar part >= 0).
 
-    x, y, z, w = Rotation.from_matrix(np.asarray(m, float)).as_quat()
-    q = np.array([w, x, y, z])
+    Shepperd's method (the largest of the trace and the diagonal picks the formula), in
+    numpy: scipy's ``Rotation`` gives the same rotation, but importing
+    ``scipy.spatial`` cost the forked fusion stage 0.25-0.3 CPU s on every run."""
+    m = np.asarray(m, float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    i = int(np.argmax([m[0, 0], m[1, 1], m[2, 2], tr]))
+    q = np.empty(4)  # (w, x, y, z)
+    if i == 3:
+        q[:] = (1.0 + tr, m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1])
+    else:
+        j, k = (i + 1) % 3, (i + 2) % 3
+        q[0] = m[k, j] - m[j, k]
+        q[1 + i] = 1.0 - tr + 2.0 * m[i, i]
+        q[1 + j] = m[j, i] + m[i, j]
+        q[1 + k] = m[k, i] + m[i, k]
+    q /= np.sqrt(q @ q)
     return -q if q[0] < 0 else q
+
+
+def q_correct_rows(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(N, 4) ``q(r) * q`` row by row, normalised with a non-negative scalar part: the
+    scalar-first attitudes ``q`` (N, 4) corrected by navigation-frame rotation vectors
+    ``r`` (N, 3, rad); the same steps as the kernels' ``q_correct``, on whole arrays."""
+    r = np.asarray(r, float)
+    a2 = np.einsum("ij,ij->i", r, r)
+    small = a2 < 1e-16
+    a = np.sqrt(np.where(small, 1.0, a2))
+    aw = np.where(small, 1.0 - a2 / 8.0, np.cos(0.5 * a))
+    s = np.where(small, 0.5 - a2 / 48.0, np.sin(0.5 * a) / a)
+    ax, ay, az = r[:, 0] * s, r[:, 1] * s, r[:, 2] * s
+    bw, bx, by, bz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    out = np.empty((q.shape[0], 4))
+    out[:, 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[:, 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[:, 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[:, 3] = aw * bz + ax * by - ay * bx + az * bw
+    n = 1.0 / np.sqrt(np.einsum("ij,ij->i", out, out))
+    out *= np.where(out[:, 0] < 0.0, -n, n)[:, None]
+    return out
 
 
 def euler_to_mat(yaw: float, pitch: float, roll: float) -> np.ndarray:
