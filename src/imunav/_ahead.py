@@ -33,7 +33,7 @@ import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-__all__ = ["ANALYSIS", "IMPORT", "COMMAND_PLANS", "early", "lower_helper"]
+__all__ = ["ANALYSIS", "IMPORT", "COMMAND_PLANS", "early", "lower_helper", "log"]
 
 IMPORT = ("imunav.io", "imunav.protocol")
 """Kernel modules of reading recordings (record walks and field extraction of bags)."""
@@ -69,6 +69,26 @@ kernels still missing from the cache (:func:`imunav._jit.compiled`)."""
 
 HELPER: list[int] = []
 """The helper's process id while it runs."""
+
+
+def log(event: str, name: str = "", seconds: float = 0.0) -> None:
+    """``IMUNAV_JIT_LOG=PATH``: append one line ``unix-time pid event name seconds
+    process-cpu-seconds`` to
+    PATH (what the first run's processes compile, load, wait for or take a twin of, and
+    when; ``benchmarks/bench_coldstart.py --trace`` reads it). Nothing without it."""
+    path = os.environ.get("IMUNAV_JIT_LOG")
+    if not path:
+        return
+    import time
+
+    line = (f"{time.time():.3f} {os.getpid()} {event} {name or '-'} {seconds:.3f} "
+            f"{time.process_time():.3f}\n")
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600)
+        try:
+            os.write(fd, line.encode())  # one write of a short line: atomic with O_APPEND
+        finally:
+            os.close(fd)
 
 
 def lock_path(folder: str, name: str) -> str:
@@ -212,6 +232,7 @@ def start(body: Callable[[str], None]) -> bool:
             code = 1
         os._exit(code)
     HELPER.append(pid)
+    log("helper-forked", str(pid))
     if not FIRST_RUN:
         FIRST_RUN.append(True)
     return True
@@ -220,6 +241,7 @@ def start(body: Callable[[str], None]) -> bool:
 def stop_helper() -> None:
     """Stop the helper (SIGTERM; what it finished stays in the cache) and forget it."""
     for pid in HELPER:
+        log("helper-stopped", str(pid))
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGTERM)
         with contextlib.suppress(ChildProcessError):
@@ -245,6 +267,7 @@ def early(modules: Sequence[str], run: Callable[[Sequence[str], str], None]) -> 
     says the cache is warm, fork the helper now (before this process imports numba or the
     modules); it runs ``run(modules, lock folder)`` (:func:`imunav._jit.run_helper`) and is
     stopped when the block ends. Yields whether a helper runs."""
+    log("command-start")
     if not modules or LOCK_DIR or cache_is_warm(modules) or not helper_allowed():
         yield False
         return

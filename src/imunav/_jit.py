@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import os
+import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
@@ -130,15 +131,31 @@ def kernel(*argtypes, twin: bool = False, **options) -> Callable:
             # the run's own compile of this kernel waits for the helper if it is compiling
             # it, then loads it from the disk cache instead of compiling it again
             if not _LOCK_DIR:
-                return spec.compile(sig)
+                return _logged_compile(spec, sig)
+            t0 = time.perf_counter()
             with _flock(_lock_path(_LOCK_DIR[0], spec), block=True):
-                return spec.compile(sig)
+                _ahead.log("waited", spec.name, time.perf_counter() - t0)
+                return _logged_compile(spec, sig)
 
         disp.compile = compile_locked  # numba calls self.compile(sig) on every miss
         _KERNELS.append(spec)
         return disp
 
     return wrap
+
+
+def _logged_compile(spec: KernelSpec, sig):
+    """``spec.compile(sig)``, logged (``IMUNAV_JIT_LOG``, :func:`imunav._ahead.log`) as
+    ``compiled`` or ``loaded`` (a disk-cache hit) with its seconds."""
+    if not os.environ.get("IMUNAV_JIT_LOG"):
+        return spec.compile(sig)
+    hits = sum(spec.dispatcher.stats.cache_hits.values())  # type: ignore[attr-defined]
+    t0 = time.perf_counter()
+    try:
+        return spec.compile(sig)
+    finally:
+        hit = sum(spec.dispatcher.stats.cache_hits.values()) > hits  # type: ignore[attr-defined]
+        _ahead.log("loaded" if hit else "compiled", spec.name, time.perf_counter() - t0)
 
 
 def kernels(modules: Sequence[str] | None = None) -> list[KernelSpec]:
@@ -190,7 +207,10 @@ def compiled(dispatcher) -> bool:
     if not (_LOCK_DIR or _FIRST_RUN) or dispatcher.overloads:
         return True
     spec = getattr(dispatcher, "_imunav_kernel", None)
-    return spec is None or not missing_from_cache([spec])
+    if spec is None or not missing_from_cache([spec]):
+        return True
+    _ahead.log("twin", spec.name)
+    return False
 
 
 def _lock_path(folder: str, spec: KernelSpec) -> str:
@@ -215,7 +235,9 @@ def _helper(specs: Sequence[KernelSpec], folder: str) -> None:
         with _flock(_lock_path(folder, k), block=False) as mine:
             if mine and missing_from_cache([k]):
                 with contextlib.suppress(Exception):  # the run compiles it and reports
-                    k.compile(k.argtypes)
+                    _logged_compile(k, k.argtypes)
+            elif not mine:
+                _ahead.log("skipped", k.name)
 
 
 def run_helper(modules: Sequence[str], folder: str) -> None:
@@ -226,6 +248,7 @@ def run_helper(modules: Sequence[str], folder: str) -> None:
         with contextlib.suppress(ImportError):
             importlib.import_module(m)
     specs = kernels(modules)
+    _ahead.log("helper-imported", str(len(specs)))
     _helper(_helper_order(missing_from_cache(specs)), folder)
     # a kernel the helper skipped because the run held its lock may still be compiling
     # there: wait for the run to release it (it writes the cache first), or the stamp
@@ -235,6 +258,7 @@ def run_helper(modules: Sequence[str], folder: str) -> None:
             pass
     if not missing_from_cache(specs):
         _ahead.write_stamp(modules)
+    _ahead.log("helper-done")
 
 
 @contextlib.contextmanager
