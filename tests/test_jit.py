@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from imunav import _jit
+from imunav import _ahead, _jit
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="compile_ahead needs fork")
 
@@ -98,9 +98,15 @@ def test_helper_off_by_environment(tmp_path):
 def test_demo_kernels_are_declared_planned_and_called_as_declared(tmp_path):
     """Every kernel the analysis calls is in its compile-ahead plan (analyze.KERNEL_MODULES)
     and was called with exactly its declared signature (else the helper would compile a
-    specialization the run does not use). A short demo in a fresh process."""
+    specialization the run does not use). A short demo in a fresh process; the first call
+    of each kernel in every process (the run's own and its forked fusion stage) logged by
+    IMUNAV_JIT_LOG: the forked stage calls only kernels of the modules the helper compiles
+    first (imunav._ahead.FORKED) or with a twin (so that a first run's fusion stage never
+    compiles one on a third process), and nothing calls a kernel the plan says is never
+    called (imunav._ahead.UNCALLED, compiled last)."""
+    log = tmp_path / "jit.log"
     code = '''
-    import json, tempfile
+    import json, os, tempfile
     from imunav import _jit
     from imunav.analyze import KERNEL_MODULES
     from imunav.cli import main
@@ -109,14 +115,25 @@ def test_demo_kernels_are_declared_planned_and_called_as_declared(tmp_path):
     used = [k for k in _jit.kernels() if k.dispatcher.overloads]
     plan = {k.name for k in _jit.kernels(KERNEL_MODULES)}
     print(json.dumps(dict(
+        pid=os.getpid(), twins=[k.name for k in _jit.kernels() if k.twin],
         used=[k.name for k in used],
         unplanned=[k.name for k in used if k.name not in plan],
         other_sig=[k.name for k in used if list(k.dispatcher.overloads) != [k.argtypes]])))
     '''
-    r = _run(code, None, tmp_path)  # the package's usual cache: warm after the first run
+    # the package's usual cache: warm after the first run
+    r = _run(code, None, tmp_path, IMUNAV_JIT_LOG=str(log))
     assert len(r["used"]) >= 15
     assert r["unplanned"] == []
     assert r["other_sig"] == []
+    calls = [ln.split() for ln in log.read_text().splitlines()]
+    first = [(int(c[1]), c[3]) for c in calls if c[2] in ("loaded", "compiled")]
+    assert {name for pid, name in first if pid == r["pid"]} >= set(r["used"]) - {
+        "imunav.ahrs._inv_norm"}  # the log sees every first call (a nested one: with its caller)
+    forked = {name for pid, name in first if pid != r["pid"]}
+    assert any(name.startswith("imunav.fusion.") for name in forked)  # the fusion stage ran
+    assert {n for n in forked if not any(n.startswith(m + ".") for m in _ahead.FORKED)} \
+        <= set(r["twins"])
+    assert not {name for _, name in first} & set(_ahead.UNCALLED)
 
 
 def test_kernels_by_module_prefix():
@@ -166,6 +183,87 @@ def test_early_helper_forks_before_the_imports_and_stamps_a_warm_cache(tmp_path)
     src.write_text(src.read_text() + "\n# edited\n")
     r3 = _run(_EARLY.format(mods=mods), cache, tmp_path)
     assert r3["forked"] is True  # stale stamp: the helper finds the edited module's kernel
+
+
+_FORKED = '''
+import fcntl, importlib, json, os, sys, time
+import numpy as np
+from imunav import _ahead, _jit
+mods, forked = {mods!r}, {forked!r}
+with _ahead.early(mods, lambda m, f: _jit.run_helper(m, f, forked),
+                  _jit.prepare_first_run) as started:
+    imported = all(m in sys.modules for m in mods)  # by prepare, before the fork
+    specs = _jit.kernels(forked)
+    # the analysis forks its fusion stage once the helper runs: wait until the helper holds
+    # the last forked kernel's lock (or the cache has it; at most 20 s)
+    path = _ahead.lock_path(_ahead.LOCK_DIR[0], specs[-1].name)
+    for _ in range(400):
+        if not _jit.missing_from_cache(specs[-1:]):
+            break
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        except BlockingIOError:
+            break
+        finally:
+            os.close(fd)
+        time.sleep(0.05)
+    x = np.linspace(0.0, 1.0, 50)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the forked stage: calls the forked modules' kernels, in order
+        vals = [importlib.import_module(m).k0(x, 50) for m in forked]
+        st = [(sum(k.dispatcher.stats.cache_hits.values()),
+               sum(k.dispatcher.stats.cache_misses.values())) for k in specs]
+        os.write(w, json.dumps(st).encode())
+        os._exit(0)
+    own = [m for m in mods if m not in forked]
+    vals = [importlib.import_module(m).k0(x, 50) for m in own]
+    os.waitpid(pid, 0)
+    child = json.loads(os.read(r, 1 << 16))
+    run = [(sum(k.dispatcher.stats.cache_hits.values()),
+            sum(k.dispatcher.stats.cache_misses.values())) for k in _jit.kernels(own)]
+print(json.dumps(dict(started=started, imported=imported, child=child, run=run)))
+'''
+
+
+def test_forked_stage_loads_what_the_helper_compiled_first(tmp_path):
+    """imunav._ahead.early with a prepare step and forked modules (the analysis' fusion
+    stage): the modules are imported in the run before the helper is forked, the helper
+    takes the forked kernels' locks at once and compiles them first, so that a stage
+    forked meanwhile waits and loads every one of them from the cache (a hit, never a
+    miss: it compiles none itself), while the run's own kernels are each compiled or loaded
+    once."""
+    mods = _toy_modules(tmp_path, 7)
+    forked = mods[3:]
+    r = _run(_FORKED.format(mods=mods, forked=forked), tmp_path / "cache", tmp_path)
+    assert r["started"] is True and r["imported"] is True
+    assert r["child"] == [[1, 0]] * len(forked)
+    assert all(h + m == 1 for h, m in r["run"])
+
+
+def test_helper_order_of_the_analysis_plan():
+    """The fusion's kernels first (the forked stage), in declaration order (strapdown
+    first: the order the stage calls them); then the run's kernels without twin, last
+    stage first; the twins and the kernels no run calls last (for the next run)."""
+    import importlib
+
+    for m in _ahead.ANALYSIS:  # their kernels register
+        importlib.import_module(m)
+    specs = _jit.kernels(_ahead.ANALYSIS)
+    order = _jit._helper_order(specs, _ahead.FORKED)
+    names = [k.name for k in specs]
+    assert [k.name for k in order.reserved] == [n for n in names
+                                                if n.startswith("imunav.fusion.")]
+    assert order.reserved[0].name == "imunav.fusion.strapdown._strapdown_kernel"
+    assert not any(k.twin or k.name in _ahead.UNCALLED for k in order.first)
+    assert all(k.twin or k.name in _ahead.UNCALLED for k in order.later)
+    assert sorted(k.name for k in (*order.reserved, *order.first, *order.later)) == sorted(names)
+    pos = [names.index(k.name) for k in order.first]
+    assert pos == sorted(pos, reverse=True)  # last stage first
+    assert set(_ahead.UNCALLED) <= set(names)  # no stale name
+    assert _jit._helper_order(specs).reserved == ()  # no forked stage: nothing reserved
 
 
 def test_stamp_names_the_plan_sources():

@@ -33,7 +33,8 @@ import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-__all__ = ["ANALYSIS", "IMPORT", "COMMAND_PLANS", "early", "lower_helper", "log"]
+__all__ = ["ANALYSIS", "IMPORT", "COMMAND_PLANS", "FORKED", "COMMAND_FORKED", "UNCALLED",
+           "early", "lower_helper", "log"]
 
 IMPORT = ("imunav.io", "imunav.protocol")
 """Kernel modules of reading recordings (record walks and field extraction of bags)."""
@@ -42,6 +43,22 @@ ANALYSIS = ("imunav.gpsvel", "imunav.heading", "imunav.filters", "imunav.ahrs",
             "imunav.stationary", "imunav.velocity", "imunav.deadreckon", "imunav.fusion")
 """The modules whose compiled kernels the analysis calls, in the order it first reaches them
 (``imunav.analyze.KERNEL_MODULES``)."""
+
+FORKED = ("imunav.fusion",)
+"""Kernel modules of the stages the analysis runs in a forked process (the fusion, from
+the GPS stage on): a first run's helper compiles their kernels first, in declaration
+order (the order the stage calls them). They are the longest compiles and the stage
+cannot do without them, so the helper starts them at once and the forked stage loads
+them instead of compiling them as a third process on two cores."""
+
+COMMAND_FORKED: dict[str, tuple[str, ...]] = {"demo": FORKED, "analyze": FORKED}
+"""``imunav COMMAND``: :data:`FORKED` for the commands that run the analysis (``imunav
+fuse`` runs the fusion in its own process: its helper meets it from the last kernel)."""
+
+UNCALLED = ("imunav.ahrs._ypr_kernel", "imunav.ahrs._complementary_kernel")
+"""Kernels of the plans' modules that no command's run calls (the public API's: the
+attitude's Euler angles, the tilt-compensated complementary filter): compiled last, at
+the lowest priority, with the twins (the stamp needs every kernel of the plan)."""
 
 COMMAND_PLANS: dict[str, tuple[str, ...]] = {
     "demo": ANALYSIS,
@@ -96,25 +113,40 @@ def lock_path(folder: str, name: str) -> str:
     return os.path.join(folder, name + ".lock")
 
 
-@contextlib.contextmanager
-def flock(path: str, *, block: bool) -> Iterator[bool]:
-    """An exclusive ``flock`` on ``path`` while the block runs; yields False (and holds
-    nothing) when ``block`` is False and another process holds it."""
+def try_lock(path: str, *, block: bool = False) -> int | None:
+    """Take an exclusive ``flock`` on ``path``: its file descriptor (hand it to
+    :func:`unlock`), or None when ``block`` is False and another process holds it."""
     import fcntl
 
     fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
-        except BlockingIOError:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-    finally:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+    except BlockingIOError:
         os.close(fd)
+        return None
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def unlock(fd: int) -> None:
+    """Release a lock of :func:`try_lock` (closing its descriptor releases it)."""
+    os.close(fd)
+
+
+@contextlib.contextmanager
+def flock(path: str, *, block: bool) -> Iterator[bool]:
+    """An exclusive ``flock`` on ``path`` while the block runs; yields False (and holds
+    nothing) when ``block`` is False and another process holds it."""
+    fd = try_lock(path, block=block)
+    if fd is None:
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        unlock(fd)
 
 
 def helper_allowed() -> bool:
@@ -252,6 +284,13 @@ def stop_helper() -> None:
     LOCK_DIR.clear()
 
 
+def lower_self() -> None:
+    """The helper, once it has compiled what the run waits for: the rest at ``nice`` 19."""
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, 19)
+    log("helper-lowered")
+
+
 def lower_helper() -> None:
     """The part of the run that needed the kernels is over: the helper goes on compiling
     what is left for the next run at the lowest priority (``nice`` 19), on CPU time the
@@ -262,15 +301,24 @@ def lower_helper() -> None:
 
 
 @contextlib.contextmanager
-def early(modules: Sequence[str], run: Callable[[Sequence[str], str], None]) -> Iterator[bool]:
+def early(modules: Sequence[str], run: Callable[[Sequence[str], str], None],
+          prepare: Callable[[Sequence[str]], None] | None = None) -> Iterator[bool]:
     """Around a whole command that will call the kernels of ``modules``: unless their stamp
-    says the cache is warm, fork the helper now (before this process imports numba or the
-    modules); it runs ``run(modules, lock folder)`` (:func:`imunav._jit.run_helper`) and is
-    stopped when the block ends. Yields whether a helper runs."""
+    says the cache is warm, fork the helper now; it runs ``run(modules, lock folder)``
+    (:func:`imunav._jit.run_helper`) and is stopped when the block ends. Yields whether a
+    helper runs.
+
+    ``prepare(modules)`` (:func:`imunav._jit.prepare_first_run`), if given, runs here first,
+    in this process: what the helper and the run would each do before their first compile
+    (importing the modules, numba's own start-up), done once and inherited by the helper
+    and by every process forked later (the fusion stage), instead of paid by each."""
     log("command-start")
     if not modules or LOCK_DIR or cache_is_warm(modules) or not helper_allowed():
         yield False
         return
+    if prepare is not None:
+        prepare(modules)
+        log("prepared")
     if not start(lambda folder: run(modules, folder)):
         yield False
         return

@@ -109,6 +109,10 @@ _LOCK_DIR = _ahead.LOCK_DIR
 """The lock folder of the helper running for this process (empty: none); shared with
 :mod:`imunav._ahead`, which may have forked it before numba was imported."""
 
+_RESERVED: set[str] = set()
+"""Kernels whose locks this process (the helper) took ahead, before compiling them: a
+nested call from another kernel's compile must not wait for its own lock."""
+
 _FIRST_RUN = _ahead.FIRST_RUN
 """Non-empty once this process started a helper (here or in :mod:`imunav._ahead`): the
 rest of the process (the report after the analysis) keeps taking the numpy twins of
@@ -130,7 +134,7 @@ def kernel(*argtypes, twin: bool = False, **options) -> Callable:
         def compile_locked(sig):
             # the run's own compile of this kernel waits for the helper if it is compiling
             # it, then loads it from the disk cache instead of compiling it again
-            if not _LOCK_DIR:
+            if not _LOCK_DIR or spec.name in _RESERVED:
                 return _logged_compile(spec, sig)
             t0 = time.perf_counter()
             with _flock(_lock_path(_LOCK_DIR[0], spec), block=True):
@@ -220,17 +224,43 @@ def _lock_path(folder: str, spec: KernelSpec) -> str:
 _flock = _ahead.flock
 
 
-def _helper_order(specs: Sequence[KernelSpec]) -> list[KernelSpec]:
-    """The helper's order: the kernels the run must compile (no twin) first, last stage
-    first (the run compiles from the first: they meet, nobody waits), then the ones with a
-    numpy twin, for the next run."""
-    back = list(specs)[::-1]
-    return [k for k in back if not k.twin] + [k for k in back if k.twin]
+def _of(spec: KernelSpec, modules: Sequence[str]) -> bool:
+    m = spec.dispatcher.py_func.__module__  # type: ignore[attr-defined]
+    return any(m == p or m.startswith(p + ".") for p in modules)
+
+
+@dataclass(frozen=True)
+class _Order:
+    """What a first run's helper compiles, in three parts (:func:`_helper_order`)."""
+
+    reserved: tuple[KernelSpec, ...]
+    """the forked stages' kernels, in the order the stage calls them: their locks are
+    taken at once, so that the stage waits for the helper instead of compiling them on a
+    third process"""
+    first: tuple[KernelSpec, ...]
+    """then the other kernels the run compiles (no twin), last stage first"""
+    later: tuple[KernelSpec, ...]
+    """at the lowest priority, for the next run: the twins and the uncalled kernels"""
+
+
+def _helper_order(specs: Sequence[KernelSpec], forked: Sequence[str] = ()) -> _Order:
+    """The helper's order: what the run waits for, then what only the next run needs.
+
+    First the kernels of the modules of the stages the run forks (``forked``,
+    :data:`imunav._ahead.FORKED`: the fusion, the longest compiles), in declaration order
+    (the order the stage calls them);
+    then the other kernels the run must compile (no twin), last stage first (the run
+    compiles from the first: they meet, nobody waits). Then the ones with a numpy twin and
+    those the run never calls (:data:`imunav._ahead.UNCALLED`), for the next run."""
+    ahead = [k for k in specs if _of(k, forked)]
+    back = [k for k in specs if k not in ahead][::-1]
+    later = [k for k in back if k.twin or k.name in _ahead.UNCALLED]
+    return _Order(tuple(ahead), tuple(k for k in back if k not in later), tuple(later))
 
 
 def _helper(specs: Sequence[KernelSpec], folder: str) -> None:
-    """The helper process: compile ``specs`` in order into numba's disk cache, skipping a
-    kernel the run holds the lock of (it is compiling it)."""
+    """Compile ``specs`` in order into numba's disk cache, skipping a kernel another
+    process holds the lock of (it is compiling it)."""
     for k in specs:
         with _flock(_lock_path(folder, k), block=False) as mine:
             if mine and missing_from_cache([k]):
@@ -240,16 +270,35 @@ def _helper(specs: Sequence[KernelSpec], folder: str) -> None:
                 _ahead.log("skipped", k.name)
 
 
-def run_helper(modules: Sequence[str], folder: str) -> None:
-    """The body of a helper forked by :func:`imunav._ahead.early` before the run imported
-    anything: import ``modules`` (their kernels register), compile what is missing from the
-    cache (:func:`_helper`), and stamp the plan once nothing is missing."""
+def _one(x):  # pragma: no cover (compiled)
+    return x + 1.0
+
+
+def prepare_first_run(modules: Sequence[str]) -> None:
+    """What a first run does before it forks its helper (:func:`imunav._ahead.early`):
+    import ``modules`` (their kernels register) and start numba's compiler by compiling a
+    one-line function (not cached): its typing and lowering registries, LLVM, and
+    ``scipy.linalg`` for its BLAS check, about 0.7 CPU s that every process pays before its
+    first compile or cache load. Done here once, the helper and every process forked later
+    (the fusion stage) inherit it; the run pays it anyway at its own first kernel."""
+    for m in modules:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(m)
+    njit(cache=False)(_one)(1.0)
+
+
+def run_helper(modules: Sequence[str], folder: str, forked: Sequence[str] = ()) -> None:
+    """The body of a helper forked by :func:`imunav._ahead.early`: import ``modules`` (their
+    kernels register; :func:`prepare_first_run` may have done it before the fork), compile
+    what is missing from the cache (:func:`_run_order`; ``forked``: the modules of the
+    stages the run forks, :func:`_helper_order`), and stamp the plan once nothing is
+    missing."""
     for m in modules:
         with contextlib.suppress(ImportError):
             importlib.import_module(m)
     specs = kernels(modules)
     _ahead.log("helper-imported", str(len(specs)))
-    _helper(_helper_order(missing_from_cache(specs)), folder)
+    _run_order(_helper_order(missing_from_cache(specs), forked), folder)
     # a kernel the helper skipped because the run held its lock may still be compiling
     # there: wait for the run to release it (it writes the cache first), or the stamp
     # would be left for the next run's helper to write
@@ -261,13 +310,48 @@ def run_helper(modules: Sequence[str], folder: str) -> None:
     _ahead.log("helper-done")
 
 
+def _run_order(order: _Order, folder: str) -> None:
+    """The helper process: the reserved kernels (their locks all taken first, each released
+    once compiled: a process that needs one meanwhile waits for it and loads it), then the
+    rest of what the run waits for, then, at the lowest priority (``nice`` 19: on CPU time
+    the run and its forks leave idle), what only the next run needs."""
+    held = {}
+    for k in order.reserved:
+        fd = _ahead.try_lock(_lock_path(folder, k))
+        if fd is not None:
+            held[k.name] = fd
+            _RESERVED.add(k.name)
+    try:
+        for k in order.reserved:
+            fd = held.pop(k.name, None)
+            if fd is None:
+                _ahead.log("skipped", k.name)
+                continue
+            try:
+                if missing_from_cache([k]):
+                    with contextlib.suppress(Exception):  # the stage compiles it and reports
+                        _logged_compile(k, k.argtypes)
+            finally:
+                _RESERVED.discard(k.name)
+                _ahead.unlock(fd)
+    finally:
+        for name, fd in held.items():
+            _RESERVED.discard(name)
+            _ahead.unlock(fd)
+    _helper(order.first, folder)
+    if order.later:
+        _ahead.lower_self()
+        _helper(order.later, folder)
+
+
 @contextlib.contextmanager
-def compile_ahead(modules: Sequence[str]) -> Iterator[int]:
+def compile_ahead(modules: Sequence[str], forked: Sequence[str] = ()) -> Iterator[int]:
     """Around a run that will call the kernels of ``modules`` (given in the order the run
     reaches them; imported here if they are not yet): fork a helper that compiles the ones
     missing from the disk cache, last module first, while the run goes on (see the module
-    docstring). Yields the number of kernels given to the helper (0: none missing, helper
-    off, or one already running).
+    docstring; ``forked``: the modules of the stages the run forks, compiled first,
+    :func:`_helper_order`). Yields the number of kernels given to the helper (0: none
+    missing, helper off, or one already running).
 
     The helper is stopped (SIGTERM) when the block ends; the kernels it finished stay in
     the cache for the next run. Inside a helper started earlier (:func:`imunav._ahead.early`,
@@ -290,8 +374,8 @@ def compile_ahead(modules: Sequence[str]) -> Iterator[int]:
     if len(todo) < 2:  # one kernel: nothing to share
         yield 0
         return
-    order = _helper_order(todo)
-    if not _ahead.start(lambda folder: _helper(order, folder)):
+    order = _helper_order(todo, forked)
+    if not _ahead.start(lambda folder: _run_order(order, folder)):
         yield 0
         return
     try:

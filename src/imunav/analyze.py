@@ -892,7 +892,8 @@ def analyze(circles: Recording, driving: Recording,
     few hundred unknowns) or a memory-bound dot product, and OpenBLAS's thread pool spins
     on a busy machine (1M samples: 2.2 CPU s with it, 1.9 without).
     """
-    with threadpool_limits(limits=1, user_api="blas"), compile_ahead(KERNEL_MODULES):
+    with threadpool_limits(limits=1, user_api="blas"), \
+            compile_ahead(KERNEL_MODULES, forked=_ahead.FORKED):
         return _analyze(circles, driving, settings or AnalyzeSettings(), truth=truth,
                         progress=progress)
 

@@ -102,25 +102,37 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"imunav: warning: {text}", file=file or sys.stderr)
 
 
-def _compile_helper(modules: Sequence[str], folder: str) -> None:  # pragma: no cover
+def _compile_helper(modules: Sequence[str], folder: str,
+                    forked: Sequence[str] = ()) -> None:  # pragma: no cover
     """The body of the first run's compile-ahead helper (a forked process)."""
     from .._jit import run_helper
 
-    run_helper(modules, folder)
+    run_helper(modules, folder, forked)
+
+
+def _prepare_helper(modules: Sequence[str]) -> None:
+    """Before the first run's helper is forked: the imports and numba's start-up, once."""
+    from .._jit import prepare_first_run
+
+    prepare_first_run(modules)
 
 
 def _run(args: argparse.Namespace) -> int:
     """The command, with the common options carried out: ``--quiet`` (and ``--json -``,
     whose standard output is the JSON) silence its standard output; the result it handed
     to :func:`._common.set_result` is written where ``--json`` says."""
-    from .._ahead import COMMAND_PLANS, early
+    from .._ahead import COMMAND_FORKED, COMMAND_PLANS, early
     from ._common import write_result
 
     out = args._stdout = sys.stdout
     silent = bool(getattr(args, "quiet", False)) or getattr(args, "json", None) == "-"
     # a first run (empty numba cache): the command's kernels start compiling on a second
-    # core now, before this process imports numba and the stages (imunav._ahead)
-    with early(COMMAND_PLANS.get(args.command, ()), _compile_helper), \
+    # core now, once this process has imported their modules and started numba's compiler
+    # (the helper and the later forks inherit both; imunav._ahead.early)
+    forked = COMMAND_FORKED.get(args.command, ())
+    with early(COMMAND_PLANS.get(args.command, ()),
+               lambda modules, folder: _compile_helper(modules, folder, forked),
+               _prepare_helper), \
             contextlib.redirect_stdout(io.StringIO()) if silent else contextlib.nullcontext():
         rc = int(args.func(args) or 0)
     if rc == 0:
