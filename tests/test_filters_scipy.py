@@ -123,7 +123,8 @@ def test_cumulative_trapezoid_refuses_what_it_does_not_do():
 def test_warm_simulation_and_lowpass_import_no_scipy_signal(tmp_path):
     """With the kernels in numba's cache (a warm run), the simulator, the low-pass and the
     integrations never import ``scipy.signal`` or ``scipy.integrate`` (a second of every
-    command's start-up)."""
+    command's start-up); nor with every twin (``IMUNAV_KERNELS=numpy``: what a first run
+    takes while the kernels are not compiled)."""
     code = (
         "import sys\n"
         "import numpy as np\n"
@@ -134,6 +135,8 @@ def test_warm_simulation_and_lowpass_import_no_scipy_signal(tmp_path):
         "if sys.argv[1] == 'run':\n"
         "    simulate('circles', seed=0, duration_s=60.0)\n"
         "    _signals._lowpass(np.cumsum(np.ones(500)), 1.0, 0.025)\n"
+        "    filters.lowpass(np.cumsum(np.ones(500)), 40.0, 0.3, zero_phase=True)\n"
+        "    filters._lowpass2(np.ones(500), np.ones(500), 40.0, 0.3, zero_phase=True)\n"
         "    _signals.cumulative_trapezoid(np.ones(5), np.arange(5.0))\n"
         "    bad = [m for m in ('scipy.signal', 'scipy.integrate') if m in sys.modules]\n"
         "    print('IMPORTED', bad)\n"
@@ -142,4 +145,10 @@ def test_warm_simulation_and_lowpass_import_no_scipy_signal(tmp_path):
     for what in ("fill", "run"):  # the first process fills the cache, the second is warm
         out = subprocess.run([sys.executable, "-c", code, what], env=env, capture_output=True,
                              text=True, check=True)
+    assert "IMPORTED []" in out.stdout, out.stdout + out.stderr
+    twins = code.replace("for k in _jit.kernels(['imunav.filters']):\n    k.compile(k.argtypes)\n",
+                         "")
+    assert twins != code
+    out = subprocess.run([sys.executable, "-c", twins, "run"], capture_output=True, text=True,
+                         check=True, env={**env, "IMUNAV_KERNELS": "numpy"})
     assert "IMPORTED []" in out.stdout, out.stdout + out.stderr

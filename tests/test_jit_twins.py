@@ -72,6 +72,12 @@ def test_filters_and_stationary_twins(seed, n, nan_frac):
             "lowpass zero-phase": lambda: filters.lowpass(x, 40.0, 0.3, zero_phase=True),
             "lowpass pair": lambda: filters._lowpass2(x, 2 * x + 1, 40.0, 0.05,
                                                       zero_phase=True),
+            "lowpass causal": lambda: filters.lowpass(x, 40.0, 0.3),
+            "lfilter1 (N, 3) from rest": lambda: filters.lfilter1(
+                np.column_stack([xn, x, -x]), 1.0, -0.97),
+            "lfilter1 (N,) steady": lambda: filters.lfilter1(xn, 0.025, -0.975, steady=True),
+            "sosfiltfilt2": lambda: (filters.sosfiltfilt2(filters.butter2_sos(0.05), xn)
+                                     if n > 9 else filters.unwrap(wrapped)),
             "moving_std": lambda: stationary.moving_std(np.column_stack([xn, x, -xn]), 21),
             "gyro_yaw": lambda: gyro_yaw(t, np.diff(x, prepend=0.0), 0.3),
             "max_step": lambda: _max_step(wrapped, 0.7),

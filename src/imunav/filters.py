@@ -4,9 +4,10 @@ All filters run on sample index at a nominal rate ``fs_hz`` (the median rate of 
 stream), over whole arrays: :mod:`scipy.signal`'s own steps (the direct form II
 transposed recursion, its ``lfilter_zi`` steady state, ``filtfilt``'s odd padding) in
 compiled kernels for the filters the analysis and the simulator run, so that a warm run
-never imports ``scipy.signal`` (a second of start-up, it pulls in ``scipy.stats``); each
-kernel's twin is scipy itself, the same bits (``tests/test_jit_twins.py``). They start in steady state at the
-first sample (no start-up transient): causal filters use ``lfilter_zi``/``sosfilt_zi``
+never imports ``scipy.signal`` (a second of start-up, it pulls in ``scipy.stats``), nor a
+first run (each kernel's twin runs the kernel's steps on Python floats, the same bits;
+the kernels are scipy's bit for bit: ``tests/test_jit_twins.py``,
+``tests/test_filters_scipy.py``). They start in steady state at the first sample (no start-up transient): causal filters use ``lfilter_zi``/``sosfilt_zi``
 scaled by the first value; zero-phase filters use ``filtfilt``/``sosfiltfilt`` with odd
 padding. High-pass is defined as the complement ``x - lowpass(x)`` so that
 ``lowpass + highpass`` is exactly the identity (what a complementary filter needs).
@@ -233,6 +234,68 @@ def _unwrap_kernel(a):  # pragma: no cover (compiled)
     return out
 
 
+# --- the twins of the three recursions: a first run's, while the kernels are not compiled.
+# Each runs its kernel's steps in the same order on Python floats (IEEE doubles, as the
+# kernel's, compiled without fast-math: the same bits), about 0.2 us a step: 10 ms for the
+# 24,000 samples of the demo's drive, where importing scipy.signal to run its own took
+# 0.9 s of a first run. tests/test_jit_twins.py compares them with the kernels.
+
+
+def _recursion(values, b0: float, b1: float, a1: float, z: float) -> list:
+    """The direct form II transposed first-order steps of ``values`` from state ``z``."""
+    out = []
+    put = out.append
+    for v in values:
+        o = z + b0 * v
+        z = v * b1 - o * a1
+        put(o)
+    return out
+
+
+def _lfilter1_twin(x, b0: float, b1: float, a1: float, z0) -> np.ndarray:
+    """:func:`_lfilter1_kernel` of (N, K) ``x``, a column at a time."""
+    y = np.empty(x.shape)
+    for j in range(x.shape[1]):
+        y[:, j] = _recursion(x[:, j].tolist(), b0, b1, a1, float(z0[j]))
+    return y
+
+
+def _filtfilt1_twin(x, b0: float, b1: float, a1: float, zi: float) -> np.ndarray:
+    """:func:`_filtfilt1_kernel` of one series: the odd extension by 3, forwards from ``zi``
+    times the first value, backwards from ``zi`` times the last output."""
+    v = x.tolist()
+    n = len(v)
+    ext = ([2 * v[0] - v[_PAD - k] for k in range(_PAD)] + v
+           + [2 * v[n - 1] - v[n - 2 - k] for k in range(_PAD)])
+    fwd = _recursion(ext, b0, b1, a1, zi * ext[0])
+    back = _recursion(fwd[::-1], b0, b1, a1, zi * fwd[-1])
+    return np.array(back[::-1][_PAD: _PAD + n])
+
+
+def _biquad_filtfilt_twin(x, b0: float, b1: float, b2: float, a1: float, a2: float,
+                          zi0: float, zi1: float) -> np.ndarray:
+    """:func:`_biquad_filtfilt_kernel`: the odd extension by 9, ``sosfilt``'s steps
+    forwards from ``(zi0, zi1)`` times the first value, backwards from them times the
+    last output."""
+    v = np.asarray(x, float).tolist()
+    n = len(v)
+    pad = 9
+    e = ([2 * v[0] - v[pad - k] for k in range(pad)] + v
+         + [2 * v[n - 1] - v[n - 2 - k] for k in range(pad)])
+    for _ in range(2):
+        z0 = zi0 * e[0]
+        z1 = zi1 * e[0]
+        out = []
+        put = out.append
+        for u in e:
+            o = b0 * u + z0
+            z0 = b1 * u - a1 * o + z1
+            z1 = b2 * u - a2 * o
+            put(o)
+        e = out[::-1]  # the backward pass runs over the forward output, last first
+    return np.array(e[pad: pad + n])  # reversed twice: in order again
+
+
 def _ready(dispatcher) -> bool:
     """Whether to call a kernel whose twin is scipy: it is compiled here or in numba's disk
     cache. Otherwise (a first run) the twin runs, and the compile-ahead helper of the
@@ -268,10 +331,8 @@ def lfilter1(x: np.ndarray, b0: float, a1: float, *, steady: bool = False) -> np
     b_coef, a_coef = np.array([b0, 0.0]), np.array([1.0, a1])
     z0 = (float(_lfilter_zi(b_coef, a_coef)[0]) * x2[0] if steady
           else np.zeros(x2.shape[1]))
-    if not _ready(_lfilter1_kernel):  # the twin: scipy itself
-        from scipy import signal
-
-        return signal.lfilter([b0], [1.0, a1], x, axis=0, zi=z0.reshape((1, *x.shape[1:])))[0]
+    if not _ready(_lfilter1_kernel):  # the twin: the kernel's steps in Python floats
+        return _lfilter1_twin(x2, float(b0), 0.0, float(a1), z0).reshape(x.shape)
     return _lfilter1_kernel(kernel_array(x2, dtype=float), float(b0), 0.0, float(a1),
                             kernel_array(z0, dtype=float)).reshape(x.shape)
 
@@ -312,13 +373,11 @@ def sosfiltfilt2(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     scipy's."""
     x = np.asarray(x, float)
     b, a = sos[0, :3], sos[0, 3:]
-    if not _ready(_biquad_filtfilt_kernel):  # the twin: scipy itself
-        from scipy import signal
-
-        return signal.sosfiltfilt(sos, x)
     zi = _lfilter_zi(b, a)
-    return _biquad_filtfilt_kernel(kernel_array(x, dtype=float), *(float(v) for v in b),
-                                   float(a[1]), float(a[2]), float(zi[0]), float(zi[1]))
+    coef = (*(float(v) for v in b), float(a[1]), float(a[2]), float(zi[0]), float(zi[1]))
+    if not _ready(_biquad_filtfilt_kernel):  # the twin: the kernel's steps in Python floats
+        return _biquad_filtfilt_twin(x, *coef)
+    return _biquad_filtfilt_kernel(kernel_array(x, dtype=float), *coef)
 
 
 def _check(cutoff_hz: float, fs_hz: float) -> None:
@@ -448,11 +507,9 @@ def _filtfilt1(x1: np.ndarray, x2: np.ndarray | None, a: float
     b_coef, a_coef = np.array([a]), np.array([1.0, a - 1.0])
     zi = float(_lfilter_zi(np.array([a, 0.0]), a_coef)[0])
     x1 = kernel_array(x1, dtype=float)
-    if not compiled(_filtfilt1_kernel):  # the twin: scipy's own steps, the same bits
-        from scipy import signal
-
+    if not compiled(_filtfilt1_kernel):  # the twin: the kernel's steps in Python floats
         def ff(x):
-            return signal.filtfilt(b_coef, a_coef, x, padtype="odd", padlen=_PAD)
+            return _filtfilt1_twin(x, float(b_coef[0]), 0.0, float(a_coef[1]), zi)
         return ff(x1), (None if x2 is None else ff(kernel_array(x2, dtype=float)))
     x2c = np.empty(0) if x2 is None else kernel_array(x2, dtype=float)
     y1, y2 = _filtfilt1_kernel(x1, x2c, float(b_coef[0]), 0.0, float(a_coef[1]), zi)
