@@ -266,6 +266,35 @@ def test_compiled_fair_equals_the_array_version(monkeypatch, case, irregular):
     assert np.isnan(ref.err_at_m).any() or np.isnan(ref.drift_pct).any() or irregular
 
 
+def _exactly(new, ref) -> None:
+    for f in fields(ref):
+        a, b = getattr(new, f.name), getattr(ref, f.name)
+        if isinstance(b, np.ndarray):
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), f.name
+        elif isinstance(b, float):
+            assert a == b or (np.isnan(a) and np.isnan(b)), f.name
+        else:
+            assert a == b, f.name
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+@pytest.mark.parametrize("irregular", [False, True])
+def test_fair_twin_is_the_kernel_bit_for_bit(monkeypatch, case, irregular):
+    """The numpy twin a first run takes while ``_fair_kernel`` is not compiled
+    (``IMUNAV_KERNELS=numpy``) gives the kernel's numbers exactly."""
+    t, v, psi, acc, still, rate, gps = _sim(case, irregular=irregular)
+    s = DeadReckonSettings(**CASES[case])
+    args = (t, v, psi, gps)
+    kw = dict(acc_forward_mps2=acc, stationary=still, yaw_rate_rps=rate, lever_arm_m=0.8,
+              settings=s)
+    monkeypatch.delenv("IMUNAV_KERNELS", raising=False)
+    compiled = compare_with_gps(*args, **kw)
+    monkeypatch.setenv("IMUNAV_KERNELS", "numpy")
+    twin = compare_with_gps(*args, **kw)
+    _exactly(twin, compiled)
+    assert compiled.start_stamp_s.size > 20
+
+
 def test_compiled_fair_without_lateral_stops_or_acceleration(monkeypatch):
     t, v, psi, acc, still, rate, gps = _sim(11, rate=100.0, duration=300.0)
     with warnings.catch_warnings():

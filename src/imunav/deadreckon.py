@@ -859,7 +859,7 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
     ttt = np.empty(si.size)
     any_ex = np.empty(si.size, np.bool_)
     drift = np.empty(si.size)
-    _fair_kernel(
+    (_fair_kernel if compiled(_fair_kernel) else _fair_twin)(
         t, acc, still_b, kernel_array(sin_psi, float),
         kernel_array(cos_psi, float),
         np.zeros(0) if lateral is None else kernel_array(lateral, float),
@@ -885,7 +885,7 @@ def _fair(t, v, psi, acc, still, lateral, tg, course, speed_g, e_i, n_i, sp_i,
         )
 
 
-@kernel(F8_1D, F8_1D, B1_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, F8, F8, B1, F8, F8_1D, F8_2D, F8_1D, B1_1D, F8_1D, F8_1D, nogil=True)
+@kernel(F8_1D, F8_1D, B1_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, F8, F8, B1, F8, F8_1D, F8_2D, F8_1D, B1_1D, F8_1D, F8_1D, twin=True, nogil=True)
 def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0, off_c,
                  off_s, nh, horizon_lim, zupt_max, clamp, threshold, times, vals, ttt,
                  any_ex, drift, dist_buf):  # pragma: no cover - compiled
@@ -1055,4 +1055,134 @@ def _fair_kernel(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v
                     else:
                         hi = mid
                 out = math.sqrt(buf[lo - s0])
+            vals[i, m] = out
+
+
+def _fair_twin(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0, off_c,
+               off_s, nh, horizon_lim, zupt_max, clamp, threshold, times, vals, ttt,
+               any_ex, drift, dist_buf) -> None:
+    """:func:`_fair_kernel`, a first run's twin while it is not compiled: the same steps,
+    with every start point's state in an array (one numpy operation per step of the
+    horizon for all the starts; the IEEE operations of each start in the kernel's order,
+    compiled without fast-math: the same bits). The demo's 40 starts over a 60 s horizon:
+    about 0.1 CPU s, where compiling the kernel cost the run 1 s. A start's steps past its
+    own last sample (``jend``) compute values never read (its index clipped)."""
+    nn = t.shape[0]
+    has_lat = lateral.shape[0] == nn
+    dist = dist_buf
+    dist[0] = 0.0
+    with np.errstate(all="ignore"):
+        dx = e_i[1:] - e_i[:-1]
+        dy = n_i[1:] - n_i[:-1]
+        h = np.sqrt(dx * dx + dy * dy)
+        dist[1:] = np.cumsum(np.where(np.isfinite(h), h, 0.0))  # sequential, as the loop
+    tl = t.tolist()
+    s0 = si.astype(np.int64)
+    ns = s0.shape[0]
+    t0 = t[s0]
+    e0 = e_i[s0]
+    n0 = n_i[s0]
+    jend = np.zeros(ns, np.int64)
+    for i in range(ns):  # the kernel's bisection: the last sample within the horizon
+        s, lo, hi = int(s0[i]), 0, min(nh, nn - int(s0[i]))
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if tl[s + mid] - tl[s] > horizon_lim:
+                hi = mid
+            else:
+                lo = mid + 1
+        jend[i] = lo
+    width = int(jend.max()) if ns else 0
+    buf = np.empty((ns, max(width, 1)))
+    with np.errstate(all="ignore"):
+        a_prev = acc[s0] - bias  # the start sample: speed v0, nothing integrated yet
+        vel = 0.0 + v0
+        if clamp:
+            vel = np.where(vel < 0.0, 0.0, vel)
+        sp = sin_psi[s0]
+        cp = cos_psi[s0]
+        sh = sp * off_c + cp * off_s
+        ch = cp * off_c - sp * off_s
+        ve_prev = vel * sh
+        vn_prev = vel * ch
+        if has_lat:
+            la = lateral[s0]
+            ve_prev = ve_prev + la * ch
+            vn_prev = vn_prev - la * sh
+        de = np.zeros(ns)
+        dn = np.zeros(ns)
+        ex = e0 + de - e_i[s0]
+        ey = n0 + dn - n_i[s0]
+        buf[:, 0] = ex * ex + ey * ey
+        t_prev = t0
+        vraw = np.zeros(ns)
+        base = -v0
+        prev_st = np.zeros(ns, np.bool_)
+        run_ok = np.zeros(ns, np.bool_)
+        for j in range(1, width):
+            k = np.minimum(s0 + j, nn - 1)
+            tk = t[k]
+            ak = acc[k] - bias
+            dt = tk - t_prev
+            vraw = vraw + 0.5 * (ak + a_prev) * dt
+            stk = still[k]
+            run_ok = np.where(stk & ~prev_st, np.abs(vraw + v0) < zupt_max, run_ok)
+            zupt = stk & run_ok  # zero-velocity update: restart from zero after it
+            base = np.where(zupt, vraw, base)
+            vel = np.where(zupt, 0.0, vraw - base)
+            prev_st = stk
+            if clamp:
+                vel = np.where(vel < 0.0, 0.0, vel)
+            sp = sin_psi[k]
+            cp = cos_psi[k]
+            sh = sp * off_c + cp * off_s
+            ch = cp * off_c - sp * off_s
+            ve = vel * sh
+            vn = vel * ch
+            if has_lat:
+                la = lateral[k]
+                ve = ve + la * ch
+                vn = vn - la * sh
+            de = de + 0.5 * (ve + ve_prev) * dt
+            dn = dn + 0.5 * (vn + vn_prev) * dt
+            ex = e0 + de - e_i[k]
+            ey = n0 + dn - n_i[k]
+            buf[:, j] = ex * ex + ey * ey
+            a_prev = ak
+            t_prev = tk
+            ve_prev = ve
+            vn_prev = vn
+    thr2_lo = threshold * threshold * (1.0 - 1e-9) if threshold > 0.0 else -1.0
+    tm = times.tolist()
+    for i in range(ns):
+        s, je, t0i = int(s0[i]), int(jend[i]), tl[int(s0[i])]
+        b = buf[i, :je]
+        with np.errstate(all="ignore"):
+            over = np.flatnonzero((b > thr2_lo) & (np.sqrt(b) > threshold))
+        fin = np.flatnonzero(np.isfinite(b))
+        lastj = int(fin[-1]) if fin.size else -1
+        valid_len = tl[s + lastj] - t0i if lastj >= 0 else -np.inf
+        ttt[i] = tl[s + int(over[0])] - t0i if over.size else valid_len
+        any_ex[i] = over.size > 0
+        if lastj >= 0:
+            travelled = dist[min(s + lastj, nn - 1)] - dist[s]
+            drift[i] = (100.0 * math.sqrt(b[lastj]) / travelled if travelled >= 1.0
+                        else np.nan)
+        else:
+            drift[i] = np.nan
+        for m in range(len(tm)):  # at the first sample at or after t0 + times[m]
+            x = t0i + tm[m]
+            out = np.nan
+            if x <= t0i:
+                if (s == 0 or tl[s - 1] < x) and je > 0:
+                    out = math.sqrt(b[0])
+            elif je > 1 and tl[s + je - 1] >= x:
+                lo, hi = s + 1, s + je - 1
+                while lo < hi:
+                    mid = (lo + hi) >> 1
+                    if tl[mid] < x:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                out = math.sqrt(b[lo - s])
             vals[i, m] = out
