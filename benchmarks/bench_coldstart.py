@@ -6,7 +6,11 @@ Run: ``.venv/bin/python benchmarks/bench_coldstart.py [--quick] [--repeat K]``.
 * cold: ``imunav demo -o DIR`` as a user starts it (its entry point in a fresh process)
   with ``NUMBA_CACHE_DIR`` an empty folder: every kernel the run calls is compiled (the
   compile-ahead helper on a second core, :mod:`imunav._jit`); ``--serial`` rows add the
-  same with ``IMUNAV_FORK=0`` (one process, as before the helper).
+  same with ``IMUNAV_FORK=0`` (one process, as before the helper). The run's
+  ``IMUNAV_JIT_LOG`` says when the helper was forked, when the forked fusion stage had
+  its kernels, what the run compiled itself and how long the fusion stage waited
+  (:func:`trace_summary`). ``--cold-only --repeat K``: K cold runs, each from its own
+  empty cache.
 * warm: the same command again on the now filled cache (best wall and least CPU of
   ``--repeat``; with imunav's bytecode cached too where the shell forbids writing it,
   :func:`warm_rows`).
@@ -46,8 +50,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import Row, Seconds, format_table, timed  # noqa: E402
 
-__all__ = ["bench_demo_cold_warm", "bench_demo_warm", "bench_fresh_install", "bench_report",
-           "fill_numba_cache", "warm_rows", "main"]
+__all__ = ["bench_demo_cold", "bench_demo_cold_warm", "bench_demo_warm", "bench_fresh_install",
+           "bench_report", "fill_numba_cache", "trace_summary", "warm_rows", "main"]
 
 
 _WRAPPER = (
@@ -87,6 +91,73 @@ def _load() -> str:
     if not hasattr(os, "getloadavg"):
         return "load ?"
     return f"load {os.getloadavg()[0]:.1f}"
+
+
+def trace_summary(log: str | Path) -> str:
+    """One line from an ``IMUNAV_JIT_LOG`` of a cold run (:func:`imunav._ahead.log`), times
+    in wall seconds since the command started: when the helper was forked, when the
+    fusion's kernels were all in the cache (the forked stage's wait ends there), what the
+    run compiled itself (kernels, wall s), what the forked stages waited for, and the
+    helper's CPU seconds when it lowered its priority (what the run waited for was done)."""
+    rows = [ln.split() for ln in Path(log).read_text().splitlines() if ln.strip()]
+    if not rows:
+        return "no trace"
+    start = next((r for r in rows if r[2] == "command-start"), rows[0])
+    t0, run = float(start[0]), start[1]
+    helper = next((r[3] for r in rows if r[2] == "helper-forked"), None)
+
+    def at(r) -> float:
+        return float(r[0]) - t0
+
+    parts = []
+    forked = [r for r in rows if r[2] == "helper-forked"]
+    if forked:
+        parts.append(f"helper forked at {at(forked[0]):.2f} s")
+    fusion = [r for r in rows if r[2] in ("compiled", "loaded") and r[3].startswith("imunav.fusion.")
+              and r[1] != run]
+    if fusion:
+        parts.append(f"fusion kernels ready at {max(at(r) for r in fusion):.2f} s")
+    own = [r for r in rows if r[2] == "compiled" and r[1] == run and float(r[4]) >= 0.01]
+    # a kernel compiled while its caller compiles (nested): counted with the caller
+    spans = [(float(r[0]) - float(r[4]), float(r[0])) for r in own]
+    own = [r for r, (a, b) in zip(own, spans, strict=True)
+           if not any(a2 < a and b <= b2 for a2, b2 in spans)]
+    parts.append(f"run compiled {len(own)} kernels ({sum(float(r[4]) for r in own):.2f} s"
+                 + (": " + ", ".join(r[3].rsplit(".", 1)[1] for r in own) if own else "") + ")")
+    waits = [r for r in rows if r[2] == "waited" and r[1] not in (run, helper)]
+    if waits:
+        parts.append(f"forked stage waited {sum(float(r[4]) for r in waits):.2f} s")
+    low = [r for r in rows if r[2] == "helper-lowered"]
+    if low:
+        parts.append(f"helper {float(low[0][5]):.2f} CPU s until nice 19 at {at(low[0]):.2f} s")
+    twins = {r[3] for r in rows if r[2] == "twin"}
+    parts.append(f"{len(twins)} twins taken")
+    return "; ".join(parts)
+
+
+def bench_demo_cold(repeat: int = 1, *, extra: tuple[str, ...] = ()) -> list[Row]:
+    """Rows: the demo end to end, each of ``repeat`` runs from its own empty numba cache
+    (best wall and least CPU), with :func:`trace_summary` of the best-wall run."""
+    runs = []
+    for _ in range(max(repeat, 1)):
+        base = Path(tempfile.mkdtemp(prefix="imunav-bench-cold-"))
+        try:
+            env = {**os.environ, "NUMBA_CACHE_DIR": str(base / "numba"),
+                   "IMUNAV_JIT_LOG": str(base / "jit.log")}
+            note = _load()
+            sec, own, forked = _run_child(["demo", "-o", str(base / "out"), "--quiet", *extra],
+                                          env)
+            runs.append((sec, own, forked, note, trace_summary(base / "jit.log")))
+        finally:
+            shutil.rmtree(base, ignore_errors=True)
+    best = min(runs, key=lambda r: float(r[0]))
+    least = min(runs, key=lambda r: float(r[0].cpu))
+    return [Row("demo end to end, EMPTY numba cache", "imunav demo -o DIR", 1,
+                Seconds(float(best[0]), least[0].cpu), 1,
+                note=f"best wall of {len(runs)} {float(best[0]):.2f} s (walls "
+                + ", ".join(f"{float(r[0]):.2f}" for r in runs) + f"); least cpu "
+                f"{least[0].cpu:.1f} s: run {least[1]:.1f} + forked {least[2]:.1f}; "
+                f"best run: {best[4]}; {best[3]}", cpu_seconds=least[0].cpu)]
 
 
 def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
@@ -326,8 +397,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--install-only", action="store_true", help="only the fresh-install rows")
     ap.add_argument("--warm-only", action="store_true",
                     help="only the warm demo rows (its cache filled by one untimed run)")
+    ap.add_argument("--cold-only", action="store_true",
+                    help="only the empty-cache demo row (--repeat runs, each from an empty "
+                         "cache, with the compile trace)")
     args = ap.parse_args(argv)
     repeat = 1 if args.quick else args.repeat
+    if args.cold_only:
+        rows = bench_demo_cold(repeat)
+        print(f"{os.cpu_count()} CPUs, {_load()} at the end")
+        print(format_table(rows))
+        return 0
     if args.install_only:
         print(format_table(bench_fresh_install(without_kernels=not args.quick)))
         return 0
