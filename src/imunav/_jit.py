@@ -10,11 +10,14 @@ on disk by numba (``cache=True``: ``__pycache__`` next to the source, or
 nearly all of it numba's own typing and lowering (in Python, under the GIL, so threads
 cannot share it).
 
-:func:`compile_ahead` is the first run's remedy: around a run that will call the kernels
-of some modules, it forks one helper process (POSIX only) that compiles the ones missing
-from the disk cache, starting from the **last** stage of the run, while the run itself
-compiles from the first; both write the same numba cache, so each kernel is compiled once
-and the other process loads it from disk. A per-kernel file lock (``fcntl.flock``) makes
+:func:`compile_ahead` (and :func:`imunav._ahead.early` around a whole command, after
+:func:`prepare_first_run`) is the first run's remedy: around a run that will call the
+kernels of some modules, it forks one helper process (POSIX only) that compiles the ones
+missing from the disk cache (:func:`_helper_order`: first those of a stage the run forks,
+whose locks it takes at once; then the others the run needs, starting from the **last**
+stage while the run itself compiles from the first; then, at ``nice`` 19, those only the
+next run needs); both write the same numba cache, so each kernel is compiled once and the
+other process loads it from disk. A per-kernel file lock (``fcntl.flock``) makes
 a process that reaches a kernel the other one is compiling wait for it and load the result,
 instead of compiling it a second time. A kernel whose caller has a numpy twin (the same
 numbers: ``kernel(..., twin=True)``, :func:`compiled`) is not compiled by the run at all
@@ -284,7 +287,8 @@ def prepare_first_run(modules: Sequence[str]) -> None:
     for m in modules:
         with contextlib.suppress(ImportError):
             importlib.import_module(m)
-    njit(cache=False)(_one)(1.0)
+    with contextlib.suppress(Exception):  # a compiler that fails here fails in the run too
+        njit(cache=False)(_one)(1.0)
 
 
 def run_helper(modules: Sequence[str], folder: str, forked: Sequence[str] = ()) -> None:
