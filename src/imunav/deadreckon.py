@@ -1062,13 +1062,13 @@ def _fair_twin(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0,
                off_s, nh, horizon_lim, zupt_max, clamp, threshold, times, vals, ttt,
                any_ex, drift, dist_buf) -> None:
     """:func:`_fair_kernel`, a first run's twin while it is not compiled: the same steps,
-    with every start point's state in an array (one numpy operation per step of the
-    horizon for all the starts; the IEEE operations of each start in the kernel's order,
-    compiled without fast-math: the same bits). The demo's 40 starts over a 60 s horizon:
-    about 0.1 CPU s, where compiling the kernel cost the run 1 s. A start's steps past its
-    own last sample (``jend``) compute values never read (its index clipped)."""
+    with the state of up to :data:`_FAIR_TWIN_STARTS` start points in arrays (one numpy
+    operation per step of the horizon for all of them; the IEEE operations of each start
+    in the kernel's order, compiled without fast-math: the same bits). The demo's 40
+    starts over a 60 s horizon: about 0.1 CPU s, where compiling the kernel cost the run
+    1 s. A start's steps past its own last sample (``jend``) compute values never read
+    (its index clipped)."""
     nn = t.shape[0]
-    has_lat = lateral.shape[0] == nn
     dist = dist_buf
     dist[0] = 0.0
     with np.errstate(all="ignore"):
@@ -1078,12 +1078,8 @@ def _fair_twin(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0,
         dist[1:] = np.cumsum(np.where(np.isfinite(h), h, 0.0))  # sequential, as the loop
     tl = t.tolist()
     s0 = si.astype(np.int64)
-    ns = s0.shape[0]
-    t0 = t[s0]
-    e0 = e_i[s0]
-    n0 = n_i[s0]
-    jend = np.zeros(ns, np.int64)
-    for i in range(ns):  # the kernel's bisection: the last sample within the horizon
+    jend = np.zeros(s0.shape[0], np.int64)
+    for i in range(s0.shape[0]):  # the kernel's bisection: the last sample in the horizon
         s, lo, hi = int(s0[i]), 0, min(nh, nn - int(s0[i]))
         while lo < hi:
             mid = (lo + hi) >> 1
@@ -1092,7 +1088,27 @@ def _fair_twin(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0,
             else:
                 lo = mid + 1
         jend[i] = lo
-    width = int(jend.max()) if ns else 0
+    for c in range(0, s0.shape[0], _FAIR_TWIN_STARTS):
+        sel = slice(c, c + _FAIR_TWIN_STARTS)
+        buf = _fair_twin_errors(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i,
+                                s0[sel], bias[sel], v0[sel], off_c[sel], off_s[sel],
+                                int(jend[sel].max()), zupt_max, clamp)
+        _fair_twin_stats(tl, dist, buf, s0[sel], jend[sel], threshold, times.tolist(),
+                         vals[sel], ttt[sel], any_ex[sel], drift[sel])
+
+
+_FAIR_TWIN_STARTS = 64
+"""Start points :func:`_fair_twin` steps together: their squared errors are (starts,
+horizon samples), 1.5 MB for 64 starts over 60 s at 40 Hz."""
+
+
+def _fair_twin_errors(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, s0, bias, v0,
+                      off_c, off_s, width, zupt_max, clamp) -> np.ndarray:
+    """(starts, max(width, 1)): the squared error to GPS of each start point's navigation,
+    sample ``j`` after its start (the kernel's ``buf``, every start at once)."""
+    nn = t.shape[0]
+    has_lat = lateral.shape[0] == nn
+    ns = s0.shape[0]
     buf = np.empty((ns, max(width, 1)))
     with np.errstate(all="ignore"):
         a_prev = acc[s0] - bias  # the start sample: speed v0, nothing integrated yet
@@ -1109,12 +1125,14 @@ def _fair_twin(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0,
             la = lateral[s0]
             ve_prev = ve_prev + la * ch
             vn_prev = vn_prev - la * sh
+        e0 = e_i[s0]
+        n0 = n_i[s0]
         de = np.zeros(ns)
         dn = np.zeros(ns)
         ex = e0 + de - e_i[s0]
         ey = n0 + dn - n_i[s0]
         buf[:, 0] = ex * ex + ey * ey
-        t_prev = t0
+        t_prev = t[s0]
         vraw = np.zeros(ns)
         base = -v0
         prev_st = np.zeros(ns, np.bool_)
@@ -1152,9 +1170,16 @@ def _fair_twin(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, si, bias, v0,
             t_prev = tk
             ve_prev = ve
             vn_prev = vn
+    return buf
+
+
+def _fair_twin_stats(tl, dist, buf, s0, jend, threshold, tm, vals, ttt, any_ex,
+                     drift) -> None:
+    """The kernel's per-start results from the squared errors ``buf`` (``tl``: the stamps
+    as a list): time to the threshold, drift per distance, the errors at ``tm``."""
+    nn = len(tl)
     thr2_lo = threshold * threshold * (1.0 - 1e-9) if threshold > 0.0 else -1.0
-    tm = times.tolist()
-    for i in range(ns):
+    for i in range(s0.shape[0]):
         s, je, t0i = int(s0[i]), int(jend[i]), tl[int(s0[i])]
         b = buf[i, :je]
         with np.errstate(all="ignore"):

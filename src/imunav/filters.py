@@ -19,6 +19,7 @@ First-order low-pass (causal): ``y[n] = y[n-1] + a (x[n] - y[n-1])`` with
 
 from __future__ import annotations
 
+from array import array
 from typing import Literal
 
 import numpy as np
@@ -238,12 +239,14 @@ def _unwrap_kernel(a):  # pragma: no cover (compiled)
 # Each runs its kernel's steps in the same order on Python floats (IEEE doubles, as the
 # kernel's, compiled without fast-math: the same bits), about 0.2 us a step: 10 ms for the
 # 24,000 samples of the demo's drive, where importing scipy.signal to run its own took
-# 0.9 s of a first run. tests/test_jit_twins.py compares them with the kernels.
+# 0.9 s of a first run. The values are read through a memoryview and written into an
+# array('d'): 8 bytes a value, as the kernel's arrays (a list of Python floats is 32).
+# tests/test_jit_twins.py compares them with the kernels.
 
 
-def _recursion(values, b0: float, b1: float, a1: float, z: float) -> list:
+def _recursion(values, b0: float, b1: float, a1: float, z: float) -> array:
     """The direct form II transposed first-order steps of ``values`` from state ``z``."""
-    out = []
+    out = array("d")
     put = out.append
     for v in values:
         o = z + b0 * v
@@ -252,24 +255,32 @@ def _recursion(values, b0: float, b1: float, a1: float, z: float) -> list:
     return out
 
 
+def _odd_extension(x: np.ndarray, pad: int) -> np.ndarray:
+    """``x`` with ``pad`` samples of its odd extension at each end, the kernels' steps
+    (``2 * x[0] - x[pad - k]``, ``2 * x[n - 1] - x[n - 2 - k]``)."""
+    n = x.shape[0]
+    k = np.arange(pad)
+    return np.concatenate((2 * x[0] - x[pad - k], x, 2 * x[n - 1] - x[n - 2 - k]))
+
+
 def _lfilter1_twin(x, b0: float, b1: float, a1: float, z0) -> np.ndarray:
     """:func:`_lfilter1_kernel` of (N, K) ``x``, a column at a time."""
     y = np.empty(x.shape)
     for j in range(x.shape[1]):
-        y[:, j] = _recursion(x[:, j].tolist(), b0, b1, a1, float(z0[j]))
+        col = memoryview(np.ascontiguousarray(x[:, j], dtype=float))
+        y[:, j] = np.frombuffer(_recursion(col, b0, b1, a1, float(z0[j])))
     return y
 
 
 def _filtfilt1_twin(x, b0: float, b1: float, a1: float, zi: float) -> np.ndarray:
     """:func:`_filtfilt1_kernel` of one series: the odd extension by 3, forwards from ``zi``
     times the first value, backwards from ``zi`` times the last output."""
-    v = x.tolist()
-    n = len(v)
-    ext = ([2 * v[0] - v[_PAD - k] for k in range(_PAD)] + v
-           + [2 * v[n - 1] - v[n - 2 - k] for k in range(_PAD)])
-    fwd = _recursion(ext, b0, b1, a1, zi * ext[0])
-    back = _recursion(fwd[::-1], b0, b1, a1, zi * fwd[-1])
-    return np.array(back[::-1][_PAD: _PAD + n])
+    n = x.shape[0]
+    ext = _odd_extension(np.asarray(x, float), _PAD)
+    fwd = _recursion(memoryview(ext), b0, b1, a1, zi * float(ext[0]))
+    del ext
+    back = np.frombuffer(_recursion(reversed(fwd), b0, b1, a1, zi * fwd[-1]))
+    return back[::-1][_PAD: _PAD + n].copy()
 
 
 def _biquad_filtfilt_twin(x, b0: float, b1: float, b2: float, a1: float, a2: float,
@@ -277,23 +288,23 @@ def _biquad_filtfilt_twin(x, b0: float, b1: float, b2: float, a1: float, a2: flo
     """:func:`_biquad_filtfilt_kernel`: the odd extension by 9, ``sosfilt``'s steps
     forwards from ``(zi0, zi1)`` times the first value, backwards from them times the
     last output."""
-    v = np.asarray(x, float).tolist()
-    n = len(v)
+    n = x.shape[0]
     pad = 9
-    e = ([2 * v[0] - v[pad - k] for k in range(pad)] + v
-         + [2 * v[n - 1] - v[n - 2 - k] for k in range(pad)])
+    e = memoryview(_odd_extension(np.asarray(x, float), pad))
+    first = e[0]
     for _ in range(2):
-        z0 = zi0 * e[0]
-        z1 = zi1 * e[0]
-        out = []
+        z0 = zi0 * first
+        z1 = zi1 * first
+        out = array("d")
         put = out.append
         for u in e:
             o = b0 * u + z0
             z0 = b1 * u - a1 * o + z1
             z1 = b2 * u - a2 * o
             put(o)
-        e = out[::-1]  # the backward pass runs over the forward output, last first
-    return np.array(e[pad: pad + n])  # reversed twice: in order again
+        first = out[-1]
+        e = reversed(out)  # the backward pass runs over the forward output, last first
+    return np.frombuffer(out)[::-1][pad: pad + n].copy()
 
 
 def _ready(dispatcher) -> bool:
