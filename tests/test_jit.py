@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -272,3 +273,88 @@ def test_stamp_names_the_plan_sources():
     text = _ahead.stamp_text(_ahead.ANALYSIS)
     assert "ahrs.py" in text and "heading/_kernels.py" in text and "numba" in text
     assert _ahead.stamp_path(("a",)) != _ahead.stamp_path(("b",))
+
+
+_SHORT = '''
+import json, os
+from imunav import _ahead, _jit
+mods = {mods!r}
+fail = {fail!r}
+info = {{}}
+try:
+    with _ahead.early(mods, _jit.run_helper) as forked:
+        if forked:
+            info = dict(forked=forked, pid=_ahead.HELPER[0], folder=_ahead.LOCK_DIR[0])
+        if fail:  # the command fails: the helper must not outlive it
+            raise RuntimeError("the command failed")
+except RuntimeError:
+    pass
+print(json.dumps(info))
+'''
+
+
+def _gone(pid: int) -> bool:
+    """No such process, or a zombie (exited, not yet reaped by init)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+    except OSError:  # no /proc
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        return False
+
+
+def _wait_for(cond, seconds: float) -> bool:
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(0.1)
+    return cond()
+
+
+def test_a_command_shorter_than_the_compile_leaves_its_helper_to_finish(tmp_path,
+                                                                        monkeypatch):
+    """imunav._ahead.release_helper: a command that ends while its helper is still
+    compiling (here at once, with six modules to compile) leaves the helper to finish in
+    the background: the stamp appears after the command has exited (the next run is warm
+    and forks nothing) and the helper removes its lock folder. Stopped instead (as before
+    session 7, or with IMUNAV_BACKGROUND_S=0) a helper of a command shorter than a
+    compile never completes the cache, and every run is a first run."""
+    mods = _toy_modules(tmp_path, 6)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    r = _run(_SHORT.format(mods=mods, fail=False), cache, tmp_path)
+    assert r["forked"] is True
+    assert not _ahead.cache_is_warm(mods)  # the command ended before its helper
+    assert _wait_for(lambda: _ahead.cache_is_warm(mods), 300)
+    assert _wait_for(lambda: not os.path.exists(r["folder"]), 60)
+    assert _wait_for(lambda: _gone(r["pid"]), 60)
+    r2 = _run(_SHORT.format(mods=mods, fail=False), cache, tmp_path)
+    assert r2 == {}  # warm: no helper forked
+
+
+def test_a_failed_command_or_no_background_time_stops_the_helper(tmp_path, monkeypatch):
+    """The helper does not outlive a command that fails, nor one run with
+    IMUNAV_BACKGROUND_S=0; with a short background time it starts no kernel after it and
+    leaves (its folder removed, the cache incomplete)."""
+    mods = _toy_modules(tmp_path, 6)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "c1"))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    r = _run(_SHORT.format(mods=mods, fail=True), tmp_path / "c1", tmp_path)
+    assert r["forked"] is True and _gone(r["pid"]) and not os.path.exists(r["folder"])
+    assert not _ahead.cache_is_warm(mods)
+    r = _run(_SHORT.format(mods=mods, fail=False), tmp_path / "c2", tmp_path,
+             IMUNAV_BACKGROUND_S="0")
+    assert _gone(r["pid"]) and not os.path.exists(r["folder"])
+    r = _run(_SHORT.format(mods=mods, fail=False), tmp_path / "c3", tmp_path,
+             IMUNAV_BACKGROUND_S="0.01")
+    assert _wait_for(lambda: _gone(r["pid"]), 60)
+    assert not os.path.exists(r["folder"])
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "c3"))
+    assert not _ahead.cache_is_warm(mods)

@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 __all__ = ["ANALYSIS", "IMPORT", "COMMAND_PLANS", "FORKED", "COMMAND_FORKED", "UNCALLED",
-           "early", "lower_helper", "log"]
+           "BACKGROUND_S", "early", "lower_helper", "log"]
 
 IMPORT = ("imunav.io", "imunav.protocol")
 """Kernel modules of reading recordings (record walks and field extraction of bags)."""
@@ -86,6 +86,23 @@ kernels still missing from the cache (:func:`imunav._jit.compiled`)."""
 
 HELPER: list[int] = []
 """The helper's process id while it runs."""
+
+DETACHED: list[int] = []
+"""Helpers this process left to finish in the background (:func:`release_helper`), reaped
+when found finished (a long-lived process, e.g. a test session, keeps no zombies)."""
+
+BACKGROUND_S = 300.0
+"""Wall seconds a helper left to finish in the background may still start a kernel
+(``IMUNAV_BACKGROUND_S`` overrides; ``0``: the helper is stopped when the command ends, as
+before session 7)."""
+
+_DETACHED_MARK = "detached"
+"""The file in a helper's lock folder that tells it the command has ended: it goes on (at
+``nice`` 19) with what is left for the next run, within :data:`BACKGROUND_S`, and removes
+its folder when it leaves."""
+
+_END_LOCK = "end.lock"
+"""Held by a helper from its last check of :data:`_DETACHED_MARK` to its exit."""
 
 
 def log(event: str, name: str = "", seconds: float = 0.0) -> None:
@@ -262,6 +279,13 @@ def start(body: Callable[[str], None]) -> bool:
             body(folder)
         except BaseException:  # noqa: BLE001 - never run the parent's code after a fork
             code = 1
+        with contextlib.suppress(BaseException):
+            # the end lock: the command either sees this process at its end (and removes
+            # the folder itself once it has exited) or marks it detached before this check
+            try_lock(os.path.join(folder, _END_LOCK), block=True)  # released by the exit
+            if os.path.exists(os.path.join(folder, _DETACHED_MARK)):
+                log("helper-left", str(os.getpid()))
+                shutil.rmtree(folder, ignore_errors=True)  # the command has left it
         os._exit(code)
     HELPER.append(pid)
     log("helper-forked", str(pid))
@@ -282,6 +306,86 @@ def stop_helper() -> None:
     for folder in LOCK_DIR:
         shutil.rmtree(folder, ignore_errors=True)
     LOCK_DIR.clear()
+
+
+def _background_s() -> float:
+    try:
+        return max(float(os.environ.get("IMUNAV_BACKGROUND_S", BACKGROUND_S)), 0.0)
+    except ValueError:
+        return BACKGROUND_S
+
+
+def _reap_detached() -> None:
+    for pid in list(DETACHED):
+        with contextlib.suppress(ChildProcessError):
+            if os.waitpid(pid, os.WNOHANG)[0] == 0:
+                continue  # still compiling
+        DETACHED.remove(pid)
+
+
+def release_helper() -> None:
+    """The command has ended without an error: a helper that has finished is reaped; one
+    still compiling is left to finish what the next run needs, in the background at
+    ``nice`` 19 (a mark in its lock folder tells it; it starts no kernel after
+    :data:`BACKGROUND_S` and removes its folder when it leaves). Otherwise every command
+    shorter than a kernel's compile (the demo from a cache that a regular ``pip
+    install .`` left empty, at its fourth run: 1.9 s of ``imunav.deadreckon._lab_kernel``
+    at ``nice`` 19) stopped its helper mid-compile and the cache never became complete:
+    every run was a first run (helper, twins: the demo 3.0-3.9 s instead of 2.2-2.6 s)."""
+    import time
+
+    limit = _background_s()
+    keep = []
+    for pid, folder in zip(HELPER, LOCK_DIR):
+        if limit <= 0:
+            keep.append(pid)
+            continue
+        try:
+            end = try_lock(os.path.join(folder, _END_LOCK))
+        except OSError:
+            keep.append(pid)
+            continue
+        if end is None:  # the helper is at its end, past its last look at the mark
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, 0)
+            continue  # its folder is removed below
+        try:
+            with contextlib.suppress(ChildProcessError):
+                if os.waitpid(pid, os.WNOHANG)[0] != 0:
+                    continue  # done
+            with open(os.path.join(folder, _DETACHED_MARK), "w") as fh:
+                fh.write(f"{time.time() + limit:.3f}\n")
+        except OSError:
+            keep.append(pid)
+            continue
+        finally:
+            unlock(end)
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, pid, 19)
+        log("helper-detached", str(pid))
+        DETACHED.append(pid)
+    mine = [f for f in LOCK_DIR if not os.path.exists(os.path.join(f, _DETACHED_MARK))]
+    HELPER[:] = keep
+    LOCK_DIR[:] = mine  # a detached helper's folder is its own to remove
+    stop_helper()  # the helpers kept (none left behind) and this command's folders
+
+
+def background_expired(folder: str) -> bool:
+    """In a helper: whether the command that forked it has ended and the time it left for
+    the background (:func:`release_helper`) is over, or its lock folder is gone (a test's
+    temporary folder, deleted): start no further kernel."""
+    mark = os.path.join(folder, _DETACHED_MARK)
+    try:
+        with open(mark) as fh:
+            until = float(fh.read().strip() or 0.0)
+    except FileNotFoundError:
+        return not os.path.isdir(folder)
+    except (OSError, ValueError):
+        return True
+    import time
+
+    cache = os.environ.get("NUMBA_CACHE_DIR")
+    return time.time() > until or bool(cache and not os.path.isdir(cache))
 
 
 def lower_self() -> None:
@@ -305,7 +409,9 @@ def early(modules: Sequence[str], run: Callable[[Sequence[str], str], None],
           prepare: Callable[[Sequence[str]], None] | None = None) -> Iterator[bool]:
     """Around a whole command that will call the kernels of ``modules``: unless their stamp
     says the cache is warm, fork the helper now; it runs ``run(modules, lock folder)``
-    (:func:`imunav._jit.run_helper`) and is stopped when the block ends. Yields whether a
+    (:func:`imunav._jit.run_helper`). When the block ends without an error, a helper that
+    is still compiling is left to finish, in the background at ``nice`` 19, what the next
+    run needs (:func:`release_helper`); an error or an interrupt stops it. Yields whether a
     helper runs.
 
     ``prepare(modules)`` (:func:`imunav._jit.prepare_first_run`), if given, runs here first,
@@ -313,6 +419,7 @@ def early(modules: Sequence[str], run: Callable[[Sequence[str], str], None],
     (importing the modules, numba's own start-up), done once and inherited by the helper
     and by every process forked later (the fusion stage), instead of paid by each."""
     log("command-start")
+    _reap_detached()
     if not modules or LOCK_DIR or cache_is_warm(modules) or not helper_allowed():
         yield False
         return
@@ -324,5 +431,7 @@ def early(modules: Sequence[str], run: Callable[[Sequence[str], str], None],
         return
     try:
         yield True
-    finally:
-        stop_helper()
+    except BaseException:
+        stop_helper()  # an error or an interrupt: nothing is left running
+        raise
+    release_helper()

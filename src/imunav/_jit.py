@@ -23,8 +23,10 @@ instead of compiling it a second time. A kernel whose caller has a numpy twin (t
 numbers: ``kernel(..., twin=True)``, :func:`compiled`) is not compiled by the run at all
 while it is missing: the twin runs, and the helper compiles the kernel for the next run
 after the ones the run needs. With a warm cache (every planned kernel found on
-disk) nothing is forked. The helper is stopped when the run ends (what it finished stays
-cached). ``IMUNAV_COMPILE_AHEAD=0`` (or ``IMUNAV_FORK=0``, no forked process at all) turns
+disk) nothing is forked. A helper of a whole command (:func:`imunav._ahead.early`) that
+is still compiling when the command ends is left to finish in the background
+(:func:`imunav._ahead.release_helper`); one of :func:`compile_ahead` alone is stopped when
+the run ends (what it finished stays cached). ``IMUNAV_COMPILE_AHEAD=0`` (or ``IMUNAV_FORK=0``, no forked process at all) turns
 the helper off.
 """
 
@@ -265,6 +267,8 @@ def _helper(specs: Sequence[KernelSpec], folder: str) -> None:
     """Compile ``specs`` in order into numba's disk cache, skipping a kernel another
     process holds the lock of (it is compiling it)."""
     for k in specs:
+        if _ahead.background_expired(folder):
+            return  # the command has ended and the time it left is over
         with _flock(_lock_path(folder, k), block=False) as mine:
             if mine and missing_from_cache([k]):
                 with contextlib.suppress(Exception):  # the run compiles it and reports
@@ -307,6 +311,8 @@ def run_helper(modules: Sequence[str], folder: str, forked: Sequence[str] = ()) 
     # there: wait for the run to release it (it writes the cache first), or the stamp
     # would be left for the next run's helper to write
     for k in missing_from_cache(specs):
+        if _ahead.background_expired(folder):
+            break
         with _flock(_lock_path(folder, k), block=True):
             pass
     if not missing_from_cache(specs):
@@ -332,7 +338,7 @@ def _run_order(order: _Order, folder: str) -> None:
                 _ahead.log("skipped", k.name)
                 continue
             try:
-                if missing_from_cache([k]):
+                if missing_from_cache([k]) and not _ahead.background_expired(folder):
                     with contextlib.suppress(Exception):  # the stage compiles it and reports
                         _logged_compile(k, k.argtypes)
             finally:
