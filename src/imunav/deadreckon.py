@@ -1102,6 +1102,23 @@ _FAIR_TWIN_STARTS = 64
 horizon samples), 1.5 MB for 64 starts over 60 s at 40 Hz."""
 
 
+def _east_north(vel, k, sin_psi, cos_psi, off_c, off_s, lateral):
+    """(east, north) velocity of the forward speeds ``vel`` at samples ``k``: along the
+    heading turned by the mounting offset (``off_c``, ``off_s``: its cosine and sine),
+    plus the lateral velocity across it where ``lateral`` is given."""
+    sp = sin_psi[k]
+    cp = cos_psi[k]
+    sh = sp * off_c + cp * off_s
+    ch = cp * off_c - sp * off_s
+    ve = vel * sh
+    vn = vel * ch
+    if lateral is not None:
+        la = lateral[k]
+        ve = ve + la * ch
+        vn = vn - la * sh
+    return ve, vn
+
+
 def _fair_twin_errors(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, s0, bias, v0,
                       off_c, off_s, width, zupt_max, clamp) -> np.ndarray:
     """(starts, max(width, 1)): the squared error to GPS of each start point's navigation,
@@ -1115,16 +1132,8 @@ def _fair_twin_errors(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, s0, bi
         vel = 0.0 + v0
         if clamp:
             vel = np.where(vel < 0.0, 0.0, vel)
-        sp = sin_psi[s0]
-        cp = cos_psi[s0]
-        sh = sp * off_c + cp * off_s
-        ch = cp * off_c - sp * off_s
-        ve_prev = vel * sh
-        vn_prev = vel * ch
-        if has_lat:
-            la = lateral[s0]
-            ve_prev = ve_prev + la * ch
-            vn_prev = vn_prev - la * sh
+        ve_prev, vn_prev = _east_north(vel, s0, sin_psi, cos_psi, off_c, off_s,
+                                       lateral if has_lat else None)
         e0 = e_i[s0]
         n0 = n_i[s0]
         de = np.zeros(ns)
@@ -1151,16 +1160,8 @@ def _fair_twin_errors(t, acc, still, sin_psi, cos_psi, lateral, e_i, n_i, s0, bi
             prev_st = stk
             if clamp:
                 vel = np.where(vel < 0.0, 0.0, vel)
-            sp = sin_psi[k]
-            cp = cos_psi[k]
-            sh = sp * off_c + cp * off_s
-            ch = cp * off_c - sp * off_s
-            ve = vel * sh
-            vn = vel * ch
-            if has_lat:
-                la = lateral[k]
-                ve = ve + la * ch
-                vn = vn - la * sh
+            ve, vn = _east_north(vel, k, sin_psi, cos_psi, off_c, off_s,
+                                 lateral if has_lat else None)
             de = de + 0.5 * (ve + ve_prev) * dt
             dn = dn + 0.5 * (vn + vn_prev) * dt
             ex = e0 + de - e_i[k]
