@@ -255,8 +255,10 @@ def test_helper_order_of_the_analysis_plan():
     specs = _jit.kernels(_ahead.ANALYSIS)
     order = _jit._helper_order(specs, _ahead.FORKED)
     names = [k.name for k in specs]
-    assert [k.name for k in order.reserved] == [n for n in names
-                                                if n.startswith("imunav.fusion.")]
+    assert [k.name for k in order.reserved] == [
+        n for n in names if n.startswith("imunav.fusion.") and n not in _ahead.FORKED_OWN]
+    # compiled by the run while it waits for the stage, else by the helper after the rest
+    assert set(_ahead.FORKED_OWN) <= {k.name for k in order.first}
     assert order.reserved[0].name == "imunav.fusion.strapdown._strapdown_kernel"
     assert not any(k.twin or k.name in _ahead.UNCALLED for k in order.first)
     assert all(k.twin or k.name in _ahead.UNCALLED for k in order.later)
@@ -358,3 +360,38 @@ def test_a_failed_command_or_no_background_time_stops_the_helper(tmp_path, monke
     assert not os.path.exists(r["folder"])
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "c3"))
     assert not _ahead.cache_is_warm(mods)
+
+
+_OWN = '''
+import importlib, json, os
+import numpy as np
+from imunav import _ahead, _jit
+mods = {mods!r}
+for m in mods:
+    importlib.import_module(m)
+own = _jit.kernels(mods[-1:])[0].name
+_ahead.FORKED_OWN = (own,)
+order = _jit._helper_order(_jit.kernels(mods), mods)
+with _ahead.early(mods, lambda m, f: _jit.run_helper(m, f, mods)) as started:
+    n = _jit.compile_while_waiting()  # the helper is busy with the reserved ones
+    missing = [k.name for k in _jit.missing_from_cache(_jit.kernels(mods[-1:]))]
+    again = _jit.compile_while_waiting()
+print(json.dumps(dict(started=started, n=n, again=again, missing=missing,
+                      reserved=[k.name for k in order.reserved], own=own,
+                      first=[k.name for k in order.first],
+                      none=_jit.compile_while_waiting())))
+'''
+
+
+def test_the_run_compiles_the_stages_own_kernels_while_it_waits(tmp_path):
+    """imunav._jit.compile_while_waiting: the kernels of imunav._ahead.FORKED_OWN are not
+    reserved by the helper (it compiles them only after the rest, unless someone has);
+    the run's process, waiting for its forked stage, compiles them into the cache (once:
+    a second call finds them there) and does nothing without a helper."""
+    mods = _toy_modules(tmp_path, 5)
+    r = _run(_OWN.format(mods=mods), tmp_path / "cache", tmp_path, IMUNAV_BACKGROUND_S="0")
+    assert r["started"] is True
+    assert r["own"] not in r["reserved"] and r["own"] in r["first"]
+    assert len(r["reserved"]) == 4
+    assert r["n"] == 1 and r["missing"] == [] and r["again"] == 0
+    assert r["none"] == 0

@@ -33,7 +33,8 @@ import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-__all__ = ["ANALYSIS", "IMPORT", "COMMAND_PLANS", "FORKED", "COMMAND_FORKED", "UNCALLED",
+__all__ = ["ANALYSIS", "IMPORT", "COMMAND_PLANS", "FORKED", "FORKED_OWN", "COMMAND_FORKED",
+           "UNCALLED",
            "BACKGROUND_S", "early", "lower_helper", "log"]
 
 IMPORT = ("imunav.io", "imunav.protocol")
@@ -50,6 +51,17 @@ the GPS stage on): a first run's helper compiles their kernels first, in declara
 order (the order the stage calls them). They are the longest compiles and the stage
 cannot do without them, so the helper starts them at once and the forked stage loads
 them instead of compiling them as a third process on two cores."""
+
+FORKED_OWN = ("imunav.fusion.smoother.rts", "imunav.fusion.smoother.smoothed_trajectory")
+"""Kernels of :data:`FORKED` that the helper does not reserve: the run's own process
+compiles them once it has nothing left but to wait for the forked stage
+(:func:`imunav._jit.compile_while_waiting`), while the helper compiles the filter
+(``filter_run``, 9-11 CPU s). Reserved, the helper compiled them after the filter and the
+stage waited for them 2.5 s more (a first demo's trace, session 7: 10.3 s for the
+filter, then 2.1 s for ``rts`` and 0.4 s for ``smoothed_trajectory``, the run's own
+process idle by then). Compiled by the stage while it waits (a third compiling process
+while the run still compiles its AHRS filters), the helper's filter was ready 0.4-3.5 s
+later: no gain."""
 
 COMMAND_FORKED: dict[str, tuple[str, ...]] = {"demo": FORKED, "analyze": FORKED}
 """``imunav COMMAND``: :data:`FORKED` for the commands that run the analysis (``imunav

@@ -142,15 +142,45 @@ def kernel(*argtypes, twin: bool = False, **options) -> Callable:
             if not _LOCK_DIR or spec.name in _RESERVED:
                 return _logged_compile(spec, sig)
             t0 = time.perf_counter()
-            with _flock(_lock_path(_LOCK_DIR[0], spec), block=True):
+            path = _lock_path(_LOCK_DIR[0], spec)
+            fd = _ahead.try_lock(path, block=True)
+            try:
                 _ahead.log("waited", spec.name, time.perf_counter() - t0)
                 return _logged_compile(spec, sig)
+            finally:
+                _ahead.unlock(fd)
 
         disp.compile = compile_locked  # numba calls self.compile(sig) on every miss
         _KERNELS.append(spec)
         return disp
 
     return wrap
+
+
+def compile_while_waiting() -> int:
+    """A first run's process with nothing to do but wait for its forked stage (the analysis
+    waiting for the fusion, which waits for the helper's filter): compile the kernels of
+    :data:`imunav._ahead.FORKED_OWN` that are still missing and that nobody holds, each
+    under its lock, into the cache the stage will load them from. Returns how many were
+    compiled; nothing without a helper (a warm cache). The stage itself would compile
+    them only after the filter (2.5 s more of waiting), and the helper only after the
+    filter too."""
+    if not _LOCK_DIR:
+        return 0
+    done = 0
+    for k in _KERNELS:
+        if k.name not in _ahead.FORKED_OWN or k.dispatcher.overloads:
+            continue
+        with _flock(_lock_path(_LOCK_DIR[0], k), block=False) as mine:
+            if mine and missing_from_cache([k]):
+                _RESERVED.add(k.name)
+                try:
+                    with contextlib.suppress(Exception):  # the stage compiles it and reports
+                        _logged_compile(k, k.argtypes)
+                        done += 1
+                finally:
+                    _RESERVED.discard(k.name)
+    return done
 
 
 def _logged_compile(spec: KernelSpec, sig):
@@ -257,7 +287,7 @@ def _helper_order(specs: Sequence[KernelSpec], forked: Sequence[str] = ()) -> _O
     then the other kernels the run must compile (no twin), last stage first (the run
     compiles from the first: they meet, nobody waits). Then the ones with a numpy twin and
     those the run never calls (:data:`imunav._ahead.UNCALLED`), for the next run."""
-    ahead = [k for k in specs if _of(k, forked)]
+    ahead = [k for k in specs if _of(k, forked) and k.name not in _ahead.FORKED_OWN]
     back = [k for k in specs if k not in ahead][::-1]
     later = [k for k in back if k.twin or k.name in _ahead.UNCALLED]
     return _Order(tuple(ahead), tuple(k for k in back if k not in later), tuple(later))

@@ -808,6 +808,10 @@ def _fusion_result(job: Helper | None, driving: Recording, s: AnalyzeSettings,
                    declination_rad: float) -> Any:
     """:func:`_stage_fusion`'s answer: from ``job`` (:func:`_start_fusion`) when it has one,
     else computed here (the same code on the same values)."""
+    if job is not None:
+        from ._jit import compile_while_waiting
+
+        compile_while_waiting()  # a first run: what the stage needs after the filter
     got = job.result() if job is not None else None
     if got is None:
         got = _stage_fusion(driving, s, drive, calibration, declination_rad)
