@@ -87,6 +87,14 @@ def _run_child(args: list[str], env: dict[str, str], python: str = sys.executabl
     return Seconds(wall, cpu), float(own["main"]), float(own["forked"])
 
 
+_STOP_HELPER = {"IMUNAV_BACKGROUND_S": "0"}
+"""The cold rows stop a first run's helper with the command instead of leaving it to
+finish in the background (:func:`imunav._ahead.release_helper`), as a user's run does:
+the same wall time (the command ends when it ends), but the helper's CPU is counted with
+the run's (a helper left running is nobody's child to be waited for) and no helper of
+one run competes with the next run."""
+
+
 def _load() -> str:
     if not hasattr(os, "getloadavg"):
         return "load ?"
@@ -143,7 +151,7 @@ def bench_demo_cold(repeat: int = 1, *, extra: tuple[str, ...] = ()) -> list[Row
         base = Path(tempfile.mkdtemp(prefix="imunav-bench-cold-"))
         try:
             env = {**os.environ, "NUMBA_CACHE_DIR": str(base / "numba"),
-                   "IMUNAV_JIT_LOG": str(base / "jit.log")}
+                   "IMUNAV_JIT_LOG": str(base / "jit.log"), **_STOP_HELPER}
             note = _load()
             sec, own, forked = _run_child(["demo", "-o", str(base / "out"), "--quiet", *extra],
                                           env)
@@ -170,7 +178,7 @@ def bench_demo_cold_warm(repeat: int = 3, *, serial: bool = True,
     for label, env_extra in variants:
         cache = tempfile.mkdtemp(prefix="imunav-bench-numba-")
         out = tempfile.mkdtemp(prefix="imunav-bench-demo-")
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache, **env_extra}
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, **_STOP_HELPER, **env_extra}
         try:
             note = _load()
             cold, own, forked = _run_child(["demo", "-o", str(Path(out) / "cold"), "--quiet",
@@ -237,6 +245,7 @@ def bench_fresh_install(*, without_kernels: bool = True) -> list[Row]:
                    if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH", "VIRTUAL_ENV",
                                 "IMUNAV_BUILD_KERNELS")}
             env.update(extra)
+            env.update(_STOP_HELPER)
             note = _load()
             pip, text = _timed_process([py, "-m", "pip", "install", "-v", "-e", "."], env, clone)
             built = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("imunav:")]
