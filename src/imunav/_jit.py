@@ -157,6 +157,49 @@ def kernel(*argtypes, twin: bool = False, **options) -> Callable:
     return wrap
 
 
+def locked_compile(name: str, compile_fn: Callable) -> Callable:
+    """``compile_fn(sig)`` (a numba dispatcher's ``compile``) under the per-kernel lock of
+    ``name`` in a first run (a compile-ahead helper running): a process reaching it while
+    another compiles it waits, then loads it from the disk cache. Outside a first run, or
+    inside this process's own compile of it, the plain compile."""
+
+    def compile_locked(sig):
+        if not _LOCK_DIR or name in _RESERVED:
+            return compile_fn(sig)
+        t0 = time.perf_counter()
+        with _flock(_ahead.lock_path(_LOCK_DIR[0], name), block=True):
+            waited = time.perf_counter() - t0
+            if waited > 1e-3:  # numba asks at every call site it types: log real waits
+                _ahead.log("waited", name, waited)
+            _RESERVED.add(name)
+            try:
+                return compile_fn(sig)
+            finally:
+                _RESERVED.discard(name)
+
+    return compile_locked
+
+
+def compile_if_free(name: str, compile_fn: Callable[[], object]) -> bool:
+    """In a first run: ``compile_fn()`` under the lock of ``name`` if no other process
+    holds it (False: held, or the compile failed; the caller's later call compiles it)."""
+    if not _LOCK_DIR:
+        return False
+    t0 = time.perf_counter()
+    with _flock(_ahead.lock_path(_LOCK_DIR[0], name), block=False) as mine:
+        if not mine:
+            return False
+        _RESERVED.add(name)
+        try:
+            compile_fn()
+        except Exception:  # noqa: BLE001 - compiled again (and reported) where it is called
+            return False
+        finally:
+            _RESERVED.discard(name)
+        _ahead.log("compiled", name, time.perf_counter() - t0)
+        return True
+
+
 def compile_while_waiting() -> int:
     """A first run's process with nothing to do but wait for its forked stage (the analysis
     waiting for the fusion, which waits for the helper's filter): compile the kernels of

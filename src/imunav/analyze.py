@@ -783,6 +783,9 @@ def _fusion_quietly(*args: Any) -> Any:
     its error, traceback and warnings are exactly those of a run there)."""
     import warnings
 
+    from .fusion._compiled import STAGE_AHEAD, compile_helpers_ahead
+
+    compile_helpers_ahead(STAGE_AHEAD)  # a first run: the filter's helpers, while it waits
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:

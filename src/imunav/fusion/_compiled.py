@@ -3,10 +3,15 @@
 The kernels the package calls from Python (``filter_run``, ``_strapdown_kernel``, ``rts``,
 ``smoothed_trajectory``, ``mount_matrix``) are declared with :func:`imunav._jit.kernel`
 (one signature, disk cache, compiled ahead by a first run's helper). The functions they
-call are :func:`helper`: compiled when their caller is, and *not* cached on their own,
-because numba's cache of a kernel holds the machine code of everything it calls (a warm
-run loads the kernel without compiling a helper), so a helper's own cache entry would only
-be written, never read, for about a third of its compile time.
+call are :func:`helper`: compiled when their caller is. Most are not cached on their own:
+numba's cache of a kernel holds the machine code of everything it calls (a warm run loads
+the kernel without compiling a helper), so a helper's own entry is read only when another
+process compiled it first. That is what the ones declared with their signature are for
+(session 7, :data:`STAGE_AHEAD`): ``filter_run``'s measurement, transition and injection
+helpers, which a first run's forked fusion stage compiles while the helper process
+compiles the strapdown and the filter, whose compile then loads them (9.2 -> 5.3 CPU s
+for the filter itself with those cached; the empty-cache demo 10.3-11.6 -> 9.9-10.5 s in
+alternating runs).
 
 What a first run's compile costs, and why the code is written the way it is (measured with
 an empty ``NUMBA_CACHE_DIR``; ``benchmarks/bench_fusion.py --compile``):
@@ -51,7 +56,8 @@ import functools
 
 from numba import njit, types
 
-__all__ = ["FASTMATH", "OPTIONS", "F8_3D", "KERNEL_MODULES", "helper"]
+__all__ = ["FASTMATH", "OPTIONS", "F8_3D", "KERNEL_MODULES", "STAGE_AHEAD", "helper",
+           "compile_helpers_ahead"]
 
 FASTMATH = frozenset({"nsz", "arcp", "contract", "afn", "reassoc"})
 """LLVM fast-math flags of every fusion kernel (no ``nnan``/``ninf``: NaN checks stay)."""
@@ -73,13 +79,28 @@ class _Helper:
     without numba's Python wrapper (the boxing and unboxing of every argument, about
     10 % of the fusion's compile, and the helpers are never called from Python in a
     run); a call from Python (the tests' oracles) goes to a second dispatcher of the
-    same function with the wrapper, compiled on its first call."""
+    same function with the wrapper, compiled on its first call.
 
-    def __init__(self, fn):
+    A helper given its signature (``argtypes``) is cached on disk too, and another process
+    can compile it ahead (:func:`compile_helpers_ahead`): ``filter_run``'s compile, which
+    compiles every helper it calls while it types them, then loads it instead (its own
+    compile 9.2 -> 5.3 CPU s with the measurement and transition helpers cached, session
+    7). In a first run (a compile-ahead helper process running) its compile takes the
+    same per-kernel ``flock`` as the kernels (:mod:`imunav._jit`): a process that needs
+    it while another compiles it waits and loads it."""
+
+    def __init__(self, fn, argtypes: tuple = ()):
         functools.update_wrapper(self, fn)
         self.py_func = fn
-        self.compiled = njit(no_cpython_wrapper=True, **OPTIONS)(fn)
+        self.argtypes = tuple(argtypes)
+        self.name = f"{fn.__module__}.{fn.__qualname__}"
+        self.compiled = njit(no_cpython_wrapper=True, cache=bool(argtypes), **OPTIONS)(fn)
         self._python = None
+        if argtypes:
+            from .._jit import locked_compile
+
+            self.compiled.compile = locked_compile(self.name, self.compiled.compile)
+            _AHEAD.append(self)
 
     @property
     def _numba_type_(self):
@@ -92,7 +113,50 @@ class _Helper:
         return self._python(*args)
 
 
-def helper(fn) -> _Helper:
+STAGE_AHEAD = (
+    "imunav.fusion.measurements.magnetic_heading", "imunav.fusion.measurements.nonholonomic",
+    "imunav.fusion.measurements.zero_rotation", "imunav.fusion.measurements.zero_velocity",
+    "imunav.fusion.measurements.gps_velocity", "imunav.fusion.ekf._apply_rows",
+    "imunav.fusion.ekf._nis", "imunav.fusion.measurements.gps_position",
+    "imunav.fusion.ekf._inject", "imunav.fusion.ekf.propagate",
+    "imunav.fusion.ekf.build_transition", "imunav.fusion.ekf._scale_pieces",
+    "imunav.fusion.ekf._accumulate")
+"""What a first run's forked fusion stage compiles ahead while the helper process compiles
+the strapdown and then ``filter_run`` (:func:`compile_helpers_ahead`): ``filter_run``'s
+helpers in the reverse of the order its typing reaches them, so that the two processes
+meet once (the helper compiles the first ones itself) instead of one waiting behind the
+other at every helper."""
+
+_AHEAD: list[_Helper] = []
+"""The helpers declared with a signature, in declaration order."""
+
+
+def helper(*argtypes):
     """A function the fusion's kernels call: ``numba.njit(**OPTIONS)`` without the Python
-    wrapper (:class:`_Helper`), not cached."""
-    return _Helper(fn)
+    wrapper (:class:`_Helper`). ``@helper`` alone: not cached (compiled with its caller);
+    ``@helper(F8_1D, I8, ...)``: its one signature declared, cached on disk, compiled
+    ahead by another process in a first run (:func:`compile_helpers_ahead`)."""
+    if len(argtypes) == 1 and callable(argtypes[0]) and not isinstance(argtypes[0], types.Type):
+        return _Helper(argtypes[0])
+    return lambda fn: _Helper(fn, argtypes)
+
+
+def compile_helpers_ahead(names: tuple[str, ...]) -> int:
+    """In a first run's forked fusion stage, before it waits for the helper process's
+    filter: compile the declared helpers ``names`` (``module.qualname``, in this order)
+    that are missing from the disk cache and that no other process holds, each under
+    its lock, so that the filter's compile loads them. Returns how many it compiled;
+    nothing outside a first run."""
+    from .. import _jit
+
+    if not _jit._LOCK_DIR:
+        return 0
+    by_name = {h.name: h for h in _AHEAD}
+    done = 0
+    for name in names:
+        h = by_name.get(name)
+        if h is None or h.compiled.overloads:
+            continue
+        if _jit.compile_if_free(h.name, lambda h=h: h.compiled.compile(h.argtypes)):
+            done += 1
+    return done

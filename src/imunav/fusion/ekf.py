@@ -173,7 +173,7 @@ negative; the last five only with the scale-factor states."""
 _N_CORE_BLOCKS = 7
 
 
-@helper
+@helper(F8_1D, F8_1D, I8, I8, I8, F8_2D, F8_2D)
 def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no cover
     """Fill ``phi`` (n, n) and ``qd`` (n, n) for one epoch interval from its ``pieces``.
 
@@ -236,7 +236,7 @@ def build_transition(pieces, prm, n, i_mount, i_lever, phi, qd):  # pragma: no c
             qd[i_scale + 3 + i, i_scale + 3 + i] = prm[_Q_SA] * tt
 
 
-@helper
+@helper(F8_1D, F8_2D, F8_2D, F8_1D, F8)
 def _accumulate(pieces, fcross, c1, f1, dt):  # pragma: no cover - compiled
     """Add one IMU step to the pieces of ``int F dt`` (:data:`N_PIECES`), with the
     end-of-step attitude ``c1`` = ``C_nb(k+1)`` and bias-corrected force ``f1`` (body);
@@ -276,7 +276,7 @@ def _accumulate(pieces, fcross, c1, f1, dt):  # pragma: no cover - compiled
             pieces[52 + 3 * a + b] += (pieces[1 + 3 * a + b] - c1[a, b] * hdt) * dt
 
 
-@helper
+@helper(F8_2D, F8_2D, F8_2D, F8_2D, F8_2D)
 def propagate(p_mat, phi, qd, tmp, out):  # pragma: no cover - compiled
     """``out = Phi P Phi^T + Qd`` skipping the zeros of ``Phi`` (about a quarter of it is
     non-zero); ``tmp`` (n, n) scratch; symmetric by construction. ``out`` may be
@@ -301,7 +301,7 @@ def propagate(p_mat, phi, qd, tmp, out):  # pragma: no cover - compiled
             out[j, i] = acc
 
 
-@helper
+@helper(F8_1D, F8_1D, I8, I8, I8)
 def _inject(x, dx, i_mount, i_lever, i_scale):  # pragma: no cover - compiled
     for i in range(3):
         x[X_POS + i] += dx[E_POS + i]
@@ -323,7 +323,7 @@ def _inject(x, dx, i_mount, i_lever, i_scale):  # pragma: no cover - compiled
             x[X_SA + i] += dx[i_scale + 3 + i]
 
 
-@helper
+@helper(F8_1D, F8_2D, F8_1D, F8_1D, F8_2D, F8)
 def _scale_pieces(pieces, c1, w1, f1, fcross, dt):  # pragma: no cover - compiled
     """Accumulate the scale-factor pieces of one IMU step (see N_PIECES_SCALE), with the
     end-of-step attitude, rate and force (midpoint rule for the time-ordered sums)."""
@@ -344,13 +344,13 @@ def _scale_pieces(pieces, c1, w1, f1, fcross, dt):  # pragma: no cover - compile
                                            - c1[a, j] * f1[j] * hdt) * dt
 
 
-@helper
+@helper(F8_2D, F8_1D, F8_2D, F8_1D, F8_1D, I8, F8_1D)
 def _apply_rows(p_mat, dx, h, z, r, rows, ph):  # pragma: no cover - compiled
     for k in range(rows):
         scalar_update(p_mat, dx, h[k], z[k], r[k], ph)
 
 
-@helper
+@helper(F8_2D, F8_2D, F8_1D, F8_1D, I8, F8_1D)
 def _nis(p_mat, h, z, r, rows, ph):  # pragma: no cover - compiled
     """Normalised innovation squared of ``rows`` rows together (at most 2, zero dx)."""
     n = p_mat.shape[0]

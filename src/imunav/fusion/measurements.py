@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from .._jit import F8, F8_1D, F8_2D, I8
 from ._compiled import helper
 from .states import E_ATT, E_BG, E_GB, E_POS, E_VEL
 
@@ -34,7 +35,7 @@ __all__ = ["gps_position", "gps_velocity", "nonholonomic", "zero_velocity", "zer
            "magnetic_heading", "mag_north_angle", "scalar_update"]
 
 
-@helper
+@helper(F8_2D, F8_1D, F8_1D)
 def _clear(h, z, r):  # pragma: no cover - compiled
     """Zero every row of ``h``, ``z``, ``r`` (no row-count argument: a constant one would
     be typed as a literal and compile this once per count)."""
@@ -45,7 +46,7 @@ def _clear(h, z, r):  # pragma: no cover - compiled
             h[i, j] = 0.0
 
 
-@helper
+@helper(F8_1D, F8_1D, F8_2D, F8_1D, F8_1D, F8, F8_1D, F8, F8, I8, F8_2D, F8_1D, F8_1D)
 def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_lever,
                  h, z, r):  # pragma: no cover - compiled
     """Rows 0-2 (N, E, D). ``dt_back``: epoch time minus the fix's time of validity, s;
@@ -77,7 +78,7 @@ def gps_position(pos, vel, c_nb, gb, lever_b, dt_back, fix_pos, sig_h, sig_v, i_
     return np.int64(3)  # a plain int64: see _clear
 
 
-@helper
+@helper(F8_1D, F8_2D, F8_1D, F8_1D, F8_1D, F8, F8_2D, F8_1D, F8_1D)
 def gps_velocity(vel, c_nb, w_b, lever_b, fix_vel, sig, h, z, r):  # pragma: no cover
     """Rows 0-1 (N, E): ``fix_vel`` (2,) NED m/s, ``w_b`` the bias-corrected body rate.
     Returns 2."""
@@ -93,7 +94,7 @@ def gps_velocity(vel, c_nb, w_b, lever_b, fix_vel, sig, h, z, r):  # pragma: no 
     return np.int64(2)  # a plain int64: see _clear
 
 
-@helper
+@helper(F8_1D, F8_2D, F8_2D, I8, F8, F8, F8_2D, F8_1D, F8_1D)
 def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragma: no cover
     """Rows 0-1: the car's lateral (y) and vertical (z) velocity, zero. ``c_vb`` the
     current IMU-to-car rotation; ``i_mount`` the first mounting error state or -1.
@@ -126,7 +127,7 @@ def nonholonomic(vel, c_nb, c_vb, i_mount, sig_lat, sig_vert, h, z, r):  # pragm
     return np.int64(2)  # a plain int64: see _clear
 
 
-@helper
+@helper(F8_1D, F8, F8_2D, F8_1D, F8_1D)
 def zero_velocity(vel, sig, h, z, r):  # pragma: no cover - compiled
     """Rows 0-2: ``v = 0`` (NED). Returns 3."""
     _clear(h, z, r)
@@ -137,7 +138,7 @@ def zero_velocity(vel, sig, h, z, r):  # pragma: no cover - compiled
     return np.int64(3)  # a plain int64: see _clear
 
 
-@helper
+@helper(F8_1D, F8_2D, F8_1D, F8_1D, F8, F8_2D, F8_1D, F8_1D)
 def zero_rotation(bg, c_nb, w_ie_n, gyro_mean_b, sig, h, z, r):  # pragma: no cover
     """Rows 0-2: ``gyro_mean_b = b_g + C_nb^T w_ie`` (body). Returns 3."""
     _clear(h, z, r)
@@ -149,7 +150,7 @@ def zero_rotation(bg, c_nb, w_ie_n, gyro_mean_b, sig, h, z, r):  # pragma: no co
     return np.int64(3)  # a plain int64: see _clear
 
 
-@helper
+@helper(F8_2D, F8_1D, F8)
 def mag_north_angle(c_nb, mag_b, vert_t):  # pragma: no cover - compiled
     """(angle of the field's horizontal part east of north, rad; dip below the horizontal,
     rad) of ``m_n = C_nb m_b``; ``vert_t`` finite: body z replaced by the virtual value
@@ -166,7 +167,7 @@ def mag_north_angle(c_nb, mag_b, vert_t):  # pragma: no cover - compiled
     return math.atan2(me, mn), math.atan2(md, math.hypot(mn, me))
 
 
-@helper
+@helper(F8_2D, F8_1D, F8, F8, F8, F8_2D, F8_1D, F8_1D)
 def magnetic_heading(c_nb, mag_b, decl, vert_t, sig, h, z, r):  # pragma: no cover
     """Row 0: ``D - atan2(m_E, m_N)`` of the calibrated field ``mag_b`` (body, tesla)
     levelled by ``c_nb``, with ``decl`` the declination (rad, east positive), ``vert_t``
@@ -211,7 +212,7 @@ def magnetic_heading(c_nb, mag_b, decl, vert_t, sig, h, z, r):  # pragma: no cov
     return np.int64(1)  # a plain int64: see _clear
 
 
-@helper
+@helper(F8_2D, F8_1D, F8_1D, F8, F8, F8_1D)
 def scalar_update(p_mat, dx, h_row, z_i, r_i, ph):  # pragma: no cover - compiled
     """One scalar Kalman update in place (``p_mat``, ``dx``); ``ph`` scratch (n,).
     Returns the normalised innovation squared of the row."""
