@@ -136,21 +136,10 @@ def kernel(*argtypes, twin: bool = False, **options) -> Callable:
         spec = KernelSpec(disp, tuple(argtypes), disp.compile, twin)
         disp._imunav_kernel = spec  # for compiled(): the dispatcher is what callers hold
 
-        def compile_locked(sig):
-            # the run's own compile of this kernel waits for the helper if it is compiling
-            # it, then loads it from the disk cache instead of compiling it again
-            if not _LOCK_DIR or spec.name in _RESERVED:
-                return _logged_compile(spec, sig)
-            t0 = time.perf_counter()
-            path = _lock_path(_LOCK_DIR[0], spec)
-            fd = _ahead.try_lock(path, block=True)
-            try:
-                _ahead.log("waited", spec.name, time.perf_counter() - t0)
-                return _logged_compile(spec, sig)
-            finally:
-                _ahead.unlock(fd)
-
-        disp.compile = compile_locked  # numba calls self.compile(sig) on every miss
+        # numba calls self.compile(sig) on every miss: the run's own compile of this kernel
+        # waits for the helper if it is compiling it, then loads it from the disk cache
+        # instead of compiling it again
+        disp.compile = locked_compile(spec.name, lambda sig: _logged_compile(spec, sig))
         _KERNELS.append(spec)
         return disp
 
@@ -210,20 +199,9 @@ def compile_while_waiting() -> int:
     filter too."""
     if not _LOCK_DIR:
         return 0
-    done = 0
-    for k in _KERNELS:
-        if k.name not in _ahead.FORKED_OWN or k.dispatcher.overloads:
-            continue
-        with _flock(_lock_path(_LOCK_DIR[0], k), block=False) as mine:
-            if mine and missing_from_cache([k]):
-                _RESERVED.add(k.name)
-                try:
-                    with contextlib.suppress(Exception):  # the stage compiles it and reports
-                        _logged_compile(k, k.argtypes)
-                        done += 1
-                finally:
-                    _RESERVED.discard(k.name)
-    return done
+    own = [k for k in _KERNELS if k.name in _ahead.FORKED_OWN and not k.dispatcher.overloads]
+    return sum(compile_if_free(k.name, lambda k=k: k.compile(k.argtypes))
+               for k in missing_from_cache(own))
 
 
 def _logged_compile(spec: KernelSpec, sig):

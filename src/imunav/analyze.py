@@ -51,7 +51,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import _ahead
-from ._jit import compile_ahead
+from ._jit import compile_ahead, compile_while_waiting
 from ._parallel import Call, Helper
 from .ahrs import madgwick, mahony
 from .calibration import (
@@ -812,8 +812,6 @@ def _fusion_result(job: Helper | None, driving: Recording, s: AnalyzeSettings,
     """:func:`_stage_fusion`'s answer: from ``job`` (:func:`_start_fusion`) when it has one,
     else computed here (the same code on the same values)."""
     if job is not None:
-        from ._jit import compile_while_waiting
-
         compile_while_waiting()  # a first run: what the stage needs after the filter
     got = job.result() if job is not None else None
     if got is None:
